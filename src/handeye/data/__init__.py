@@ -1,0 +1,1 @@
+"""Grasp-attempt records, Parquet shards, and the training Dataset."""
