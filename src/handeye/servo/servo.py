@@ -1,0 +1,302 @@
+"""The servoing mechanism f(I_t) of the paper's Algorithm 1, and the loop that runs it.
+
+One decision (:func:`servo_step`): infer v* by CEM with the network g, then compare
+"close now" against v*: ``p = g(I_t, ∅) / g(I_t, v*)`` where ∅ is no motion, encoded
+(0, 0, 0, 0, 1).
+
+- ``p > close_ratio`` (0.9): close the gripper;
+- ``p <= raise_ratio`` (0.5): execute v*'s horizontal and yaw part with the gripper raised
+  to a height drawn uniformly in ``raise_height`` (4-10 cm) above the table (App. A);
+- otherwise: execute v* (with its sampled height).
+
+Interpretation (documented choice): g only saw sequences ending on the table, so "close
+now" means closing on the table: with ``close_at_table`` (default) the gripper first moves
+straight down to the table height, then closes. :func:`run_attempt` ends an attempt that
+reaches ``max_steps`` without closing the same way (descend, close), so that every attempt
+ends with a grasp, as in data collection. Lifting and success detection belong to the
+caller (the episode runner).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import Field, model_validator
+
+from handeye.config import Config
+from handeye.geometry import FloatArray, Workspace, apply_motion, as_pose, encode_motion
+from handeye.robot import Robot
+from handeye.servo.cem import CemConfig, CemResult, Region, RegionBox, cem
+
+CLOSE_NOW = np.array([[0.0, 0.0, 0.0, 0.0, 1.0]], dtype=np.float32)
+"""The encoded "close without moving" command ∅: (1, 5)."""
+
+Branch = Literal["close", "raise", "move", "random"]
+
+
+@runtime_checkable
+class GraspScorer(Protocol):
+    """The grasp-success network g(I_t, v), as the servo sees it."""
+
+    def score(
+        self, i0: NDArray[np.uint8], it: NDArray[np.uint8], motions: NDArray[np.float32]
+    ) -> NDArray[np.floating]:
+        """Success probabilities ``(N,)`` for ``motions`` ``(N, 5)`` (the encoding of
+        :func:`handeye.geometry.encode_motion`), given I_0 and I_t, each ``(H, W, 3)`` uint8."""
+        ...
+
+
+class ServoConfig(Config):
+    """Every number of Algorithm 1 and App. A."""
+
+    cem: CemConfig = CemConfig()
+    close_ratio: float = Field(default=0.9, gt=0.0)
+    raise_ratio: float = Field(default=0.5, gt=0.0)
+    raise_height: tuple[float, float] = (0.04, 0.10)
+    """Raised height range above the table (metres), drawn uniformly."""
+    close_at_table: bool = True
+    max_steps: int = Field(default=20, ge=1)
+    region: RegionBox | None = None
+    """Where grasps are allowed (final x, y); None: anywhere in the workspace."""
+
+    @model_validator(mode="after")
+    def _ordered(self) -> ServoConfig:
+        if self.raise_ratio > self.close_ratio:
+            raise ValueError(
+                f"ServoConfig.raise_ratio ({self.raise_ratio}) must not exceed "
+                f"close_ratio ({self.close_ratio})"
+            )
+        lo, hi = self.raise_height
+        if not 0.0 <= lo <= hi:
+            raise ValueError(f"ServoConfig.raise_height: expected 0 <= low <= high, got {lo}, {hi}")
+        return self
+
+
+@dataclass(frozen=True)
+class ServoStep:
+    """Diagnostics of one decision, enough to draw the paper's Fig. 3.
+
+    ``pose``: (4,) gripper pose when I_t was taken; ``target``: (4,) the commanded pose (for
+    ``close``: where the gripper closes); ``p``: g(I_t, ∅) / g(I_t, v*) (NaN for random
+    steps); ``cem``: the CEM samples and scores (None for random steps).
+    """
+
+    step: int
+    branch: Branch
+    pose: FloatArray
+    target: FloatArray
+    p: float = float("nan")
+    p_close: float = float("nan")
+    p_best: float = float("nan")
+    cem: CemResult | None = None
+
+
+@dataclass(frozen=True)
+class Action:
+    """What a policy decides: go to ``target`` (4,) (an absolute pose in the robot's frame),
+    or, when ``close``, move to ``target`` and close the gripper there."""
+
+    target: FloatArray
+    close: bool
+    info: ServoStep
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """Chooses the next command of a grasp attempt.
+
+    ``i0``/``it``: (H, W, 3) uint8 images before the attempt and now; ``step``: 0-based
+    index in the attempt. The policy only reads the robot (pose, workspace, table height);
+    the caller executes the returned :class:`Action`.
+    """
+
+    def act(
+        self,
+        robot: Robot,
+        i0: NDArray[np.uint8],
+        it: NDArray[np.uint8],
+        step: int,
+        rng: np.random.Generator,
+    ) -> Action: ...
+
+
+def closing_pose(pose: ArrayLike, workspace: Workspace, table_height: float) -> FloatArray:
+    """``pose`` (4,) moved straight down to the table height (kept inside the workspace)."""
+    out = as_pose(pose).copy()
+    out[2] = np.clip(table_height, workspace.low[2], workspace.high[2])
+    return out
+
+
+def servo_step(
+    scorer: GraspScorer,
+    i0: NDArray[np.uint8],
+    it: NDArray[np.uint8],
+    pose: ArrayLike,
+    workspace: Workspace,
+    table_height: float,
+    rng: np.random.Generator,
+    config: ServoConfig,
+    region: Region | None = None,
+    step: int = 0,
+) -> ServoStep:
+    """One decision of Algorithm 1 from the gripper's ``pose`` (4,); nothing is executed.
+
+    ``region`` overrides ``config.region`` (e.g. with a predicate on final poses).
+    """
+    p0 = as_pose(pose)
+    allowed = region if region is not None else config.region
+
+    def score(motions: FloatArray) -> NDArray[np.floating]:
+        return np.asarray(scorer.score(i0, it, encode_motion(motions)))
+
+    res = cem(score, p0, workspace, table_height, rng, config.cem, allowed)
+    p_close = float(np.asarray(scorer.score(i0, it, CLOSE_NOW)).reshape(-1)[0])
+    p_best = res.best_score
+    p = p_close / max(p_best, 1e-12)
+    target = apply_motion(p0, res.best_motion)
+    branch: Branch
+    if p > config.close_ratio:
+        branch = "close"
+        target = closing_pose(p0, workspace, table_height) if config.close_at_table else p0
+    elif p <= config.raise_ratio:
+        branch = "raise"
+        z = table_height + rng.uniform(*config.raise_height)
+        target[2] = np.clip(z, workspace.low[2], workspace.high[2])
+    else:
+        branch = "move"
+    return ServoStep(step, branch, p0, target, p, p_close, p_best, res)
+
+
+@dataclass
+class ServoPolicy:
+    """The learned controller f(I_t): :func:`servo_step` as a :class:`Policy`."""
+
+    scorer: GraspScorer
+    config: ServoConfig = field(default_factory=lambda: ServoConfig())
+    region: Region | None = None
+
+    def act(
+        self,
+        robot: Robot,
+        i0: NDArray[np.uint8],
+        it: NDArray[np.uint8],
+        step: int,
+        rng: np.random.Generator,
+    ) -> Action:
+        info = servo_step(
+            self.scorer,
+            i0,
+            it,
+            robot.pose(),
+            robot.workspace,
+            robot.table_height,
+            rng,
+            self.config,
+            self.region,
+            step,
+        )
+        return Action(info.target, info.branch == "close", info)
+
+
+@dataclass
+class RandomPolicy:
+    """Random motor commands: a target drawn uniformly in the workspace (position and yaw).
+
+    Never closes by itself; the attempt closes at its last step.
+    """
+
+    def act(
+        self,
+        robot: Robot,
+        i0: NDArray[np.uint8],
+        it: NDArray[np.uint8],
+        step: int,
+        rng: np.random.Generator,
+    ) -> Action:
+        pose = robot.pose()
+        target = robot.workspace.sample(rng)
+        return Action(target, False, ServoStep(step, "random", pose, target))
+
+
+@dataclass
+class EpsilonGreedy:
+    """With probability ``epsilon`` a step's command comes from ``explore`` instead of
+    ``policy`` (paper §6: ε = 0.1 during data collection)."""
+
+    policy: Policy
+    epsilon: float = 0.1
+    explore: Policy = field(default_factory=RandomPolicy)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.epsilon <= 1.0:
+            raise ValueError(
+                f"EpsilonGreedy.epsilon: expected a value in [0, 1], got {self.epsilon}"
+            )
+
+    def act(
+        self,
+        robot: Robot,
+        i0: NDArray[np.uint8],
+        it: NDArray[np.uint8],
+        step: int,
+        rng: np.random.Generator,
+    ) -> Action:
+        chosen = self.explore if rng.random() < self.epsilon else self.policy
+        return chosen.act(robot, i0, it, step, rng)
+
+
+@dataclass(frozen=True)
+class AttemptTrace:
+    """One attempt: ``i0`` (H, W, 3), each step's image I_t and decision, and how it ended
+    (``closed_by``: "policy", or "step_limit" when ``max_steps`` ran out)."""
+
+    i0: NDArray[np.uint8]
+    images: list[NDArray[np.uint8]]
+    steps: list[ServoStep]
+    closed_by: Literal["policy", "step_limit"]
+    final_pose: FloatArray
+
+
+def run_attempt(
+    robot: Robot,
+    policy: Policy,
+    rng: np.random.Generator,
+    config: ServoConfig | None = None,
+    start_pose: ArrayLike | None = None,
+) -> AttemptTrace:
+    """Run one grasp attempt with ``policy`` and end with the gripper closed.
+
+    Opens the gripper, records I_0 with the arm out of view, moves to ``start_pose`` (4,)
+    (default: the workspace's centre in x, y at its top, yaw 0), then observes and acts
+    until the policy closes or ``config.max_steps`` decisions were made; then it closes
+    anyway (after descending to the table when ``config.close_at_table``). Only those two
+    fields of ``config`` are used here, so any :class:`Policy` runs with it.
+    """
+    cfg = config or ServoConfig()
+    ws = robot.workspace
+    robot.open_gripper()
+    robot.move_out_of_view()
+    i0 = robot.observe().rgb
+    if start_pose is None:
+        lo, hi = np.asarray(ws.low), np.asarray(ws.high)
+        start_pose = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2], 0.0])
+    robot.move_to(start_pose)
+    images: list[NDArray[np.uint8]] = []
+    steps: list[ServoStep] = []
+    for t in range(cfg.max_steps):
+        it = robot.observe().rgb
+        action = policy.act(robot, i0, it, t, rng)
+        images.append(it)
+        steps.append(action.info)
+        robot.move_to(action.target)
+        if action.close:
+            robot.close_gripper()
+            return AttemptTrace(i0, images, steps, "policy", robot.pose())
+    pose = robot.pose()
+    if cfg.close_at_table:
+        robot.move_to(closing_pose(pose, ws, robot.table_height))
+    robot.close_gripper()
+    return AttemptTrace(i0, images, steps, "step_limit", robot.pose())

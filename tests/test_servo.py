@@ -1,0 +1,153 @@
+"""Algorithm 1 on crafted network outputs, run against the fake robot."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fakes import FakeRobot
+from PIL import Image
+
+from handeye.robot import Robot
+from handeye.servo import (
+    CLOSE_NOW,
+    Action,
+    EpsilonGreedy,
+    RegionBox,
+    ServoConfig,
+    ServoPolicy,
+    ServoStep,
+    run_attempt,
+    servo_step,
+)
+from handeye.servo.visualize import save_attempt, score_colour
+
+IMG = np.zeros((8, 8, 3), np.uint8)
+
+
+class ConstScorer:
+    """g(I_t, ∅) = ``close``; g(I_t, v) = ``move`` for every other command."""
+
+    def __init__(self, close: float, move: float) -> None:
+        self.close, self.move = close, move
+
+    def score(self, i0: np.ndarray, it: np.ndarray, motions: np.ndarray) -> np.ndarray:
+        assert motions.shape[1:] == (5,) and motions.dtype == np.float32
+        out = np.full(len(motions), self.move)
+        out[np.all(motions == CLOSE_NOW[0], axis=1)] = self.close
+        return out
+
+
+def decide(scorer: ConstScorer, seed: int = 0, **cfg: object) -> tuple[FakeRobot, ServoStep]:
+    robot = FakeRobot()
+    robot.move_to([0.5, 0.0, 0.2, 0.0])
+    config = ServoConfig.model_validate(cfg)
+    step = servo_step(
+        scorer, IMG, IMG, robot.pose(), robot.workspace, robot.table_height,
+        np.random.default_rng(seed), config,
+    )  # fmt: skip
+    return robot, step
+
+
+def test_fake_robot_implements_the_protocol() -> None:
+    assert isinstance(FakeRobot(), Robot)
+
+
+def test_close_branch_descends_and_closes() -> None:
+    robot, step = decide(ConstScorer(close=0.95, move=1.0))
+    assert step.branch == "close" and step.p == pytest.approx(0.95)
+    np.testing.assert_allclose(step.target, [0.5, 0.0, robot.table_height, 0.0])
+    trace = run_attempt(robot, ServoPolicy(ConstScorer(0.95, 1.0)), np.random.default_rng(0))
+    assert trace.closed_by == "policy" and len(trace.steps) == 1
+    assert not robot.gripper_open and robot.history[-1][0] == "close"
+    assert robot.pose()[2] == pytest.approx(robot.table_height)
+
+
+def test_close_in_place_when_configured() -> None:
+    _, step = decide(ConstScorer(close=0.95, move=1.0), close_at_table=False)
+    np.testing.assert_allclose(step.target, step.pose)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_raise_branch_keeps_v_star_xy_yaw_and_lifts_4_to_10_cm(seed: int) -> None:
+    robot, step = decide(ConstScorer(close=0.3, move=0.9), seed)
+    assert step.branch == "raise" and step.p <= 0.5
+    assert step.cem is not None
+    v_star = step.cem.best_motion
+    np.testing.assert_allclose(step.target[[0, 1]], step.pose[[0, 1]] + v_star[[0, 1]])
+    assert np.isclose(np.cos(step.target[3] - step.pose[3] - v_star[3]), 1.0)
+    assert 0.04 <= step.target[2] - robot.table_height <= 0.10
+
+
+def test_move_branch_executes_v_star() -> None:
+    _, step = decide(ConstScorer(close=0.6, move=0.9))
+    assert step.branch == "move" and 0.5 < step.p <= 0.9
+    assert step.cem is not None
+    expected = step.pose + step.cem.best_motion
+    np.testing.assert_allclose(step.target[:3], expected[:3])
+    assert np.isclose(np.cos(step.target[3] - expected[3]), 1.0)
+
+
+def test_thresholds_are_config() -> None:
+    _, step = decide(ConstScorer(close=0.6, move=0.9), close_ratio=0.6)
+    assert step.branch == "close"
+    with pytest.raises(ValueError, match="raise_ratio"):
+        ServoConfig(raise_ratio=0.95)
+    with pytest.raises(ValueError, match="extra"):
+        ServoConfig.model_validate({"close_threshold": 0.9})
+
+
+def test_step_limit_closes_anyway_on_the_table() -> None:
+    robot = FakeRobot()
+    cfg = ServoConfig(max_steps=3)
+    trace = run_attempt(
+        robot, ServoPolicy(ConstScorer(0.6, 0.9), cfg), np.random.default_rng(0), cfg
+    )
+    assert trace.closed_by == "step_limit" and len(trace.steps) == 3
+    assert [s.branch for s in trace.steps] == ["move"] * 3
+    assert not robot.gripper_open
+    assert robot.pose()[2] == pytest.approx(robot.table_height)
+    # I_0 was taken with the arm out of view, before any move into the workspace
+    assert [k for k, _ in robot.history[:2]] == ["open", "out_of_view"]
+
+
+def test_region_constrains_the_commands() -> None:
+    region = {"low": (0.55, 0.1), "high": (0.65, 0.2)}
+    _, step = decide(ConstScorer(close=0.6, move=0.9), region=region)
+    assert RegionBox(**region)(step.target[None])[0]
+
+
+class Still:
+    """A policy that never moves (cheap, for counting exploration)."""
+
+    def act(self, robot, i0, it, step, rng) -> Action:  # type: ignore[no-untyped-def]
+        pose = robot.pose()
+        return Action(pose, False, ServoStep(step, "move", pose, pose))
+
+
+def test_epsilon_greedy_explores_one_step_in_ten() -> None:
+    robot = FakeRobot()
+    robot.move_to([0.5, 0.0, 0.2, 0.0])
+    policy = EpsilonGreedy(Still(), epsilon=0.1)
+    rng = np.random.default_rng(0)
+    branches = [policy.act(robot, IMG, IMG, t, rng).info.branch for t in range(2000)]
+    assert 0.08 < branches.count("random") / 2000 < 0.12
+    explored = EpsilonGreedy(Still(), epsilon=1.0).act(robot, IMG, IMG, 0, rng)
+    assert explored.info.branch == "random" and robot.workspace.contains(explored.target)
+    with pytest.raises(ValueError, match="epsilon"):
+        EpsilonGreedy(Still(), epsilon=1.5)
+
+
+def test_visualiser_writes_one_frame_per_step(tmp_path: Path) -> None:
+    robot = FakeRobot()
+    cfg = ServoConfig(max_steps=4)
+    trace = run_attempt(
+        robot, ServoPolicy(ConstScorer(0.6, 0.9), cfg), np.random.default_rng(0), cfg
+    )
+    gif = save_attempt(trace, robot.calibration(), robot.table_height, tmp_path, scale=2)
+    with Image.open(gif) as im:
+        assert im.n_frames == 4
+        assert im.size == (2 * robot.camera.width, 2 * robot.camera.height)
+    assert len(list(tmp_path.glob("step_*.png"))) == 4
+    assert score_colour(1.0) == (0, 255, 0) and score_colour(0.0) == (255, 0, 0)
