@@ -45,6 +45,71 @@ def _cameras(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
+# ---------------------------------------------------------------- data (datasets of attempts)
+
+# `handeye data NAME`: register more with @data_command(NAME, help), same shape as @command.
+_DATA_COMMANDS: dict[str, tuple[str, Builder]] = {}
+
+
+def data_command(name: str, help: str) -> Callable[[Builder], Builder]:
+    """Register a ``handeye data`` sub-subcommand (like :func:`command`)."""
+
+    def register(build: Builder) -> Builder:
+        _DATA_COMMANDS[name] = (help, build)
+        return build
+
+    return register
+
+
+@command("data", "datasets of grasp attempts: summary, pictures, imports")
+def _data(p: argparse.ArgumentParser) -> Handler:
+    sub = p.add_subparsers(dest="data_command", required=True)
+    handlers: dict[str, Handler] = {}
+    for name, (help_, build) in _DATA_COMMANDS.items():
+        handlers[name] = build(sub.add_parser(name, help=help_, description=help_))
+
+    def run(a: argparse.Namespace) -> int | None:
+        return handlers[a.data_command](a)
+
+    return run
+
+
+@data_command("info", "attempts, images, success rates (per robot, round, T), objects, bytes")
+def _data_info(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("dir", help="dataset directory (of Parquet shards)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of tables")
+    p.add_argument("--skip-bad", action="store_true", help="warn about bad shards, skip them")
+
+    def run(a: argparse.Namespace) -> int:
+        import json
+
+        from handeye.data.inspect import dataset_info, print_info
+
+        info = dataset_info(a.dir, on_error="skip" if a.skip_bad else "raise")
+        if a.json:
+            print(json.dumps(info, indent=2))
+        else:
+            print_info(info)
+        return 0
+
+    return run
+
+
+@data_command("show", "grid image of attempts: I_0, I_1..I_T and the label")
+def _data_show(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("dir", help="dataset directory (of Parquet shards)")
+    p.add_argument("--out", required=True, help="PNG file to write")
+    p.add_argument("--attempts", type=int, default=8, help="how many attempts (rows)")
+
+    def run(a: argparse.Namespace) -> int:
+        from handeye.data.inspect import show_grid
+
+        print(f"wrote {show_grid(a.dir, a.out, attempts=a.attempts)}")
+        return 0
+
+    return run
+
+
 # ---------------------------------------------------------------- entry point
 
 

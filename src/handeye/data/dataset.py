@@ -1,0 +1,247 @@
+"""Training samples (I_0, I_t, v_t, label) from Parquet shards, and dataset splits.
+
+Each attempt with T steps yields T samples, t = 1..T, with v_t = p_T - p_t encoded as 5
+values in the robot's frame (paper §3.1; :func:`handeye.geometry.encode_motion`). The
+last sample of an attempt (t = T) has v_T = "close now" = (0, 0, 0, 0, 1).
+
+Splits take the index from :func:`handeye.data.shards.read_index` and return disjoint
+``(train, val)`` lists of episode ids, in index order.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import OrderedDict
+from collections.abc import Collection, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+import torch
+from numpy.typing import NDArray
+from torch.utils.data import Dataset
+
+from handeye.data.shards import DatasetError, OnError, decode_rgb, open_shard, read_index
+from handeye.geometry import encode_motion, motion
+
+Sample = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
+Source = str | Path | Sequence[str | Path]
+_Row = tuple[list[Any], NDArray[np.float32], float]  # frames (PNG bytes or arrays), v, label
+
+
+def motions(poses: NDArray[np.float64]) -> NDArray[np.float32]:
+    """Encoded v_t for t = 1..T of one attempt: poses ``(T, 4)`` -> ``(T, 5)`` float32."""
+    p = np.asarray(poses, dtype=np.float64).reshape(-1, 4)
+    return encode_motion(motion(p, p[-1]))
+
+
+class GraspSamples(Dataset[Sample]):
+    """Every (attempt, t) of a dataset as ``(i0, it, v, label)``.
+
+    Items: ``i0``, ``it``: uint8 ``(3, H, W)``; ``v``: float32 ``(5,)``; ``label``:
+    float32 scalar. Only the index stays in memory; an item reads its attempt's row
+    group on demand and keeps the last ``lru_rows`` attempts (still PNG-encoded) in a
+    small LRU, decoding just the two frames it needs. ``cache=True`` decodes everything
+    up front instead (small datasets). Open files belong to one process: after a fork
+    (DataLoader workers) each worker reopens its own, so ``num_workers > 0`` is safe.
+
+    ``attempts`` selects episode ids (e.g. from a split), kept in the order given.
+    """
+
+    def __init__(
+        self,
+        root_or_shards: Source,
+        attempts: Sequence[str] | None = None,
+        cache: bool = False,
+        lru_rows: int = 8,
+        on_error: OnError = "raise",
+    ) -> None:
+        index = read_index(root_or_shards, on_error)
+        ids = index.column("episode_id").to_pylist()
+        shards = index.column("shard").to_pylist()
+        where: dict[str, int] = {}
+        for k, eid in enumerate(ids):
+            if eid in where:
+                raise DatasetError(
+                    f"episode_id {eid!r} appears twice: in {shards[where[eid]]} and {shards[k]}"
+                )
+            where[eid] = k
+        if attempts is not None:
+            missing = [a for a in attempts if a not in where]
+            if missing:
+                raise DatasetError(
+                    f"{root_or_shards}: {len(missing)} requested attempts not in the dataset, "
+                    f"e.g. {missing[:3]}"
+                )
+            index = index.take(pa.array([where[a] for a in attempts], pa.int64()))
+        self.index: pa.Table = index
+        self.lru_rows = max(1, lru_rows)
+        self._shards: list[str] = index.column("shard").to_pylist()
+        self._groups = index.column("group").to_numpy()
+        self._group_rows = index.column("group_row").to_numpy()
+        steps = index.column("steps").to_numpy().astype(np.int64)
+        self._attempt = np.repeat(np.arange(len(steps)), steps)
+        self._t = np.concatenate([np.arange(1, s + 1) for s in steps]) if len(steps) else steps
+        self._pid = os.getpid()
+        self._files: dict[str, pq.ParquetFile] = {}
+        self._lru: OrderedDict[int, _Row] = OrderedDict()
+        self._cache: list[_Row] | None = None
+        if cache:
+            self._cache = []
+            for a in range(len(steps)):
+                frames, v, label = self._read(a)
+                self._cache.append(([decode_rgb(b) for b in frames], v, label))
+
+    def __len__(self) -> int:
+        return len(self._attempt)
+
+    def __getitem__(self, i: int) -> Sample:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"GraspSamples: index {i} out of range for {len(self)} samples")
+        a, t = int(self._attempt[i]), int(self._t[i])
+        frames, v, label = self._row(a)
+        return (
+            _chw(frames[0]),
+            _chw(frames[t]),
+            torch.from_numpy(v[t - 1].copy()),
+            torch.tensor(label, dtype=torch.float32),
+        )
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_files"], state["_lru"] = {}, OrderedDict()
+        return state
+
+    def _row(self, a: int) -> _Row:
+        if self._cache is not None:
+            return self._cache[a]
+        if a in self._lru:
+            self._lru.move_to_end(a)
+            return self._lru[a]
+        row = self._read(a)
+        self._lru[a] = row
+        while len(self._lru) > self.lru_rows:
+            self._lru.popitem(last=False)
+        return row
+
+    def _read(self, a: int) -> _Row:
+        if os.getpid() != self._pid:  # a forked worker: never share file handles
+            self._pid, self._files, self._lru = os.getpid(), {}, OrderedDict()
+        path = self._shards[a]
+        if path not in self._files:
+            self._files[path] = open_shard(path)
+        group = int(self._groups[a])
+        try:
+            table = self._files[path].read_row_group(group, columns=["images", "poses", "label"])
+        except (pa.ArrowException, OSError) as e:
+            raise DatasetError(f"{path}: row group {group}: unreadable (corrupt?): {e}") from e
+        row = table.slice(int(self._group_rows[a]), 1).to_pylist()[0]
+        return row["images"], motions(np.asarray(row["poses"])), float(row["label"])
+
+
+def _chw(frame: bytes | NDArray[np.uint8]) -> torch.Tensor:
+    """``(H, W, 3)`` uint8 (or its PNG bytes) -> ``(3, H, W)`` uint8 tensor."""
+    img = decode_rgb(frame) if isinstance(frame, bytes) else frame
+    return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
+
+
+# ---------------------------------------------------------------- image size
+
+
+def image_size(source: pa.Table | Source) -> tuple[int, int]:
+    """``(H, W)`` of a dataset's images, from the index (no PNG decoded).
+
+    Raises :class:`DatasetError` for an empty dataset or one with mixed sizes, so a
+    trainer can refuse data that does not fit its preset.
+    """
+    index = source if isinstance(source, pa.Table) else read_index(source)
+    if index.num_rows == 0:
+        raise DatasetError(f"{_name(source)}: the dataset has no attempts")
+    sizes = sorted(
+        set(zip(index.column("height").to_pylist(), index.column("width").to_pylist(), strict=True))
+    )
+    if len(sizes) > 1:
+        raise DatasetError(f"{_name(source)}: mixed image sizes (H, W) {sizes}")
+    return int(sizes[0][0]), int(sizes[0][1])
+
+
+def _name(source: pa.Table | Source) -> str:
+    return "index" if isinstance(source, pa.Table) else str(source)
+
+
+# ---------------------------------------------------------------- splits
+
+
+def _ids(index: pa.Table) -> list[str]:
+    return list(index.column("episode_id").to_pylist())
+
+
+def _partition(index: pa.Table, is_val: Sequence[bool]) -> tuple[list[str], list[str]]:
+    ids = _ids(index)
+    return (
+        [e for e, v in zip(ids, is_val, strict=True) if not v],
+        [e for e, v in zip(ids, is_val, strict=True) if v],
+    )
+
+
+def split_by_robot(index: pa.Table, val_robots: Collection[int]) -> tuple[list[str], list[str]]:
+    """Attempts of ``val_robots`` go to validation, the rest to training."""
+    robots = index.column("robot_id").to_pylist()
+    unknown = sorted(set(val_robots) - set(robots))
+    if unknown:
+        raise DatasetError(
+            f"val_robots: robots {unknown} are not in the dataset (present: {sorted(set(robots))})"
+        )
+    val = set(val_robots)
+    return _partition(index, [r in val for r in robots])
+
+
+def split_by_object(
+    index: pa.Table, val_objects: Collection[str] | float, seed: int = 0
+) -> tuple[list[str], list[str]]:
+    """Validation on objects never seen in training.
+
+    An attempt goes to validation when *any* of its bin objects is a validation object,
+    so no training attempt ever shows one (the paper tests on novel objects). Hence the
+    validation share of attempts is usually larger than the share of objects.
+    ``val_objects`` is a set of names, or a fraction in (0, 1) of the distinct objects,
+    drawn with ``seed`` (at least one).
+    """
+    per_attempt = [set(objs) for objs in index.column("objects").to_pylist()]
+    objects = sorted(set().union(*per_attempt))
+    if isinstance(val_objects, float | int) and not isinstance(val_objects, bool):
+        if not 0.0 < float(val_objects) < 1.0:
+            raise ValueError(f"val_objects: a fraction must lie in (0, 1), got {val_objects}")
+        k = max(1, int(np.floor(float(val_objects) * len(objects) + 0.5)))
+        order = np.random.default_rng(seed).permutation(len(objects))
+        chosen = {objects[j] for j in order[:k]}
+    else:
+        chosen = set(val_objects)  # type: ignore[arg-type]
+        unknown = sorted(chosen - set(objects))
+        if unknown:
+            raise DatasetError(f"val_objects: {unknown} are not in the dataset")
+    return _partition(index, [bool(objs & chosen) for objs in per_attempt])
+
+
+def collection_order(index: pa.Table) -> NDArray[np.int64]:
+    """Row order of the index in collection order: started_at, then round, attempt,
+    robot_id, episode_id (ties broken deterministically)."""
+    keys = ["started_at", "round", "attempt", "robot_id", "episode_id"]
+    return np.asarray(
+        pc.sort_indices(index, sort_keys=[(k, "ascending") for k in keys]),
+        dtype=np.int64,
+    )
+
+
+def split_by_order(index: pa.Table, fraction: float) -> tuple[list[str], list[str]]:
+    """The first ``fraction`` of attempts in collection order, and the rest (both in
+    collection order): the data-size study of the paper's Table 2 (12/25/50/100 %)."""
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"fraction: expected a value in (0, 1], got {fraction}")
+    ids = _ids(index)
+    order = collection_order(index)
+    k = int(np.floor(fraction * len(ids) + 0.5))
+    return [ids[j] for j in order[:k]], [ids[j] for j in order[k:]]

@@ -1,0 +1,178 @@
+"""Training samples, splits, image size, and the synthetic data they are tested on."""
+
+from __future__ import annotations
+
+import math
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch.utils.data import DataLoader
+
+from handeye.data.dataset import (
+    GraspSamples,
+    image_size,
+    motions,
+    split_by_object,
+    split_by_order,
+    split_by_robot,
+)
+from handeye.data.schema import EpisodeRecord
+from handeye.data.shards import DatasetError, read_index, write_records
+from handeye.data.synthetic import BLOB_RADIUS, make_records
+
+
+def hand_made(steps_poses: list[list[float]], eid: str = "hand-0", label: int = 1) -> EpisodeRecord:
+    """A record whose frame k is filled with the value 10 * k."""
+    t = len(steps_poses)
+    return EpisodeRecord(
+        episode_id=eid,
+        robot_id=0,
+        attempt=0,
+        round=0,
+        seed=0,
+        policy="random",
+        steps=t,
+        images=[np.full((8, 8, 3), 10 * k, np.uint8) for k in range(t + 1)],
+        depths=[np.ones((8, 8), np.float32) for _ in range(t + 1)],
+        poses=np.array(steps_poses),
+        commanded=np.array(steps_poses),
+        label=label,
+        gripper_opening=0.0,
+        drop_difference=0.0,
+        lifted_truth=bool(label),
+        objects=["a"],
+        variation={},
+    )
+
+
+POSES = [[0.0, 0.0, 0.3, 3.0], [0.1, 0.05, 0.1, math.pi / 2], [0.2, -0.1, 0.0, -3.0]]
+# v_t = p_3 - p_t, yaw wrapped to [-pi, pi): (dx, dy, dz, sin, cos)
+EXPECTED_V = [
+    [0.2, -0.1, -0.3, math.sin(2 * math.pi - 6.0), math.cos(2 * math.pi - 6.0)],
+    [0.1, -0.15, -0.1, math.sin(2 * math.pi - 3.0 - math.pi / 2), math.cos(-3.0 - math.pi / 2)],
+    [0.0, 0.0, 0.0, 0.0, 1.0],
+]
+
+
+def test_motion_encoding_matches_hand_computed_values(tmp_path: Path) -> None:
+    np.testing.assert_allclose(motions(np.array(POSES)), EXPECTED_V, atol=1e-6)
+    write_records(tmp_path, [hand_made(POSES)])
+    ds = GraspSamples(tmp_path)
+    assert len(ds) == 3
+    for t in (1, 2, 3):
+        i0, it, v, label = ds[t - 1]
+        assert i0.dtype == torch.uint8 and i0.shape == (3, 8, 8) and int(i0.max()) == 0
+        assert it.dtype == torch.uint8 and bool((it == 10 * t).all())
+        assert v.dtype == torch.float32 and v.shape == (5,)
+        np.testing.assert_allclose(v.numpy(), EXPECTED_V[t - 1], atol=1e-6)
+        assert label.dtype == torch.float32 and label.shape == () and float(label) == 1.0
+
+
+@pytest.fixture
+def dataset_dir(tmp_path: Path) -> Path:
+    recs = [r for steps in (2, 3, 4) for r in make_records(4, steps=steps, size=16, seed=steps)]
+    write_records(tmp_path, recs, records_per_shard=5)
+    return tmp_path
+
+
+def test_length_is_sum_of_steps_and_cache_gives_the_same_items(dataset_dir: Path) -> None:
+    lazy, cached = GraspSamples(dataset_dir, lru_rows=2), GraspSamples(dataset_dir, cache=True)
+    assert len(lazy) == len(cached) == 4 * (2 + 3 + 4)
+    for i in (0, 5, len(lazy) - 1, 7, 0):
+        for a, b in zip(lazy[i], cached[i], strict=True):
+            assert torch.equal(a, b)
+    assert len(lazy._lru) <= 2
+    with pytest.raises(IndexError):
+        lazy[len(lazy)]
+
+
+def test_attempts_select_and_order(dataset_dir: Path) -> None:
+    ids = read_index(dataset_dir).column("episode_id").to_pylist()
+    ds = GraspSamples(dataset_dir, attempts=[ids[5], ids[0]])
+    assert ds.index.column("episode_id").to_pylist() == [ids[5], ids[0]]
+    with pytest.raises(DatasetError, match="not in the dataset"):
+        GraspSamples(dataset_dir, attempts=["nope"])
+
+
+def test_duplicate_episode_ids_are_an_error(tmp_path: Path) -> None:
+    write_records(tmp_path, make_records(2, size=8))
+    write_records(tmp_path, make_records(1, size=8))
+    with pytest.raises(DatasetError, match=r"synthetic-0-000000.*twice"):
+        GraspSamples(tmp_path)
+
+
+def test_dataloader_with_workers_and_pickling(dataset_dir: Path) -> None:
+    ds = GraspSamples(dataset_dir)
+    ds[0]  # open a file in this process first: workers must not share it
+    labels = []
+    for i0, it, v, label in DataLoader(ds, batch_size=8, shuffle=True, num_workers=2):
+        assert i0.shape[1:] == (3, 16, 16) and it.dtype == torch.uint8 and v.shape[1] == 5
+        labels.append(label)
+    assert torch.cat(labels).numel() == len(ds)
+    want = sum(float(ds[i][3]) for i in range(len(ds)))
+    assert float(torch.cat(labels).sum()) == want
+    copy = pickle.loads(pickle.dumps(ds))
+    assert torch.equal(copy[3][1], ds[3][1])
+
+
+def test_splits_are_disjoint_and_cover_everything(dataset_dir: Path) -> None:
+    index = read_index(dataset_dir)
+    ids = index.column("episode_id").to_pylist()
+    everything = set(ids)
+    objects = dict(zip(ids, index.column("objects").to_pylist(), strict=True))
+    robots = dict(zip(ids, index.column("robot_id").to_pylist(), strict=True))
+    train, val = split_by_robot(index, [1])
+    assert set(train).isdisjoint(val) and set(train) | set(val) == everything
+    assert {robots[e] for e in val} == {1} and {robots[e] for e in train} == {0}
+    with pytest.raises(DatasetError, match=r"\[7\]"):
+        split_by_robot(index, [7])
+
+    train, val = split_by_object(index, 0.3, seed=1)
+    assert set(train).isdisjoint(val) and set(train) | set(val) == everything and val
+    val_objects = {o for e in val for o in objects[e]} - {o for e in train for o in objects[e]}
+    assert all(set(objects[e]) & val_objects for e in val)  # each val attempt has a novel one
+    assert split_by_object(index, 0.3, seed=1) == (train, val)
+    some = min(o for objs in objects.values() for o in objs)
+    train, val = split_by_object(index, [some])
+    assert val and all(some in objects[e] for e in val)
+    assert all(some not in objects[e] for e in train)
+    with pytest.raises(DatasetError, match="obj_99"):
+        split_by_object(index, ["obj_99"])
+
+
+def test_split_by_order_takes_the_earliest_attempts(tmp_path: Path) -> None:
+    recs = make_records(10, size=8)
+    for k, r in enumerate(recs):
+        r.started_at = 100.0 - k  # written first, collected last
+    write_records(tmp_path, recs, records_per_shard=3)
+    index = read_index(tmp_path)
+    head, rest = split_by_order(index, 0.25)
+    ids = [r.episode_id for r in recs]
+    assert head == ids[::-1][:3] and rest == ids[::-1][3:]  # 2.5 rounds to 3
+    assert split_by_order(index, 1.0) == (ids[::-1], [])
+    with pytest.raises(ValueError, match="fraction"):
+        split_by_order(index, 0.0)
+
+
+def test_image_size_refuses_mixed_sizes(tmp_path: Path) -> None:
+    write_records(tmp_path, make_records(2, size=16))
+    assert image_size(tmp_path) == (16, 16)
+    write_records(tmp_path, make_records(1, size=8, seed=5))
+    with pytest.raises(DatasetError, match="mixed image sizes"):
+        image_size(read_index(tmp_path))
+
+
+def test_synthetic_records_are_deterministic_and_labelled_by_the_blob() -> None:
+    a, b = make_records(6, seed=3), make_records(12, seed=3)[:6]
+    assert all(np.array_equal(x.images[2], y.images[2]) for x, y in zip(a, b, strict=True))
+    assert not np.array_equal(a[0].images[0], make_records(1, seed=4)[0].images[0])
+    recs = make_records(40, steps=2, robots=3)
+    assert {r.robot_id for r in recs} == {0, 1, 2}
+    labels = [r.label for r in recs]
+    assert 0.2 < np.mean(labels) < 0.8
+    for r in recs:
+        blob = np.asarray(r.extra["blob_xy"])
+        assert r.label == int(np.linalg.norm(r.poses[-1, :2] - blob) < BLOB_RADIUS)
