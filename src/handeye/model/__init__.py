@@ -1,1 +1,29 @@
-"""handeye.model."""
+"""The grasp success network g(I_t, v_t) (paper §3.1, Fig. 3), its presets, checkpoints
+and the inference wrapper the servo uses."""
+
+from handeye.model.checkpoint import (
+    CHECKPOINT_FORMAT_VERSION,
+    Checkpoint,
+    CheckpointError,
+    load_checkpoint,
+    save_checkpoint,
+)
+from handeye.model.config import MODEL_PRESETS, ModelConfig
+from handeye.model.network import GraspNet, center_crop, normalize, pair, random_crop
+from handeye.model.predictor import GraspPredictor
+
+__all__ = [
+    "CHECKPOINT_FORMAT_VERSION",
+    "MODEL_PRESETS",
+    "Checkpoint",
+    "CheckpointError",
+    "GraspNet",
+    "GraspPredictor",
+    "ModelConfig",
+    "center_crop",
+    "load_checkpoint",
+    "normalize",
+    "pair",
+    "random_crop",
+    "save_checkpoint",
+]

@@ -1,0 +1,144 @@
+"""Checkpoints: a state_dict, the model config as JSON and a format version, never a
+pickled object.
+
+A checkpoint is one file written by ``torch.save`` holding a dict of tensors, numbers
+and JSON strings only, read back with ``torch.load(weights_only=True)``. Training adds
+its resumable state (optimizer, scheduler, RNG, counters) under ``train_state``, made of
+the same kinds of values. Files are written to a temporary name and renamed, so a crash
+never leaves half a checkpoint.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from pydantic import ValidationError
+
+from handeye.model.config import ModelConfig
+from handeye.model.network import GraspNet
+
+CHECKPOINT_FORMAT = "handeye.grasp-net"
+CHECKPOINT_FORMAT_VERSION = 1
+SUPPORTED_CHECKPOINT_VERSIONS = (1,)
+
+
+class CheckpointError(ValueError):
+    """A file that is not a readable checkpoint of the expected model."""
+
+
+@dataclass
+class Checkpoint:
+    """A loaded checkpoint; ``model`` has its weights loaded and is in eval mode."""
+
+    path: Path
+    model: GraspNet
+    config: ModelConfig
+    step: int
+    version: str
+    train_config: dict[str, Any] | None = None
+    train_state: dict[str, Any] = field(default_factory=dict)
+
+
+def save_checkpoint(
+    path: str | Path,
+    model: GraspNet,
+    *,
+    step: int = 0,
+    train_config: str | None = None,
+    train_state: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write ``model`` (its state_dict and config) to ``path`` atomically.
+
+    ``train_config`` is the trainer's resolved config as a JSON string; ``train_state``
+    a mapping of tensors, numbers, strings and nested dicts/lists of those.
+    """
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    payload: dict[str, Any] = {
+        "format": CHECKPOINT_FORMAT,
+        "format_version": CHECKPOINT_FORMAT_VERSION,
+        "model_config": model.config.to_json(),
+        "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "step": int(step),
+        "train_config": train_config or "",
+        "train_state": dict(train_state or {}),
+    }
+    tmp = p.with_name(f".{p.name}.tmp-{os.getpid()}")
+    torch.save(payload, tmp)
+    os.replace(tmp, p)
+    return p
+
+
+def _file_hash(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def load_checkpoint(
+    path: str | Path, expected: ModelConfig | None = None, map_location: str = "cpu"
+) -> Checkpoint:
+    """Read a checkpoint written by :func:`save_checkpoint`.
+
+    Raises :class:`CheckpointError` naming the file and what is wrong: not a file, not a
+    checkpoint, another format version, an invalid or (against ``expected``) different
+    model config, missing or unexpected weights.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise CheckpointError(f"{p}: checkpoint not found (expected a file from save_checkpoint)")
+    try:
+        raw = torch.load(p, map_location=map_location, weights_only=True)
+    except Exception as e:  # torch raises several types for foreign or corrupt files
+        raise CheckpointError(f"{p}: not a readable checkpoint: {e}") from None
+    if not isinstance(raw, dict) or raw.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{p}: not a {CHECKPOINT_FORMAT} checkpoint (no 'format' marker)")
+    version = raw.get("format_version")
+    if version not in SUPPORTED_CHECKPOINT_VERSIONS:
+        raise CheckpointError(
+            f"{p}: format_version {version!r}, this handeye reads {SUPPORTED_CHECKPOINT_VERSIONS}"
+        )
+    missing = [k for k in ("model_config", "model", "step") if k not in raw]
+    if missing:
+        raise CheckpointError(f"{p}: missing fields {missing}")
+    try:
+        config = ModelConfig.model_validate(json.loads(raw["model_config"]))
+    except (ValidationError, json.JSONDecodeError, TypeError) as e:
+        raise CheckpointError(f"{p}: model_config is not a valid ModelConfig: {e}") from None
+    if expected is not None and config != expected:
+        a, b = config.model_dump(), expected.model_dump()
+        diff = {k: (a[k], b[k]) for k in a if a[k] != b[k]}
+        raise CheckpointError(
+            f"{p}: model_config does not match the expected one; (checkpoint, expected): {diff}"
+        )
+    model = GraspNet(config)
+    try:
+        result = model.load_state_dict(raw["model"], strict=False)
+    except RuntimeError as e:  # shape mismatches
+        raise CheckpointError(f"{p}: weights do not fit the model config: {e}") from None
+    if result.missing_keys or result.unexpected_keys:
+        raise CheckpointError(
+            f"{p}: weights do not fit the model config: missing {result.missing_keys[:5]}, "
+            f"unexpected {result.unexpected_keys[:5]}"
+        )
+    model.eval()
+    step = int(raw["step"])
+    tc = raw.get("train_config") or None
+    return Checkpoint(
+        path=p,
+        model=model,
+        config=config,
+        step=step,
+        version=f"{p.parent.name}/{p.stem}@{step}:{_file_hash(p)[:12]}",
+        train_config=json.loads(tc) if tc else None,
+        train_state=dict(raw.get("train_state") or {}),
+    )

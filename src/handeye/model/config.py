@@ -1,0 +1,89 @@
+"""The grasp network's typed config and its named presets.
+
+Two presets, one architecture (every layer of the paper's Fig. 3 is always there):
+
+``paper``
+    512x512 stored images, 472x472 random crops (§3.1). The paper does not give the
+    pooling strides; we read its pools as non-overlapping (stride = kernel: 3, 3, 2),
+    which gives maps 472 -> conv1 236 -> pool1 79 -> pool2 27 -> pool3 14.
+
+``cpu``
+    72x72 stored images, 64x64 crops: an 8-pixel margin (11% of the side; the paper's
+    is 40 of 512, 8%) for a similar translation jitter. The only change is the
+    pooling strides, (2, 2, 2) instead of (3, 3, 2): with stride 3 a 64-pixel input
+    would shrink to 32 -> 11 -> 4 -> 2, and the motor command would be added to a 4x4
+    map, too coarse to localise the gripper against the objects. Stride 2 keeps the
+    map where v_t joins at 8x8 (64 -> conv1 32 -> pool1 16 -> pool2 8 -> pool3 4), one
+    cell per 8 input pixels, finer than the paper's one per 17.5 (27 cells over 472).
+    64 was chosen by measurement against 72 and 96 crops (forward+backward at batch 32
+    on a 2-core CPU: 128, 86 and 52 images/s; ``benchmarks/train.py``): the cost grows
+    with the pixel count while the simulated cell's 64-96 px renders add little detail.
+"""
+
+from __future__ import annotations
+
+from pydantic import Field, model_validator
+
+from handeye.config import Config
+
+IN_CHANNELS = 6  # I_0 and I_t, RGB each, concatenated along channels
+MOTION_DIM = 5  # dx, dy, dz, sin(dyaw), cos(dyaw)
+POOL_KERNELS = (3, 3, 2)  # pool1, pool2, pool3 of Fig. 3
+
+
+def conv1_out(size: int) -> int:
+    """Side after the 6x6 stride-2 conv1 with padding 2 (halves an even side)."""
+    return (size + 2 * 2 - 6) // 2 + 1
+
+
+def pool_out(size: int, kernel: int, stride: int) -> int:
+    """Side after a max-pool in ceil mode (``ceil((size - kernel) / stride) + 1``)."""
+    return -(-(size - kernel) // stride) + 1
+
+
+class ModelConfig(Config):
+    """Sizes of g(I_t, v_t). ``image_size`` is what the dataset stores (square side),
+    ``crop_size`` what the network sees (random crops in training, centre crops at
+    inference)."""
+
+    image_size: int = Field(gt=0)
+    crop_size: int = Field(gt=0)
+    filters: int = Field(default=64, gt=0)  # conv channels and the motor FC's width
+    fc_units: int = Field(default=64, gt=0)  # the two final fully connected layers
+    pool_strides: tuple[int, int, int] = (3, 3, 2)
+
+    @model_validator(mode="after")
+    def _check_sizes(self) -> ModelConfig:
+        if self.crop_size > self.image_size:
+            raise ValueError(
+                f"crop_size ({self.crop_size}) must not exceed image_size ({self.image_size})"
+            )
+        if any(s < 1 for s in self.pool_strides):
+            raise ValueError(f"pool_strides must be >= 1, got {self.pool_strides}")
+        sizes = self.map_sizes()
+        if min(sizes.values()) < 1 or sizes["conv1"] < POOL_KERNELS[0]:
+            raise ValueError(
+                f"crop_size {self.crop_size} with pool_strides {self.pool_strides} leaves "
+                f"no spatial map: {sizes}"
+            )
+        return self
+
+    def map_sizes(self) -> dict[str, int]:
+        """Spatial side of the feature map after each resolution change."""
+        c1 = conv1_out(self.crop_size)
+        p1 = pool_out(c1, POOL_KERNELS[0], self.pool_strides[0])
+        p2 = pool_out(p1, POOL_KERNELS[1], self.pool_strides[1])
+        p3 = pool_out(p2, POOL_KERNELS[2], self.pool_strides[2])
+        return {"conv1": c1, "pool1": p1, "pool2": p2, "pool3": p3}
+
+    @property
+    def feature_shape(self) -> tuple[int, int, int]:
+        """Shape ``(C, h, w)`` of the trunk's output (pool2), where v_t joins."""
+        s = self.map_sizes()["pool2"]
+        return (self.filters, s, s)
+
+
+MODEL_PRESETS: dict[str, ModelConfig] = {
+    "paper": ModelConfig(image_size=512, crop_size=472, pool_strides=(3, 3, 2)),
+    "cpu": ModelConfig(image_size=72, crop_size=64, pool_strides=(2, 2, 2)),
+}

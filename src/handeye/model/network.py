@@ -1,0 +1,117 @@
+"""The grasp success network g(I_t, v_t) of the paper's Fig. 3, split at the motor input.
+
+``trunk`` (everything before v_t joins) depends only on the images, so the servo's CEM
+scores N candidate commands with one trunk pass and one batched ``head`` call.
+Preprocessing (crop, uint8 -> float) lives here too, so that training and inference
+share one definition.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from handeye.model.config import IN_CHANNELS, MOTION_DIM, POOL_KERNELS, ModelConfig
+
+
+def _conv(
+    c_in: int, c_out: int, kernel: int, stride: int = 1, padding: int | None = None
+) -> nn.Sequential:
+    """Conv (no bias: batch norm has one) -> batch norm -> ReLU, size-preserving at stride 1."""
+    pad = kernel // 2 if padding is None else padding
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, kernel, stride=stride, padding=pad, bias=False),
+        nn.BatchNorm2d(c_out),
+        nn.ReLU(inplace=True),
+    )
+
+
+class GraspNet(nn.Module):
+    """g(I_t, v_t): logits of p(success | I_0, I_t, v_t)."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        f = config.filters
+        k1, k2, k3 = POOL_KERNELS
+        s1, s2, s3 = config.pool_strides
+        self.image_layers = nn.Sequential(
+            _conv(IN_CHANNELS, f, 6, stride=2, padding=2),  # conv1
+            nn.MaxPool2d(k1, s1, ceil_mode=True),  # pool1
+            *[_conv(f, f, 5) for _ in range(6)],  # conv2..conv7
+            nn.MaxPool2d(k2, s2, ceil_mode=True),  # pool2
+        )
+        self.motor = nn.Sequential(nn.Linear(MOTION_DIM, f), nn.ReLU(inplace=True))
+        side = config.map_sizes()["pool3"]
+        self.joint_layers = nn.Sequential(
+            *[_conv(f, f, 3) for _ in range(6)],  # conv8..conv13
+            nn.MaxPool2d(k3, s3, ceil_mode=True),  # pool3
+            *[_conv(f, f, 3) for _ in range(3)],  # conv14..conv16
+            nn.Flatten(),
+            nn.Linear(f * side * side, config.fc_units),
+            nn.ReLU(inplace=True),
+            nn.Linear(config.fc_units, config.fc_units),
+            nn.ReLU(inplace=True),
+            nn.Linear(config.fc_units, 1),  # logit; the sigmoid is applied by the loss/score
+        )
+        for mod in self.modules():  # He init keeps activations O(1) through 16 convs
+            if isinstance(mod, nn.Conv2d):
+                nn.init.kaiming_normal_(mod.weight, nonlinearity="relu")
+
+    def trunk(self, images: Tensor) -> Tensor:
+        """images: (B, 6, crop, crop) float (see :func:`normalize`) -> (B, C, h, w)."""
+        out: Tensor = self.image_layers(images)
+        return out
+
+    def head(self, features: Tensor, motions: Tensor) -> Tensor:
+        """features: (B, C, h, w), motions: (B, N, 5) -> logits (B, N).
+
+        The motor FC output is tiled over the map and added pointwise (Fig. 3).
+        """
+        b, c, h, w = features.shape
+        n = motions.shape[1]
+        m = self.motor(motions)  # (B, N, C)
+        joined = features.unsqueeze(1) + m[..., None, None]  # (B, N, C, h, w)
+        logits: Tensor = self.joint_layers(joined.reshape(b * n, c, h, w))
+        return logits.reshape(b, n)
+
+    def forward(self, images: Tensor, motions: Tensor) -> Tensor:
+        """images: (B, 6, crop, crop) float, motions: (B, 5) -> logits (B,)."""
+        return self.head(self.trunk(images), motions.unsqueeze(1)).squeeze(1)
+
+
+def normalize(images: Tensor) -> Tensor:
+    """uint8 (..., H, W) in [0, 255] -> float32 in [-1, 1]; the one normalisation."""
+    return images.to(torch.float32).div_(127.5).sub_(1.0)
+
+
+def center_crop(images: Tensor, size: int) -> Tensor:
+    """(B, C, H, W) -> (B, C, size, size), the centre square (top-left on odd margins)."""
+    h, w = images.shape[-2:]
+    if size > h or size > w:
+        raise ValueError(f"crop size {size} exceeds image size {h}x{w}")
+    top, left = (h - size) // 2, (w - size) // 2
+    return images[..., top : top + size, left : left + size]
+
+
+def random_crop(images: Tensor, size: int, generator: torch.Generator | None = None) -> Tensor:
+    """(B, C, H, W) -> (B, C, size, size), one uniform offset per sample.
+
+    Channels of a sample share the offset, so I_0 and I_t stay aligned.
+    """
+    b, _, h, w = images.shape
+    if size > h or size > w:
+        raise ValueError(f"crop size {size} exceeds image size {h}x{w}")
+    tops = torch.randint(0, h - size + 1, (b,), generator=generator).tolist()
+    lefts = torch.randint(0, w - size + 1, (b,), generator=generator).tolist()
+    return torch.stack(
+        [
+            images[i, :, t : t + size, s : s + size]
+            for i, (t, s) in enumerate(zip(tops, lefts, strict=True))
+        ]
+    )
+
+
+def pair(i0: Tensor, it: Tensor) -> Tensor:
+    """I_0 (B, 3, H, W) and I_t (B, 3, H, W) -> (B, 6, H, W), I_0 first."""
+    return torch.cat([i0, it], dim=1)

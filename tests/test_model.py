@@ -1,0 +1,185 @@
+"""The grasp network: shapes, parameter counts, motor path, trunk/head split, checkpoints,
+predictor."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from handeye.model import (
+    MODEL_PRESETS,
+    CheckpointError,
+    GraspNet,
+    GraspPredictor,
+    ModelConfig,
+    center_crop,
+    load_checkpoint,
+    random_crop,
+    save_checkpoint,
+)
+
+TINY = ModelConfig(image_size=20, crop_size=16, filters=8, fc_units=8, pool_strides=(2, 2, 2))
+
+
+def expected_params(filters: int, fc: int, pool3_side: int) -> int:
+    """Count from the paper's layer list: conv weights (no bias) + BN scale/shift per conv,
+    the motor FC, and the three final FCs."""
+    convs = [(6, 6)] + [(5, filters)] * 6 + [(3, filters)] * 9  # (kernel, in-channels)
+    n = sum(k * k * c_in * filters + 2 * filters for k, c_in in convs)
+    n += 5 * filters + filters  # motor FC
+    n += filters * pool3_side**2 * fc + fc + fc * fc + fc + fc + 1
+    return n
+
+
+@pytest.mark.parametrize(
+    ("name", "pool3_side"),
+    [("cpu", 4), ("paper", 14)],  # 64->32->16->8->4; 472->236->79->27->14 (ceil pools)
+)
+def test_presets_output_shape_and_parameter_count(name: str, pool3_side: int) -> None:
+    config = MODEL_PRESETS[name]
+    model = GraspNet(config)
+    assert sum(p.numel() for p in model.parameters()) == expected_params(64, 64, pool3_side)
+    assert sum(1 for m in model.modules() if isinstance(m, torch.nn.Conv2d)) == 16
+    assert sum(1 for m in model.modules() if isinstance(m, torch.nn.BatchNorm2d)) == 16
+    if name == "cpu":  # a full forward at paper size is too slow for a unit test
+        out = model(torch.randn(2, 6, config.crop_size, config.crop_size), torch.randn(2, 5))
+        assert out.shape == (2,)
+
+
+def test_preset_sizes() -> None:
+    assert (MODEL_PRESETS["paper"].image_size, MODEL_PRESETS["paper"].crop_size) == (512, 472)
+    assert (MODEL_PRESETS["cpu"].image_size, MODEL_PRESETS["cpu"].crop_size) == (72, 64)
+
+
+def test_trunk_output_matches_declared_feature_shape() -> None:
+    model = GraspNet(MODEL_PRESETS["cpu"])
+    feats = model.trunk(torch.randn(1, 6, 64, 64))
+    assert feats.shape[1:] == MODEL_PRESETS["cpu"].feature_shape == (64, 8, 8)
+
+
+def test_motor_path_is_live() -> None:
+    torch.manual_seed(0)
+    model = GraspNet(TINY).eval()
+    images = torch.randn(1, 6, 16, 16).expand(2, -1, -1, -1)
+    v = torch.tensor([[0.0, 0, 0, 0, 1], [0.1, -0.05, -0.2, 1, 0]])
+    with torch.no_grad():
+        out = model(images, v)
+    assert abs(float(out[0] - out[1])) > 1e-4
+
+
+def test_trunk_head_equals_forward_per_candidate() -> None:
+    torch.manual_seed(1)
+    model = GraspNet(TINY).eval()
+    images = torch.randn(3, 6, 16, 16)
+    v = torch.randn(3, 7, 5)
+    with torch.no_grad():
+        batched = model.head(model.trunk(images), v)
+        one_by_one = torch.stack(
+            [
+                torch.stack([model(images[b : b + 1], v[b, n : n + 1])[0] for n in range(7)])
+                for b in range(3)
+            ]
+        )
+    assert batched.shape == (3, 7)
+    torch.testing.assert_close(batched, one_by_one, rtol=1e-5, atol=1e-5)
+
+
+def test_config_rejects_bad_sizes_and_unknown_keys() -> None:
+    with pytest.raises(ValueError, match="crop_size"):
+        ModelConfig(image_size=60, crop_size=64, pool_strides=(2, 2, 2))
+    with pytest.raises(ValueError, match="no spatial map"):
+        ModelConfig(image_size=8, crop_size=4)
+    with pytest.raises(ValueError, match="extra"):
+        ModelConfig.model_validate({"image_size": 20, "crop_size": 16, "filtres": 8})
+
+
+def test_crops() -> None:
+    x = torch.arange(2 * 1 * 6 * 6).reshape(2, 1, 6, 6)
+    c = center_crop(x, 4)
+    assert torch.equal(c, x[:, :, 1:5, 1:5])
+    g = torch.Generator().manual_seed(0)
+    r = random_crop(x, 4, g)
+    assert r.shape == (2, 1, 4, 4)
+    for b in range(2):  # each crop is a contiguous window of its own sample
+        top, left = divmod(int(r[b, 0, 0, 0] - x[b, 0, 0, 0]), 6)
+        assert torch.equal(r[b], x[b, :, top : top + 4, left : left + 4])
+    with pytest.raises(ValueError, match="exceeds"):
+        center_crop(x, 7)
+
+
+def _trained_like(config: ModelConfig) -> GraspNet:
+    """A model whose BN running stats differ from the defaults, so they are checked too."""
+    torch.manual_seed(2)
+    model = GraspNet(config).train()
+    model(torch.randn(4, 6, config.crop_size, config.crop_size), torch.randn(4, 5))
+    return model.eval()
+
+
+def test_checkpoint_round_trip_is_bit_exact(tmp_path: Path) -> None:
+    model = _trained_like(TINY)
+    path = save_checkpoint(tmp_path / "run" / "best.pt", model, step=7, train_config='{"a": 1}')
+    ckpt = load_checkpoint(path, expected=TINY)
+    assert ckpt.step == 7 and ckpt.config == TINY and ckpt.train_config == {"a": 1}
+    ref, got = model.state_dict(), ckpt.model.state_dict()
+    assert ref.keys() == got.keys()
+    for k in ref:
+        assert torch.equal(ref[k], got[k]), k
+    assert ckpt.version.startswith("run/best@7:")
+    assert not list(path.parent.glob(".*tmp*"))
+
+
+def test_bad_checkpoints_name_file_and_problem(tmp_path: Path) -> None:
+    model = _trained_like(TINY)
+    with pytest.raises(CheckpointError, match="not found"):
+        load_checkpoint(tmp_path / "missing.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match=r"junk\.pt: not a readable"):
+        load_checkpoint(tmp_path / "junk.pt")
+    torch.save({"x": torch.zeros(1)}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="format"):
+        load_checkpoint(tmp_path / "other.pt")
+
+    good = save_checkpoint(tmp_path / "good.pt", model)
+    raw = torch.load(good, weights_only=True)
+    torch.save({**raw, "format_version": 99}, tmp_path / "future.pt")
+    with pytest.raises(CheckpointError, match=r"future\.pt: format_version 99"):
+        load_checkpoint(tmp_path / "future.pt")
+    weights = dict(raw["model"])
+    weights.pop(next(iter(weights)))
+    torch.save({**raw, "model": weights}, tmp_path / "partial.pt")
+    with pytest.raises(CheckpointError, match=r"partial\.pt: weights do not fit.*missing"):
+        load_checkpoint(tmp_path / "partial.pt")
+    with pytest.raises(CheckpointError, match=r"does not match.*filters"):
+        load_checkpoint(good, expected=TINY.model_copy(update={"filters": 4}))
+    # weights from another config under this config's name: shapes do not fit
+    other = GraspNet(TINY.model_copy(update={"filters": 4}))
+    torch.save({**raw, "model": other.state_dict()}, tmp_path / "mixed.pt")
+    with pytest.raises(CheckpointError, match=r"mixed\.pt: weights do not fit"):
+        load_checkpoint(tmp_path / "mixed.pt")
+
+
+def test_predictor_scores_like_the_network(tmp_path: Path) -> None:
+    model = _trained_like(TINY)
+    path = save_checkpoint(tmp_path / "r" / "last.pt", model, step=3)
+    pred = GraspPredictor.from_checkpoint(path)
+    rng = np.random.default_rng(0)
+    i0 = rng.integers(0, 256, (20, 20, 3), dtype=np.uint8)
+    it = rng.integers(0, 256, (20, 20, 3), dtype=np.uint8)
+    motions = rng.normal(size=(5, 5)).astype(np.float32)
+    p = pred.score(i0, it, motions)
+    assert p.shape == (5,) and p.dtype == np.float32 and np.all((p > 0) & (p < 1))
+    # same as the network on the centre crop with the training normalisation
+    x = torch.cat([torch.from_numpy(i0), torch.from_numpy(it)], dim=2).permute(2, 0, 1)[None]
+    x = x[:, :, 2:18, 2:18].float() / 127.5 - 1.0
+    with torch.no_grad():
+        ref = torch.sigmoid(model(x.expand(5, -1, -1, -1), torch.from_numpy(motions))).numpy()
+    np.testing.assert_allclose(p, ref, rtol=1e-5, atol=1e-6)
+    assert pred.version == load_checkpoint(path).version
+    assert pred.score(i0, it, np.zeros((0, 5), np.float32)).shape == (0,)
+    with pytest.raises(ValueError, match=r"\(20, 20, 3\) uint8"):
+        pred.score(i0[:16], it, motions)
+    with pytest.raises(ValueError, match=r"\(N, 5\)"):
+        pred.score(i0, it, motions[:, :4])
