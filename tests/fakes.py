@@ -91,6 +91,9 @@ class FakeRobot:
     def gripper_opening(self) -> float:
         return self.open_width if self.gripper_open else self.object_width
 
+    def wait(self, seconds: float) -> None:
+        self.history.append(("wait", None))
+
     def lift(self, height: float) -> FloatArray:
         self.current = self.current + np.array([0.0, 0.0, height, 0.0])
         self.history.append(("lift", self.current.copy()))
