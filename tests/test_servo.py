@@ -64,6 +64,17 @@ def test_close_branch_descends_and_closes() -> None:
     assert robot.pose()[2] == pytest.approx(robot.table_height)
 
 
+def test_close_target_stays_in_the_workspace_when_the_pose_drifted_out() -> None:
+    robot = FakeRobot()
+    pose = np.array([0.7005, 0.0, 0.1, 0.0])  # 0.5 mm past the workspace's x edge
+    for at_table in (True, False):
+        step = servo_step(
+            ConstScorer(0.95, 1.0), IMG, IMG, pose, robot.workspace, robot.table_height,
+            np.random.default_rng(0), ServoConfig(close_at_table=at_table),
+        )  # fmt: skip
+        assert step.branch == "close" and robot.workspace.contains(step.target)
+
+
 def test_close_in_place_when_configured() -> None:
     _, step = decide(ConstScorer(close=0.95, move=1.0), close_at_table=False)
     np.testing.assert_allclose(step.target, step.pose)

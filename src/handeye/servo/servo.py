@@ -124,8 +124,9 @@ class Policy(Protocol):
 
 
 def closing_pose(pose: ArrayLike, workspace: Workspace, table_height: float) -> FloatArray:
-    """``pose`` (4,) moved straight down to the table height (kept inside the workspace)."""
-    out = as_pose(pose).copy()
+    """``pose`` (4,) moved straight down to the table height, clipped into the workspace
+    (a measured pose may lie a little outside it after actuation error or contact)."""
+    out = workspace.clip(as_pose(pose))
     out[2] = np.clip(table_height, workspace.low[2], workspace.high[2])
     return out
 
@@ -160,7 +161,8 @@ def servo_step(
     branch: Branch
     if p > config.close_ratio:
         branch = "close"
-        target = closing_pose(p0, workspace, table_height) if config.close_at_table else p0
+        at_table = config.close_at_table
+        target = closing_pose(p0, workspace, table_height) if at_table else workspace.clip(p0)
     elif p <= config.raise_ratio:
         branch = "raise"
         z = table_height + rng.uniform(*config.raise_height)
