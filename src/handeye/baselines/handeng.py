@@ -55,6 +55,10 @@ class HandEngConfig(Config):
     min_height: float = Field(default=0.008, ge=0.0)
     """Points less than this above the table are the bin floor and are dropped."""
     max_height: float = Field(default=0.3, gt=0.0)
+    crop_margin: float = Field(default=0.02, ge=0.0)
+    """Points within this of the workspace's x-y edges are dropped: a workspace set at the
+    bin floor's edges meets the sloped walls there (in the sim cell they rise 1-4 cm
+    within its last 1.5 cm and were found as thin objects)."""
     min_object_voxels: int = Field(default=4, ge=1)
     height_step: float = Field(default=0.02, gt=0.0)
     """Adjacent columns whose top heights differ by more belong to different objects."""
@@ -104,7 +108,8 @@ def scene_points(
         )
     pts = unproject(depth, calibration.view, calibration.intrinsics)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
-    lo, hi = workspace.low, workspace.high
+    m = config.crop_margin
+    lo, hi = np.add(workspace.low, m), np.subtract(workspace.high, m)
     z = pts[:, 2] - table_height
     keep = (
         (pts[:, 0] >= lo[0])
