@@ -387,3 +387,19 @@ def test_import_google_skip_mode_reports_bad_crc_and_missing_key(tmp_path: Path)
     assert [(s.file, s.index) for s in report.skipped] == [(str(src), 1), (str(src), 2)]
     assert "CRC" in report.skipped[0].reason and missing in report.skipped[1].reason
     assert f"{src}:2:" in report.summary()
+
+
+def test_cli_import_google(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from handeye.cli import main
+    from handeye.data.shards import read_records
+
+    src = tmp_path / "grasping_dataset_052.tfrecord-00000-of-00001"
+    write_tfrecord(src, [example_bytes(attempt_features()), b"not an example"])
+    argv = ["data", "import-google", str(src), "--size", "16", "--out"]
+    with pytest.raises(GoogleDatasetError, match="record 1: not a tf"):
+        main([*argv, str(tmp_path / "strict")])  # a bad record fails the command
+    with pytest.warns(UserWarning):
+        assert main([*argv, str(tmp_path / "out"), "--skip-bad"]) == 0
+    out = capsys.readouterr().out
+    assert "converted 1 attempts" in out and f"{src}:1:" in out
+    assert [r.images[0].shape for r in read_records(tmp_path / "out")] == [(16, 16, 3)]

@@ -110,6 +110,25 @@ def _data_show(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
+@data_command("import-google", "convert Google Brain grasping TFRecords into handeye shards")
+def _data_import_google(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("files", nargs="+", help="TFRecord files, or directories of *.tfrecord*")
+    p.add_argument("--out", required=True, help="dataset directory to write shards into")
+    p.add_argument("--size", type=int, default=512, help="square image side; 0 = native 640x512")
+    p.add_argument("--skip-bad", action="store_true", help="warn about bad records, skip them")
+
+    def run(a: argparse.Namespace) -> int:
+        from handeye.data.google import import_google
+
+        report = import_google(
+            a.files, a.out, size=a.size or None, on_error="skip" if a.skip_bad else "raise"
+        )
+        print(report.summary())
+        return 0
+
+    return run
+
+
 # ---------------------------------------------------------------- entry point
 
 
