@@ -129,6 +129,54 @@ def _data_import_google(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
+# ---------------------------------------------------------------- train (g(I_t, v_t))
+
+
+@command("train", "fit the grasp success network g(I_t, v_t) to a dataset of attempts")
+def _train(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("data", help="dataset directory (of Parquet shards)")
+    p.add_argument("--out", required=True, help="run directory (checkpoints, config, TensorBoard)")
+    p.add_argument("--preset", default="cpu", choices=["cpu", "paper"], help="model + training")
+    p.add_argument("--config", default=None, help="YAML with TrainConfig keys over the preset")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None, help="Adam learning rate")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--workers", type=int, default=None, help="DataLoader worker processes")
+    p.add_argument("--fraction", type=float, default=None, help="train on the first F by order")
+    p.add_argument("--max-steps", type=int, default=None, help="stop after N optimizer steps")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
+    p.add_argument("--device", default=None, help="e.g. cpu, cuda:0 (default: cuda if present)")
+
+    def run(a: argparse.Namespace) -> int:
+        from handeye.train import attempts_by_order, resolve_config, train
+
+        config = resolve_config(
+            a.preset,
+            a.config,
+            epochs=a.epochs,
+            batch_size=a.batch_size,
+            lr=a.lr,
+            seed=a.seed,
+            num_workers=a.workers,
+        )
+        attempts = attempts_by_order(a.data, a.fraction) if a.fraction is not None else None
+        result = train(
+            config,
+            a.data,
+            a.out,
+            train_attempts=attempts,
+            resume=a.resume,
+            max_steps=a.max_steps,
+            device=a.device,
+        )
+        summary = " ".join(f"{k} {v:.4f}" for k, v in result.metrics.items())
+        print(f"step {result.step}, epoch {result.epoch}: best {result.best} {summary}")
+        return 0
+
+    return run
+
+
 # ---------------------------------------------------------------- entry point
 
 

@@ -1,0 +1,95 @@
+"""The trainer's typed config and its presets (``cpu``, ``paper``).
+
+Optimizer: Adam, learning rate 1e-3, decayed by ``lr_decay`` per epoch. The paper does
+not name its optimizer. Adam at its standard rate trains this batch-normalised network
+without per-preset tuning, and it copes with the very different scales of the image
+features and the 5 motor values (metres next to sin/cos); the same rate works across
+the 12%-100% data-size study, which trains on very different numbers of steps.
+
+Validation is held out by robot *and* by object: an attempt goes to validation when it
+comes from a validation robot or shows a validation object, so training never sees
+either (the paper tests on novel objects; its robots differ in camera pose and wear).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import Field, ValidationError
+
+from handeye.config import Config, ConfigError
+from handeye.model.config import MODEL_PRESETS, ModelConfig
+
+TRAIN_FORMAT_VERSION = 1
+
+
+class TrainConfig(Config):
+    """Everything that decides a training run (written as ``config.json`` beside it)."""
+
+    name: str = "custom"  # the preset it came from, for messages and run records
+    model: ModelConfig
+    epochs: int = Field(default=10, ge=1)
+    batch_size: int = Field(default=32, ge=1)
+    lr: float = Field(default=1e-3, gt=0)
+    lr_decay: float = Field(default=0.9, gt=0, le=1)  # multiplies lr after every epoch
+    weight_decay: float = Field(default=0.0, ge=0)
+    seed: int = 0
+    # validation split: None = the highest robot id when there are >= 2 robots
+    val_robots: list[int] | None = None
+    # object names, or a fraction of the distinct objects drawn with ``seed``; 0 = none
+    val_objects: list[str] | float = 0.05
+    num_workers: int = Field(default=0, ge=0)  # DataLoader worker processes
+    cache: bool = False  # decode every image up front (small datasets, fast epochs)
+    amp: bool = True  # bfloat16 autocast; only ever used on CUDA
+    checkpoint_every: int = Field(default=0, ge=0)  # steps between "last" saves; 0 = epochs
+    log_every: int = Field(default=10, ge=1)  # steps between TensorBoard train scalars
+    ece_bins: int = Field(default=10, ge=1)
+
+
+TRAIN_PRESETS: dict[str, TrainConfig] = {
+    "cpu": TrainConfig(name="cpu", model=MODEL_PRESETS["cpu"], epochs=10, batch_size=32),
+    "paper": TrainConfig(
+        name="paper", model=MODEL_PRESETS["paper"], epochs=10, batch_size=32, num_workers=8
+    ),
+}
+
+
+def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def resolve_config(
+    preset: str = "cpu", path: str | Path | None = None, **overrides: Any
+) -> TrainConfig:
+    """A preset, then a YAML file's keys on top (nested blocks merged), then ``a.b``-dotted
+    ``overrides`` (``None`` values are ignored, so CLI flags left unset keep the preset)."""
+    if preset not in TRAIN_PRESETS:
+        raise ConfigError(f"preset: unknown {preset!r}; expected one of {sorted(TRAIN_PRESETS)}")
+    data = TRAIN_PRESETS[preset].model_dump()
+    where = f"preset {preset!r}"
+    if path is not None:
+        p = Path(path)
+        where = str(p)
+        if not p.is_file():
+            raise ConfigError(f"{p}: config file not found")
+        loaded = yaml.safe_load(p.read_text()) or {}
+        if not isinstance(loaded, dict):
+            raise ConfigError(f"{p}: expected a mapping at the top level")
+        data = _merge(data, loaded)
+    for key, value in overrides.items():
+        if value is None:
+            continue
+        node = data
+        *parents, leaf = key.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    try:
+        return TrainConfig.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(f"{where}: invalid TrainConfig:\n{e}") from None

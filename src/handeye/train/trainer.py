@@ -1,0 +1,456 @@
+"""The one trainer: fits g(I_t, v_t) to grasp samples, with validation, checkpoints and
+exact resume.
+
+A run directory holds ``config.json`` (resolved :class:`TrainConfig`, format versions,
+data summary), ``splits.json`` (train/val episode ids), ``last.pt`` and ``best.pt``
+(best = lowest validation loss) and ``tb/`` (TensorBoard scalars).
+
+Training uses random crops, validation centre crops (the predictor's preprocessing).
+Resuming restores weights, optimizer, scheduler, the crop RNG, the global torch RNG and
+the epoch/step counters; the sampler's per-epoch permutation is a function of (seed,
+epoch), so a resumed run skips exactly the batches it had seen and continues as if
+uninterrupted.
+
+Multi-GPU: launched by ``torchrun`` (``WORLD_SIZE``/``RANK``/``LOCAL_RANK`` set), the
+model is wrapped in DDP and each rank reads its shard of the permutation (the same
+split as ``DistributedSampler``, which cannot start mid-epoch); rank 0 validates,
+logs and writes checkpoints. bfloat16 autocast is used on CUDA when ``amp`` is set.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from torch import nn
+from torch.nn.functional import binary_cross_entropy_with_logits
+from torch.utils.data import DataLoader, Dataset, Sampler
+
+from handeye.data.dataset import (
+    GraspSamples,
+    Sample,
+    Source,
+    image_size,
+    split_by_object,
+    split_by_order,
+    split_by_robot,
+)
+from handeye.data.shards import read_index
+from handeye.model.checkpoint import CHECKPOINT_FORMAT_VERSION, load_checkpoint, save_checkpoint
+from handeye.model.network import GraspNet, center_crop, normalize, pair, random_crop
+from handeye.train.config import TRAIN_FORMAT_VERSION, TrainConfig
+from handeye.train.metrics import classification_metrics
+
+# fields a resumed run may change: only how long it runs and how it reports
+RESUMABLE_CHANGES = frozenset({"epochs", "num_workers", "log_every", "checkpoint_every"})
+
+
+class TrainError(ValueError):
+    """Data, a run directory or a config that the trainer cannot use as given."""
+
+
+@dataclass
+class TrainResult:
+    """What a run produced; ``metrics`` are the best epoch's validation metrics."""
+
+    out_dir: Path
+    best: Path
+    last: Path
+    step: int
+    epoch: int
+    metrics: dict[str, float]
+    history: list[dict[str, float]] = field(default_factory=list)
+
+
+class ResumableSampler(Sampler[int]):
+    """A permutation seeded by (seed, epoch), sharded over ranks like
+    ``DistributedSampler`` (padded by wrap-around), that can start ``skip`` samples in."""
+
+    def __init__(self, n: int, seed: int, rank: int = 0, world_size: int = 1) -> None:
+        self.n, self.seed, self.rank, self.world_size = n, seed, rank, world_size
+        self.per_rank = math.ceil(n / world_size)
+        self.epoch, self.skip = 0, 0
+
+    def set_epoch(self, epoch: int, skip: int = 0) -> None:
+        self.epoch, self.skip = epoch, skip
+
+    def __iter__(self) -> Iterator[int]:
+        g = torch.Generator().manual_seed(self.seed * 100_003 + self.epoch)
+        perm = torch.randperm(self.n, generator=g).tolist()
+        perm += perm[: self.per_rank * self.world_size - self.n]
+        return iter(perm[self.rank :: self.world_size][self.skip :])
+
+    def __len__(self) -> int:
+        return max(0, self.per_rank - self.skip)
+
+
+@dataclass
+class _Dist:
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def _init_distributed() -> _Dist:
+    """Join the torchrun process group when WORLD_SIZE > 1; single process otherwise."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return _Dist()
+    d = _Dist(int(os.environ["RANK"]), world, int(os.environ.get("LOCAL_RANK", "0")))
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return d
+
+
+def _device(d: _Dist, device: str | None) -> torch.device:
+    if device is not None:
+        return torch.device(device)
+    if torch.cuda.is_available():
+        torch.cuda.set_device(d.local_rank)
+        return torch.device("cuda", d.local_rank)
+    return torch.device("cpu")
+
+
+def _inputs(
+    batch: Sample, crop: int, device: torch.device, generator: torch.Generator | None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A batch of items -> network images (random crops if ``generator``, else centre),
+    motions and labels on ``device``."""
+    i0, it, v, y = batch
+    images = pair(i0, it)
+    images = random_crop(images, crop, generator) if generator else center_crop(images, crop)
+    return normalize(images.to(device, non_blocking=True)), v.to(device), y.to(device)
+
+
+def evaluate(
+    model: GraspNet, data: Dataset[Sample], batch_size: int, device: torch.device, bins: int = 10
+) -> dict[str, float]:
+    """Validation metrics of ``model`` on ``data`` with centre crops (eval mode)."""
+    model.eval()
+    probs, labels = [], []
+    loader = DataLoader(data, batch_size=batch_size, shuffle=False)
+    with torch.inference_mode():
+        for batch in loader:
+            x, v, y = _inputs(batch, model.config.crop_size, device, None)
+            probs.append(torch.sigmoid(model(x, v).float()).cpu().numpy())
+            labels.append(y.cpu().numpy())
+    p = np.concatenate(probs) if probs else np.zeros(0)
+    y_ = np.concatenate(labels) if labels else np.zeros(0)
+    return classification_metrics(p, y_, bins)
+
+
+def _progress(enabled: bool) -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeRemainingColumn(),
+        disable=not enabled,
+        transient=False,
+    )
+
+
+def _check_resume(config: TrainConfig, stored: dict[str, Any] | None, path: Path) -> None:
+    if stored is None:
+        raise TrainError(f"{path}: no train_config in the checkpoint; cannot resume from it")
+    old = TrainConfig.model_validate(stored).model_dump()
+    new = config.model_dump()
+    diff = {k: (old[k], new[k]) for k in new if old[k] != new[k] and k not in RESUMABLE_CHANGES}
+    if diff:
+        raise TrainError(
+            f"{path}: the run was trained with a different config; (run, now): {diff}. "
+            f"Only {sorted(RESUMABLE_CHANGES)} may change on --resume"
+        )
+
+
+def fit(
+    config: TrainConfig,
+    train_set: Dataset[Sample],
+    val_set: Dataset[Sample] | None,
+    out_dir: str | Path,
+    *,
+    resume: bool = False,
+    max_steps: int | None = None,
+    progress: bool = True,
+    device: str | None = None,
+    run_info: dict[str, Any] | None = None,
+) -> TrainResult:
+    """Train on any dataset of ``(i0, it, v, label)`` items (uint8 (3, H, W) images at
+    ``config.model.image_size``) and write the run to ``out_dir``.
+
+    ``max_steps`` stops after that many optimizer steps in total (saving ``last.pt``),
+    e.g. for a time-boxed refit; ``resume`` continues the run in ``out_dir``.
+    """
+    out = Path(out_dir)
+    d = _init_distributed()
+    dev = _device(d, device)
+    last_path, best_path = out / "last.pt", out / "best.pt"
+    n_train = len(train_set)  # type: ignore[arg-type]
+    if n_train == 0:
+        raise TrainError(f"{out}: the training set is empty")
+    if last_path.exists() and not resume:
+        raise TrainError(f"{out}: already holds a run (last.pt); pass --resume or a new --out")
+
+    torch.manual_seed(config.seed)
+    net = GraspNet(config.model)
+    crop_rng = torch.Generator().manual_seed(config.seed * 1_000 + d.rank)
+    epoch, step, step_in_epoch = 0, 0, 0
+    best_loss: float | None = None
+    best_metrics: dict[str, float] = {}
+    history: list[dict[str, float]] = []
+    ckpt = None
+    if resume:
+        if not last_path.is_file():
+            raise TrainError(f"{last_path}: nothing to resume (no last checkpoint in {out})")
+        ckpt = load_checkpoint(last_path, expected=config.model)
+        _check_resume(config, ckpt.train_config, last_path)
+        net = ckpt.model
+        s = json.loads(ckpt.train_state["progress"])
+        epoch, step, step_in_epoch = s["epoch"], ckpt.step, s["step_in_epoch"]
+        best_loss, best_metrics, history = s["best_loss"], s["best_metrics"], s["history"]
+    net.to(dev)
+    model: nn.Module = net
+    if d.world_size > 1:
+        ids = [d.local_rank] if dev.type == "cuda" else None
+        model = nn.parallel.DistributedDataParallel(net, device_ids=ids)
+    optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)
+    if ckpt is not None:
+        ts = ckpt.train_state
+        optimizer.load_state_dict(ts["optimizer"])
+        scheduler.load_state_dict(ts["scheduler"])
+        crop_rng.set_state(ts["crop_rng"])
+        torch.set_rng_state(ts["torch_rng"])
+
+    writer = None
+    if d.main:
+        out.mkdir(parents=True, exist_ok=True)
+        info = {
+            "format_version": TRAIN_FORMAT_VERSION,
+            "checkpoint_format_version": CHECKPOINT_FORMAT_VERSION,
+            "config": config.model_dump(mode="json"),
+            "world_size": d.world_size,
+            **(run_info or {}),
+        }
+        (out / "config.json").write_text(json.dumps(info, indent=2, sort_keys=True))
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(out / "tb"), purge_step=step if resume else None)
+
+    def save(path: Path) -> None:
+        progress_state = {
+            "epoch": epoch,
+            "step_in_epoch": step_in_epoch,
+            "best_loss": best_loss,
+            "best_metrics": best_metrics,
+            "history": history,
+        }
+        save_checkpoint(
+            path,
+            net,
+            step=step,
+            train_config=config.to_json(),
+            train_state={
+                "progress": json.dumps(progress_state),
+                "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "crop_rng": crop_rng.get_state(),
+                "torch_rng": torch.get_rng_state(),
+            },
+        )
+
+    sampler = ResumableSampler(n_train, config.seed, d.rank, d.world_size)
+    steps_per_epoch = math.ceil(sampler.per_rank / config.batch_size)
+    amp = config.amp and dev.type == "cuda"
+    console = Console()
+    stopped = False
+    with _progress(progress and d.main) as bar:
+        while epoch < config.epochs and not stopped:
+            sampler.set_epoch(epoch, skip=step_in_epoch * config.batch_size)
+            loader = DataLoader(
+                train_set,
+                batch_size=config.batch_size,
+                sampler=sampler,
+                num_workers=config.num_workers,
+                pin_memory=dev.type == "cuda",
+            )
+            task = bar.add_task(
+                f"epoch {epoch + 1}/{config.epochs}",
+                total=steps_per_epoch,
+                completed=step_in_epoch,
+                info="",
+            )
+            model.train()
+            loss_sum, hits, seen = 0.0, 0.0, 0
+            for batch in loader:
+                x, v, y = _inputs(batch, config.model.crop_size, dev, crop_rng)
+                with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
+                    logits = model(x, v)
+                loss = binary_cross_entropy_with_logits(logits.float(), y)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                step += 1
+                step_in_epoch += 1
+                loss_sum += float(loss.detach()) * len(y)
+                hits += float(((logits.detach() > 0).float() == y).sum())
+                seen += len(y)
+                bar.update(task, advance=1, info=f"loss {loss_sum / seen:.4f}")
+                if writer is not None and step % config.log_every == 0:
+                    writer.add_scalar("train/loss_step", float(loss.detach()), step)
+                if max_steps is not None and step >= max_steps:
+                    stopped = True
+                    break
+                if config.checkpoint_every and step % config.checkpoint_every == 0 and d.main:
+                    save(last_path)
+            if stopped:
+                break
+            # ---- end of epoch: validate (rank 0), log, checkpoint
+            scheduler.step()
+            epoch += 1
+            step_in_epoch = 0
+            if d.main:
+                row = {
+                    "epoch": float(epoch),
+                    "step": float(step),
+                    "lr": optimizer.param_groups[0]["lr"],
+                }
+                if seen:
+                    row |= {"train/loss": loss_sum / seen, "train/accuracy": hits / seen}
+                val = (
+                    evaluate(net, val_set, config.batch_size, dev, config.ece_bins)
+                    if val_set
+                    else {}
+                )
+                row |= {f"val/{k}": v for k, v in val.items()}
+                history.append(row)
+                assert writer is not None
+                for k, value in row.items():
+                    if k not in ("epoch", "step") and math.isfinite(value):
+                        writer.add_scalar(k, value, step)
+                writer.flush()
+                console.print(
+                    f"epoch {epoch}/{config.epochs} step {step}: "
+                    + " ".join(f"{k} {v:.4f}" for k, v in row.items() if k not in ("epoch", "step"))
+                )
+                score = val.get("loss", row.get("train/loss", math.inf))
+                if best_loss is None or score < best_loss:
+                    best_loss, best_metrics = score, val
+                    save(best_path)
+                save(last_path)
+            if d.world_size > 1:
+                dist.barrier()
+    if d.main:
+        if stopped:
+            save(last_path)
+        if not best_path.exists():  # stopped before the first epoch ended
+            save(best_path)
+        if writer is not None:
+            writer.close()
+    return TrainResult(out, best_path, last_path, step, epoch, best_metrics, history)
+
+
+def _split(
+    index: Any, config: TrainConfig, train_attempts: Sequence[str] | None
+) -> tuple[list[str], list[str]]:
+    """(train ids, val ids): validation = validation robots or validation objects."""
+    robots = sorted(set(index.column("robot_id").to_pylist()))
+    val_robots = config.val_robots
+    if val_robots is None:
+        val_robots = robots[-1:] if len(robots) >= 2 else []
+    val: set[str] = set()
+    if val_robots:
+        val |= set(split_by_robot(index, val_robots)[1])
+    if config.val_objects:
+        val |= set(split_by_object(index, config.val_objects, seed=config.seed)[1])
+    ids = index.column("episode_id").to_pylist()
+    pool = ids if train_attempts is None else list(train_attempts)
+    known = set(ids)
+    missing = [a for a in pool if a not in known]
+    if missing:
+        raise TrainError(
+            f"train_attempts: {len(missing)} ids not in the dataset, e.g. {missing[:3]}"
+        )
+    return [a for a in pool if a not in val], [a for a in ids if a in val]
+
+
+def attempts_by_order(data_dir: Source, fraction: float) -> list[str]:
+    """Episode ids of the first ``fraction`` of a dataset in collection order (Table 2)."""
+    return split_by_order(read_index(data_dir), fraction)[0]
+
+
+def train(
+    config: TrainConfig,
+    data_dir: Source,
+    out_dir: str | Path,
+    *,
+    train_attempts: Sequence[str] | None = None,
+    resume: bool = False,
+    max_steps: int | None = None,
+    progress: bool = True,
+    device: str | None = None,
+) -> TrainResult:
+    """Train on the shards in ``data_dir``; the function the CLI and the loop call.
+
+    Refuses data whose images are not ``config.model.image_size`` square (or whose schema
+    the data layer rejects). ``train_attempts`` restricts training to those episode ids
+    (e.g. the first X% by collection order); validation attempts are never trained on.
+    """
+    index = read_index(data_dir)
+    h, w = image_size(index)
+    s = config.model.image_size
+    if (h, w) != (s, s):
+        raise TrainError(
+            f"{data_dir}: images are {h}x{w} but the '{config.name}' config expects {s}x{s} "
+            f"(model.image_size, cropped to {config.model.crop_size}); collect at {s} px or "
+            "choose a preset/config whose model.image_size matches"
+        )
+    train_ids, val_ids = _split(index, config, train_attempts)
+    if not train_ids:
+        raise TrainError(f"{data_dir}: no training attempts left after holding out validation")
+    train_set = GraspSamples(data_dir, attempts=train_ids, cache=config.cache)
+    val_set = GraspSamples(data_dir, attempts=val_ids, cache=config.cache) if val_ids else None
+    out = Path(out_dir)
+    splits = {"train": train_ids, "val": val_ids}
+    if resume and (out / "splits.json").is_file():
+        if json.loads((out / "splits.json").read_text()) != splits:
+            raise TrainError(
+                f"{out / 'splits.json'}: the data or split changed since the run started; "
+                "an exact resume needs the same train/val attempts (start a new --out)"
+            )
+    elif int(os.environ.get("RANK", "0")) == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "splits.json").write_text(json.dumps(splits))
+    info = {
+        "data": str(data_dir),
+        "train_attempts": len(train_ids),
+        "val_attempts": len(val_ids),
+        "train_samples": len(train_set),
+        "val_samples": len(val_set) if val_set else 0,
+    }
+    return fit(
+        config,
+        train_set,
+        val_set,
+        out,
+        resume=resume,
+        max_steps=max_steps,
+        progress=progress,
+        device=device,
+        run_info=info,
+    )

@@ -1,0 +1,145 @@
+"""The trainer on tiny synthetic shards: learning, checkpoints, exact resume, refusals."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import torch
+from torch.utils.data import Subset
+
+from handeye.data.dataset import GraspSamples
+from handeye.data.shards import ShardWriter
+from handeye.data.synthetic import make_records
+from handeye.model import GraspPredictor, ModelConfig, load_checkpoint
+from handeye.train import TRAIN_PRESETS, TrainConfig, TrainError, fit, train
+from handeye.train.trainer import ResumableSampler
+
+SIZE = 20
+TINY = TrainConfig(
+    name="tiny",
+    model=ModelConfig(image_size=SIZE, crop_size=16, filters=8, fc_units=8, pool_strides=(2, 2, 2)),
+    epochs=2,
+    batch_size=16,
+    lr=3e-3,
+    val_robots=[2],
+    val_objects=[],
+)
+
+
+@pytest.fixture(autouse=True)
+def one_thread() -> Iterator[None]:
+    """Tiny ops gain nothing from threads, and a busy 2-core machine makes them stall."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("shards")
+    with ShardWriter(root, {"synthetic": True}, records_per_shard=16) as w:
+        for r in make_records(30, steps=2, size=SIZE, robots=3):
+            w.write(r)
+    return root
+
+
+def test_a_few_steps_lower_the_loss(data: Path, tmp_path: Path) -> None:
+    samples = Subset(GraspSamples(data, cache=True), range(32))
+    model = TINY.model.model_copy(update={"filters": 16, "fc_units": 32})
+    config = TINY.model_copy(
+        update={"model": model, "epochs": 15, "batch_size": 32, "lr": 1e-2, "lr_decay": 1.0}
+    )
+    result = fit(config, samples, None, tmp_path / "run", progress=False)
+    losses = [h["train/loss"] for h in result.history]
+    assert sum(losses[-3:]) / 3 < losses[0] - 0.05, losses
+
+
+def test_training_writes_the_run(data: Path, tmp_path: Path) -> None:
+    config = TINY.model_copy(update={"epochs": 3})
+    result = train(config, data, tmp_path / "run", progress=False)
+    assert len(result.history) == 3
+    assert {"val/loss", "val/accuracy", "val/auc", "val/ece"} <= set(result.history[-1])
+    assert result.best.is_file() and result.last.is_file() and result.epoch == 3
+    run = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert run["format_version"] == 1 and run["config"]["model"]["crop_size"] == 16
+    assert TrainConfig.model_validate(run["config"]) == config
+    splits = json.loads((tmp_path / "run" / "splits.json").read_text())
+    assert run["val_attempts"] == len(splits["val"]) == 10  # robot 2 of 0..2
+    assert not set(splits["train"]) & set(splits["val"])
+    assert list((tmp_path / "run" / "tb").glob("events.*"))
+    # the predictor loads what the trainer wrote
+    pred = GraspPredictor.from_checkpoint(result.best)
+    assert pred.version.startswith("run/best@")
+
+
+def test_explicit_train_attempts_and_object_holdout(data: Path, tmp_path: Path) -> None:
+    ids = [f"synthetic-0-{i:06d}" for i in range(12)]
+    config = TINY.model_copy(update={"epochs": 1, "val_objects": ["synthetic/obj_0"]})
+    train(config, data, tmp_path / "r", train_attempts=ids, progress=False)
+    splits = json.loads((tmp_path / "r" / "splits.json").read_text())
+    assert set(splits["train"]) <= set(ids)
+    assert all(int(a[-6:]) % 3 != 2 for a in splits["train"])  # robot 2 held out
+    assert len(splits["train"]) < 8  # some of ids 0..11 show obj_0
+    with pytest.raises(TrainError, match="not in the dataset"):
+        train(config, data, tmp_path / "r2", train_attempts=["nope"], progress=False)
+
+
+def _weights(path: Path) -> dict[str, torch.Tensor]:
+    return load_checkpoint(path).model.state_dict()
+
+
+def test_resume_continues_exactly(data: Path, tmp_path: Path) -> None:
+    # 20 train attempts x 2 steps = 40 samples: 3 steps per epoch, so 5 steps cross an
+    # epoch boundary (validation, lr decay) and stop mid-epoch
+    full = train(TINY, data, tmp_path / "full", max_steps=5, progress=False)
+    part = train(TINY, data, tmp_path / "part", max_steps=4, progress=False)
+    assert part.step == 4 and load_checkpoint(part.last).step == 4
+    resumed = train(TINY, data, tmp_path / "part", resume=True, max_steps=5, progress=False)
+    assert resumed.step == full.step == 5
+    a, b = _weights(full.last), _weights(resumed.last)
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert resumed.history == full.history
+    # the run goes on to the end of its epochs from there
+    done = train(TINY, data, tmp_path / "part", resume=True, progress=False)
+    assert done.epoch == 2 and done.step == 6
+
+
+def test_refusals(data: Path, tmp_path: Path) -> None:
+    with pytest.raises(TrainError, match=r"images are 20x20 but the 'cpu' config expects 72x72"):
+        train(TRAIN_PRESETS["cpu"], data, tmp_path / "x", progress=False)
+    with pytest.raises(TrainError, match="nothing to resume"):
+        train(TINY, data, tmp_path / "empty", resume=True, progress=False)
+    train(TINY, data, tmp_path / "run", max_steps=1, progress=False)
+    with pytest.raises(TrainError, match="already holds a run"):
+        train(TINY, data, tmp_path / "run", progress=False)
+    with pytest.raises(TrainError, match=r"different config.*'lr'"):
+        train(TINY.model_copy(update={"lr": 0.1}), data, tmp_path / "run", resume=True)
+    with pytest.raises(ValueError, match="extra"):
+        TrainConfig.model_validate({**TINY.model_dump(), "learning_rate": 1.0})
+
+
+def test_sampler_shards_and_skips() -> None:
+    full = list(ResumableSampler(10, seed=3))
+    assert sorted(full) == list(range(10))
+    s = ResumableSampler(10, seed=3)
+    s.set_epoch(0, skip=4)
+    assert list(s) == full[4:] and len(s) == 6
+    ranks = [list(ResumableSampler(10, 3, rank=r, world_size=3)) for r in range(3)]
+    assert all(len(r) == 4 for r in ranks)
+    assert set().union(*map(set, ranks)) == set(range(10))
+    s.set_epoch(1)
+    assert list(s) != full
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_training_on_gpu_with_amp(data: Path, tmp_path: Path) -> None:
+    result = train(TINY, data, tmp_path / "gpu", device="cuda", progress=False)
+    assert result.epoch == 2 and all(
+        torch.isfinite(v).all() for v in _weights(result.last).values()
+    )
