@@ -125,15 +125,34 @@ def _device(d: _Dist, device: str | None) -> torch.device:
     return torch.device("cpu")
 
 
-def _inputs(
+def prepare_batch(
     batch: Sample, crop: int, device: torch.device, generator: torch.Generator | None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """A batch of items -> network images (random crops if ``generator``, else centre),
-    motions and labels on ``device``."""
+    """Dataset items -> network inputs: random crops with ``generator`` (training), centre
+    crops without (validation, as the predictor does), normalised, on ``device``."""
     i0, it, v, y = batch
     images = pair(i0, it)
     images = random_crop(images, crop, generator) if generator else center_crop(images, crop)
     return normalize(images.to(device, non_blocking=True)), v.to(device), y.to(device)
+
+
+def train_step(
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    images: torch.Tensor,
+    motions: torch.Tensor,
+    labels: torch.Tensor,
+    amp: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One optimizer step on a prepared batch: images (B, 6, crop, crop) float, motions
+    (B, 5), labels (B,) -> (loss, logits (B,)), both detached."""
+    with torch.autocast(images.device.type, dtype=torch.bfloat16, enabled=amp):
+        logits = model(images, motions)
+    loss = binary_cross_entropy_with_logits(logits.float(), labels)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+    return loss.detach(), logits.detach()
 
 
 def evaluate(
@@ -145,7 +164,7 @@ def evaluate(
     loader = DataLoader(data, batch_size=batch_size, shuffle=False)
     with torch.inference_mode():
         for batch in loader:
-            x, v, y = _inputs(batch, model.config.crop_size, device, None)
+            x, v, y = prepare_batch(batch, model.config.crop_size, device, None)
             probs.append(torch.sigmoid(model(x, v).float()).cpu().numpy())
             labels.append(y.cpu().numpy())
     p = np.concatenate(probs) if probs else np.zeros(0)
@@ -298,21 +317,16 @@ def fit(
             model.train()
             loss_sum, hits, seen = 0.0, 0.0, 0
             for batch in loader:
-                x, v, y = _inputs(batch, config.model.crop_size, dev, crop_rng)
-                with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
-                    logits = model(x, v)
-                loss = binary_cross_entropy_with_logits(logits.float(), y)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
+                x, v, y = prepare_batch(batch, config.model.crop_size, dev, crop_rng)
+                loss, logits = train_step(model, optimizer, x, v, y, amp)
                 step += 1
                 step_in_epoch += 1
-                loss_sum += float(loss.detach()) * len(y)
-                hits += float(((logits.detach() > 0).float() == y).sum())
+                loss_sum += float(loss) * len(y)
+                hits += float(((logits > 0).float() == y).sum())
                 seen += len(y)
                 bar.update(task, advance=1, info=f"loss {loss_sum / seen:.4f}")
                 if writer is not None and step % config.log_every == 0:
-                    writer.add_scalar("train/loss_step", float(loss.detach()), step)
+                    writer.add_scalar("train/loss_step", float(loss), step)
                 if max_steps is not None and step >= max_steps:
                     stopped = True
                     break
