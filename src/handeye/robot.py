@@ -83,6 +83,10 @@ class Robot(Protocol):
         """The gripper's position reading: finger opening in metres (0 = fully closed)."""
         ...
 
+    def wait(self, seconds: float) -> None:
+        """Let the world run for a while (objects fall and settle)."""
+        ...
+
     def lift(self, height: float) -> FloatArray:
         """Raise the gripper straight up by ``height`` metres (may leave the workspace box)."""
         ...

@@ -1,0 +1,613 @@
+"""A simulated grasping cell: Kuka iiwa with its two-finger gripper, a sloped bin,
+procedural objects and an over-the-shoulder camera, in its own PyBullet client.
+
+:class:`SimCell` implements :class:`handeye.robot.Robot` and :class:`handeye.robot.Bin`.
+The robot's base frame is the simulation's world frame. The gripper pose is the point
+between the fingertips (x, y, z) and the yaw of the line the fingers close along.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+from numpy.typing import ArrayLike, NDArray
+from pybullet_utils.bullet_client import BulletClient
+
+from handeye.geometry import FloatArray, Workspace, as_pose, wrap_angle
+from handeye.robot import Calibration, Observation
+from handeye.sim.config import CellConfig
+from handeye.sim.objects import object_name, object_set
+from handeye.sim.variation import RobotVariation, sample_variation
+
+# Kuka iiwa with gripper (pybullet_data/kuka_iiwa/kuka_with_gripper2.sdf)
+_ARM_JOINTS = tuple(range(8))  # 7 arm joints + the gripper's yaw joint
+_GRIPPER_LINK = 7
+_FINGERS = (8, 11)  # left, right finger joints: -a / +a opens by a
+_TIPS = (10, 13)
+_FINGER_LINKS = (8, 10, 11, 13)
+_OPEN_ANGLE = 0.3
+_HOME = (0.0, 0.41, 0.0, -1.59, 0.0, 1.14, 0.0, 0.0)
+_DOWN = p.getQuaternionFromEuler((math.pi, 0.0, 0.0))
+_ROBOT_BASE_Z = 0.0
+_TABLE_POS = (0.60, 0.0, -0.89)
+_BIN_POS = (0.74, 0.075, -0.26)
+
+
+class SimulationError(RuntimeError):
+    """The simulation could not be brought back to a valid state."""
+
+
+@dataclass(frozen=True)
+class ObjectInfo:
+    """A loaded object's fixed properties (the same object every time it is loaded)."""
+
+    name: str
+    path: Path
+    scale: float
+    mass: float
+    friction: float
+
+
+class SimCell:
+    """One robot cell in a private PyBullet client (DIRECT mode, TinyRenderer images)."""
+
+    def __init__(self, robot_id: int = 0, config: CellConfig | None = None) -> None:
+        self.config = config or CellConfig()
+        self._id = int(robot_id)
+        self.variation: RobotVariation = sample_variation(self._id, self.config)
+        self._catalogue = object_set(self.config.objects.set)
+        self._info: dict[Path, ObjectInfo] = {}
+        self._objects: dict[str, int] = {}  # name -> body id
+        self._rng = np.random.default_rng([self.config.seed, self._id, 0xAC7])
+        self._attempts = 0
+        self._fill_seed = 0
+        self.physics_steps = 0  # for benchmarks
+        self._client = BulletClient(connection_mode=p.DIRECT)
+        self._build_world()
+        self.fill(self.sample_object_names(self._rng), seed=int(self._rng.integers(2**31)))
+
+    # ------------------------------------------------------------------ world
+
+    def _build_world(self) -> None:
+        c, cfg = self._client, self.config
+        c.resetSimulation()
+        c.setAdditionalSearchPath(pybullet_data.getDataPath())
+        c.setGravity(0, 0, -9.81)
+        c.setPhysicsEngineParameter(
+            fixedTimeStep=cfg.control.time_step, numSolverIterations=cfg.control.solver_iterations
+        )
+        c.loadURDF("plane.urdf", (0, 0, _TABLE_POS[2] - 0.0))
+        c.loadURDF("table/table.urdf", _TABLE_POS)
+        v = self.variation
+        bin_pos = (_BIN_POS[0] + v.bin_offset_xy[0], _BIN_POS[1] + v.bin_offset_xy[1], _BIN_POS[2])
+        bin_orn = p.getQuaternionFromEuler((0, 0, math.pi + math.radians(v.bin_yaw_deg)))
+        self._bin = c.loadURDF("tray/tray.urdf", bin_pos, bin_orn, useFixedBase=True)
+        self._bin_center = np.array(bin_pos[:2])
+        self._arm = c.loadSDF("kuka_iiwa/kuka_with_gripper2.sdf")[0]
+        c.resetBasePositionAndOrientation(self._arm, (0, 0, _ROBOT_BASE_Z), (0, 0, 0, 1))
+        self._reset_arm()
+        for link in _FINGER_LINKS:
+            c.changeDynamics(self._arm, link, lateralFriction=v.finger_friction)
+        self._ik_limits = self._null_space()
+        self._measure_gripper()
+        self._measure_bin()
+        self._objects = {}
+
+    def _reset_arm(self) -> None:
+        c = self._client
+        for j, q in zip(_ARM_JOINTS, _HOME, strict=True):
+            c.resetJointState(self._arm, j, q)
+        for j, sign in zip(_FINGERS, (-1, 1), strict=True):
+            c.resetJointState(self._arm, j, sign * _OPEN_ANGLE)
+        for j in _TIPS:
+            c.resetJointState(self._arm, j, 0.0)
+        self._arm_targets = np.array(_HOME)
+        self._finger_target = _OPEN_ANGLE
+        self._apply_motors()
+
+    def _null_space(self) -> tuple[list[float], list[float], list[float], list[float]]:
+        """Joint limits and rest poses for null-space IK: the wrist joint J6 stays near its
+        rest angle (it has limits) and the unlimited gripper joint takes up the yaw."""
+        c = self._client
+        low, high, ranges, rest = [], [], [], []
+        for j in range(c.getNumJoints(self._arm)):
+            info = c.getJointInfo(self._arm, j)
+            if info[2] == p.JOINT_FIXED:
+                continue
+            lo, hi = info[8], info[9]
+            if hi <= lo:  # unlimited
+                lo, hi = -4 * math.pi, 4 * math.pi
+            low.append(lo)
+            high.append(hi)
+            ranges.append(hi - lo)
+            rest.append(_HOME[j] if j < len(_HOME) else 0.0)
+        return low, high, ranges, rest
+
+    def _measure_gripper(self) -> None:
+        """The fingertip point in the gripper link's frame, and the closed-finger distance."""
+        c = self._client
+        self._set_fingers_kinematic(_OPEN_ANGLE)
+        lows, centres = [], []
+        for t in _TIPS:
+            lo, hi = (np.array(a) for a in c.getAABB(self._arm, t))
+            lows.append(lo[2])
+            centres.append((lo + hi) / 2)
+        tcp_world = np.array([*np.mean(centres, axis=0)[:2], min(lows)])
+        pos, orn = c.getLinkState(self._arm, _GRIPPER_LINK, computeForwardKinematics=True)[4:6]
+        rot = np.array(c.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        self._tcp_local = rot.T @ (tcp_world - np.array(pos))
+        self._set_fingers_kinematic(0.0)
+        self._closed_distance = self._tip_distance()
+        self._set_fingers_kinematic(_OPEN_ANGLE)
+
+    def _set_fingers_kinematic(self, angle: float) -> None:
+        for j, sign in zip(_FINGERS, (-1, 1), strict=True):
+            self._client.resetJointState(self._arm, j, sign * angle)
+
+    def _tip_distance(self) -> float:
+        c = self._client
+        a, b = (
+            np.array(c.getLinkState(self._arm, t, computeForwardKinematics=True)[4]) for t in _TIPS
+        )
+        return float(np.linalg.norm(a - b))
+
+    def _measure_bin(self) -> None:
+        """Find the bin floor, its centre and its inner extents by ray casts (any tray mesh)."""
+        c = self._client
+        ox, oy = self._bin_center
+        hit = c.rayTest((ox, oy, 0.5), (ox, oy, -1.0))[0]
+        if hit[0] != self._bin:
+            raise SimulationError("could not find the bin floor below the bin's origin")
+        self._floor = float(hit[3][2])
+
+        def walls(centre: NDArray[np.float64], height: float) -> NDArray[np.float64]:
+            """Distances to the walls in +x, -x, +y, -y at ``height`` above the floor."""
+            z = self._floor + height
+            out = []
+            for d in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+                end = (centre[0] + d[0], centre[1] + d[1], z)
+                out.append(c.rayTest((centre[0], centre[1], z), end)[0][2])
+            return np.array(out)
+
+        w = walls(self._bin_center, 0.01)
+        self._bin_center = self._bin_center + np.array([w[0] - w[1], w[2] - w[3]]) / 2
+        floor = walls(self._bin_center, 0.01)
+        self._bin_half = np.array([min(floor[0], floor[1]), min(floor[2], floor[3])])
+        reach = walls(self._bin_center, 0.04)  # the gripper may work over the lower slopes
+        margin = self.config.workspace_margin
+        half = np.array([min(reach[0], reach[1]), min(reach[2], reach[3])]) - margin
+        cx, cy = self._bin_center
+        grasp_z = self._floor + 0.008
+        self._workspace = Workspace(
+            low=(cx - half[0], cy - half[1], grasp_z),
+            high=(cx + half[0], cy + half[1], grasp_z + self.config.workspace_height),
+        )
+
+    # ------------------------------------------------------------------ Robot protocol
+
+    @property
+    def robot_id(self) -> int:
+        return self._id
+
+    @property
+    def workspace(self) -> Workspace:
+        return self._workspace
+
+    @property
+    def table_height(self) -> float:
+        return self._workspace.low[2]
+
+    @property
+    def client(self) -> BulletClient:
+        """The cell's PyBullet client (simulation-side tools and tests only)."""
+        return self._client
+
+    def pose(self) -> FloatArray:
+        pos, orn = self._client.getLinkState(
+            self._arm, _GRIPPER_LINK, computeForwardKinematics=True
+        )[4:6]
+        rot = np.array(self._client.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        tcp = np.array(pos) + rot @ self._tcp_local
+        yaw = math.atan2(rot[1, 0], rot[0, 0])
+        return np.array([tcp[0], tcp[1], tcp[2], yaw])
+
+    def move_to(self, target: ArrayLike) -> FloatArray:
+        goal = self._workspace.check(target, "move_to target")
+        return self._drive(goal, noisy=True)
+
+    def move_by(self, motion: ArrayLike) -> FloatArray:
+        delta = as_pose(motion, "move_by motion")
+        goal = self.pose() + delta
+        goal[3] = wrap_angle(goal[3])
+        return self.move_to(goal)
+
+    def lift(self, height: float) -> FloatArray:
+        goal = self.pose()
+        goal[2] += float(height)
+        return self._drive(goal, noisy=False)
+
+    def move_out_of_view(self) -> None:
+        here = self.pose()
+        safe = self._floor + 0.18
+        if here[2] < safe:
+            self._drive(np.array([here[0], here[1], safe, here[3]]), noisy=False)
+        cx, cy = self._bin_center
+        self._drive(
+            np.array([cx, cy, self._floor + self.config.out_of_view_height, 0.0]), noisy=False
+        )
+
+    def wait(self, seconds: float) -> None:
+        """Let the world run for ``seconds``; once nothing moves any more the rest of the
+        wait would change nothing, so it is skipped."""
+        n = max(1, round(seconds / self.config.control.time_step))
+        for _ in range(0, n, 6):
+            self._step(6)
+            if self._at_rest():
+                break
+
+    def _at_rest(self) -> bool:
+        c = self._client
+        for body in self._objects.values():
+            lin, ang = c.getBaseVelocity(body)
+            if max(map(abs, lin)) > 5e-3 or max(map(abs, ang)) > 5e-2:
+                return False
+        return True
+
+    def open_gripper(self) -> None:
+        self._finger_target = _OPEN_ANGLE
+        self._apply_motors()
+        self._step(self.config.control.close_steps // 2)
+
+    def close_gripper(self) -> None:
+        self._finger_target = 0.0
+        self._apply_motors()
+        self._step(self.config.control.close_steps)
+
+    def gripper_opening(self) -> float:
+        return max(0.0, self._tip_distance() - self._closed_distance)
+
+    def observe(self, depth: bool = False) -> Observation:
+        rgb, z = self._render(depth)
+        return Observation(rgb=rgb, depth=z)
+
+    def calibration(self) -> Calibration:
+        cam = self.config.camera
+        view_gl = np.array(self._view_matrix()).reshape(4, 4).T
+        view_cv = np.diag([1.0, -1.0, -1.0, 1.0]) @ view_gl
+        f = (cam.height / 2) / math.tan(math.radians(self.variation.fov_deg) / 2)
+        k = np.array([[f, 0, cam.width / 2], [0, f, cam.height / 2], [0, 0, 1.0]])
+        return Calibration(view=view_cv, intrinsics=k, width=cam.width, height=cam.height)
+
+    # ------------------------------------------------------------------ Bin protocol
+
+    def object_names(self) -> list[str]:
+        return sorted(self._objects)
+
+    def held_object(self) -> str | None:
+        """Ground truth: an object touching the gripper and clear of the bin floor."""
+        c = self._client
+        for name, body in self._objects.items():
+            if c.getAABB(body)[0][2] > self._floor + 0.05 and c.getContactPoints(self._arm, body):
+                return name
+        return None
+
+    def remove_object(self, name: str) -> None:
+        if name not in self._objects:
+            raise KeyError(
+                f"remove_object: {name!r} is not in the bin (have {self.object_names()})"
+            )
+        self._client.removeBody(self._objects.pop(name))
+
+    def fill(self, names: list[str], seed: int) -> None:
+        """Empty the bin and drop ``names`` into it at random poses, then let them settle."""
+        c = self._client
+        for body in self._objects.values():
+            c.removeBody(body)
+        self._objects = {}
+        self._fill_seed = int(seed)
+        rng = np.random.default_rng(seed)
+        by_name = {object_name(path): path for path in self._catalogue}
+        for i, name in enumerate(names):
+            if name not in by_name:
+                raise KeyError(f"fill: unknown object {name!r} (not in objects.set)")
+            self._objects[name] = self._drop_object(by_name[name], rng, height=0.12 + 0.06 * i)
+        self._settle()
+
+    # ------------------------------------------------------------------ cell upkeep
+
+    def sample_object_names(self, rng: np.random.Generator, n: int | None = None) -> list[str]:
+        """Draw ``n`` distinct objects (default: objects.per_bin) from the object set."""
+        k = self.config.objects.per_bin if n is None else n
+        idx = rng.choice(len(self._catalogue), size=min(k, len(self._catalogue)), replace=False)
+        return [object_name(self._catalogue[int(i)]) for i in idx]
+
+    def maintain(self) -> list[str]:
+        """Run between attempts: swap objects every K attempts, refill an empty bin, return
+        escaped objects to the bin, and repair a blown-up simulation. Returns what it did."""
+        done = self.repair()
+        self._attempts += 1
+        k = self.config.objects.swap_every
+        if (k and self._attempts % k == 0) or (not self._objects and self.config.objects.per_bin):
+            done.append("swap" if self._objects else "refill")
+            self.move_out_of_view()
+            self.fill(self.sample_object_names(self._rng), seed=int(self._rng.integers(2**31)))
+        return done
+
+    def repair(self) -> list[str]:
+        """Detect a blown-up simulation (NaN or exploding speeds) or objects outside the bin,
+        and put things right. Returns the repairs made (empty when all was well)."""
+        done: list[str] = []
+        if not self._is_stable():
+            names = self.object_names()
+            self._build_world()
+            self.fill(names, seed=self._fill_seed + 1)
+            done.append("rebuilt")
+            if not self._is_stable():
+                raise SimulationError(f"robot {self._id}: simulation unstable after a rebuild")
+        stuck = self.held_object()  # wedged in the gripper after the drop
+        escaped = [
+            n for n in self.object_names() if n == stuck or not self._in_bin(self._objects[n])
+        ]
+        if escaped:
+            rng = np.random.default_rng([self._fill_seed, self._attempts])
+            for name in escaped:
+                body = self._objects[name]
+                self._client.resetBasePositionAndOrientation(
+                    body, self._random_drop_point(rng, 0.15), self._random_orientation(rng)
+                )
+                self._client.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0))
+            self._settle()
+            done.append(f"returned {len(escaped)}")
+        return done
+
+    def object_position(self, name: str) -> FloatArray:
+        """Ground truth position of an object (tests and visualisation only)."""
+        return np.array(self._client.getBasePositionAndOrientation(self._objects[name])[0])
+
+    def arm_pixels(self) -> int:
+        """How many pixels of the camera image show the arm (tests: is it out of view?)."""
+        _, _, seg = self._camera_image(flags=0)
+        return int(np.count_nonzero((seg & ((1 << 24) - 1)) == self._arm))
+
+    def close(self) -> None:
+        self._client.disconnect()
+
+    # ------------------------------------------------------------------ internals
+
+    def _apply_motors(self) -> None:
+        c, ctl = self._client, self.config.control
+        for j, q in zip(_ARM_JOINTS, self._arm_targets, strict=True):
+            c.setJointMotorControl2(
+                self._arm,
+                j,
+                p.POSITION_CONTROL,
+                targetPosition=float(q),
+                force=ctl.arm_force,
+                maxVelocity=ctl.max_wrist_velocity
+                if j == _ARM_JOINTS[-1]
+                else ctl.max_joint_velocity,
+                positionGain=ctl.position_gain,
+            )
+        for j, sign in zip(_FINGERS, (-1, 1), strict=True):
+            c.setJointMotorControl2(
+                self._arm,
+                j,
+                p.POSITION_CONTROL,
+                targetPosition=sign * self._finger_target,
+                force=ctl.finger_force,
+            )
+        for j, sign in zip(_TIPS, (1, -1), strict=True):
+            c.setJointMotorControl2(
+                self._arm,
+                j,
+                p.POSITION_CONTROL,
+                targetPosition=sign * self.variation.finger_tip_angle,
+                force=ctl.finger_force,
+            )
+
+    def _step(self, n: int) -> None:
+        for _ in range(n):
+            self._client.stepSimulation()
+        self.physics_steps += n
+
+    def _ik(self, goal: FloatArray) -> NDArray[np.float64]:
+        orn = p.getQuaternionFromEuler((math.pi, 0.0, float(goal[3])))
+        rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        link_pos = goal[:3] - rot @ self._tcp_local
+        q = self._client.calculateInverseKinematics(
+            self._arm,
+            _GRIPPER_LINK,
+            link_pos.tolist(),
+            orn,
+            lowerLimits=self._ik_limits[0],
+            upperLimits=self._ik_limits[1],
+            jointRanges=self._ik_limits[2],
+            restPoses=self._ik_limits[3],
+            maxNumIterations=60,
+            residualThreshold=1e-5,
+        )
+        return np.array(q[: len(_ARM_JOINTS)])
+
+    def _drive(self, goal: FloatArray, noisy: bool) -> FloatArray:
+        """Move the gripper physically along a straight task-space line to ``goal``."""
+        ctl, v = self.config.control, self.config.variation
+        goal = goal.copy()
+        if noisy:
+            goal[:2] += np.array(self.variation.actuation_bias_xy)
+            goal[:2] += (
+                self._rng.normal(0.0, v.actuation_noise_xy, size=2) if v.actuation_noise_xy else 0
+            )
+            goal[3] += (
+                self._rng.normal(0.0, v.actuation_noise_yaw) if v.actuation_noise_yaw else 0.0
+            )
+        goal[2] = max(goal[2], self._floor + 0.004)
+        start = self.pose()
+        dyaw = float(wrap_angle(goal[3] - start[3]))
+        yaw_per_waypoint = ctl.max_wrist_velocity * ctl.steps_per_waypoint * ctl.time_step
+        n = max(
+            1,
+            math.ceil(float(np.linalg.norm(goal[:3] - start[:3])) / ctl.waypoint_spacing),
+            math.ceil(abs(dyaw) / yaw_per_waypoint),
+        )
+        for k in range(1, n + 1):
+            a = k / n
+            wp = start + a * (goal - start)
+            wp[3] = start[3] + a * dyaw
+            self._arm_targets = self._ik(wp)
+            self._apply_motors()
+            self._step(ctl.steps_per_waypoint)
+        aim = goal
+        for _ in range(3):  # IK from the current joints leaves a residual: correct it
+            self._arm_targets = self._ik(aim)
+            self._apply_motors()
+            if not self._wait_for_arm():
+                break  # blocked (by an object or the bin): stay where the arm stopped
+            error = goal[:3] - self.pose()[:3]
+            if np.linalg.norm(error) < 0.002:
+                break
+            aim = aim.copy()
+            aim[:3] += error
+        return self.pose()
+
+    def _wait_for_arm(self) -> bool:
+        """Step until the joints reach their targets (True) or stop short of them, blocked
+        (False); at most settle_steps."""
+        c, ctl = self._client, self.config.control
+        joints = list(_ARM_JOINTS)
+        for k in range(0, ctl.settle_steps, 3):
+            self._step(3)
+            states = c.getJointStates(self._arm, joints)
+            error = np.abs(np.array([s[0] for s in states]) - self._arm_targets).max()
+            if error < 2e-3:
+                return True
+            if k >= 6 and max(abs(s[1]) for s in states) < 1e-3:
+                return False
+        return True
+
+    def _view_matrix(self) -> list[float]:
+        v = self.variation
+        cx, cy = self._bin_center
+        target = (
+            cx + v.camera_target_offset[0],
+            cy + v.camera_target_offset[1],
+            self._floor + v.camera_target_offset[2],
+        )
+        return list(self._client.computeViewMatrix(v.camera_position, target, (0, 0, 1)))
+
+    def _camera_image(
+        self, flags: int
+    ) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.int32]]:
+        cam, v = self.config.camera, self.variation
+        proj = self._client.computeProjectionMatrixFOV(
+            v.fov_deg, cam.width / cam.height, cam.near, cam.far
+        )
+        _, _, rgba, zbuf, seg = self._client.getCameraImage(
+            cam.width,
+            cam.height,
+            viewMatrix=self._view_matrix(),
+            projectionMatrix=proj,
+            renderer=p.ER_TINY_RENDERER,
+            lightDirection=v.light_direction,
+            lightColor=v.light_color,
+            lightAmbientCoeff=v.light_ambient,
+            lightDiffuseCoeff=0.6,
+            lightSpecularCoeff=0.1,
+            shadow=int(v.shadow),
+            flags=flags,
+        )
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)[..., :3]
+        z = np.asarray(zbuf, dtype=np.float32).reshape(cam.height, cam.width)
+        return (
+            np.ascontiguousarray(rgb),
+            z,
+            np.asarray(seg, dtype=np.int32).reshape(cam.height, cam.width),
+        )
+
+    def _render(self, depth: bool) -> tuple[NDArray[np.uint8], NDArray[np.float32] | None]:
+        rgb, zbuf, _ = self._camera_image(flags=p.ER_NO_SEGMENTATION_MASK)
+        if not depth:
+            return rgb, None
+        near, far = self.config.camera.near, self.config.camera.far
+        metres = (far * near / (far - (far - near) * zbuf)).astype(np.float32)
+        return rgb, metres
+
+    def _object_info(self, path: Path) -> ObjectInfo:
+        """Scale, mass and friction of an object, drawn once from its name (stable)."""
+        if path in self._info:
+            return self._info[path]
+        cfg = self.config.objects
+        name = object_name(path)
+        rng = np.random.default_rng(zlib.crc32(name.encode()))
+        body = self._client.loadURDF(str(path))
+        lo, hi = (np.array(a) for a in self._client.getAABB(body))
+        self._client.removeBody(body)
+        size = np.maximum(hi - lo, 1e-4)
+        scale = rng.uniform(*cfg.longest_axis) / float(size.max())
+        volume = float(np.prod(size * scale)) * cfg.fill_fraction
+        mass = float(np.clip(volume * rng.uniform(*cfg.density), *cfg.mass_limits))
+        info = ObjectInfo(name, path, scale, mass, float(rng.uniform(*cfg.lateral_friction)))
+        self._info[path] = info
+        return info
+
+    def _random_drop_point(
+        self, rng: np.random.Generator, height: float
+    ) -> tuple[float, float, float]:
+        half = np.maximum(self._bin_half - 0.08, 0.02)
+        x, y = self._bin_center + rng.uniform(-half, half)
+        return (float(x), float(y), self._floor + height)
+
+    @staticmethod
+    def _random_orientation(rng: np.random.Generator) -> tuple[float, float, float, float]:
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+
+    def _drop_object(self, path: Path, rng: np.random.Generator, height: float) -> int:
+        info = self._object_info(path)
+        body = self._client.loadURDF(
+            str(path),
+            self._random_drop_point(rng, height),
+            self._random_orientation(rng),
+            globalScaling=info.scale,
+        )
+        self._client.changeDynamics(
+            body,
+            -1,
+            mass=info.mass,
+            lateralFriction=info.friction,
+            spinningFriction=0.001,
+            rollingFriction=0.0005,
+            activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING,  # resting objects cost nothing
+        )
+        return int(body)
+
+    def _settle(self, max_steps: int = 480) -> None:
+        for i in range(0, max_steps, 24):
+            self._step(24)
+            if i >= 96 and all(
+                np.linalg.norm(self._client.getBaseVelocity(b)[0]) < 0.02
+                for b in self._objects.values()
+            ):
+                break
+
+    def _in_bin(self, body: int) -> bool:
+        pos = np.array(self._client.getBasePositionAndOrientation(body)[0])
+        inside = np.all(np.abs(pos[:2] - self._bin_center) <= self._bin_half + 0.02)
+        return bool(inside and self._floor - 0.05 < pos[2] < self._floor + 1.0)
+
+    def _is_stable(self) -> bool:
+        c, max_speed = self._client, self.config.control.max_object_speed
+        for body in self._objects.values():
+            pos = c.getBasePositionAndOrientation(body)[0]
+            lin, ang = c.getBaseVelocity(body)
+            values = np.array([*pos, *lin, *ang])
+            if not np.all(np.isfinite(values)) or np.linalg.norm(lin) > max_speed:
+                return False
+        joints = np.array([s[0] for s in c.getJointStates(self._arm, list(_ARM_JOINTS))])
+        return bool(np.all(np.isfinite(joints)))

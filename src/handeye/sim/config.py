@@ -1,0 +1,151 @@
+"""Typed configuration of a simulated cell and of the per-robot variation.
+
+The defaults are the CPU preset (small images); ``configs/cell-paper.yaml`` sets the
+paper's 512×512 camera. Every range is ``(low, high)`` and is sampled per robot from a
+generator seeded by the robot id alone, so robot K looks the same in every process.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, field_validator
+
+from handeye.config import Config, load_config
+
+Range = tuple[float, float]
+
+
+def _check_range(name: str, r: Range) -> Range:
+    if r[0] > r[1]:
+        raise ValueError(f"{name}: expected (low, high) with low <= high, got {r}")
+    return r
+
+
+class CameraConfig(Config):
+    """The over-the-shoulder camera. Poses are in the robot's frame (metres, degrees)."""
+
+    width: int = Field(64, ge=16, le=1024)
+    height: int = Field(64, ge=16, le=1024)
+    #: camera position: behind and above the robot base, looking over its shoulder
+    position: tuple[float, float, float] = (0.05, 0.55, 0.50)
+    #: the point the camera looks at, relative to the bin centre
+    target_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    fov_deg: float = Field(42.0, gt=5.0, lt=120.0)
+    near: float = 0.05
+    far: float = 3.0
+
+
+class VariationConfig(Config):
+    """Per-robot differences (paper §5.1): each value drawn once per robot id.
+
+    Offsets are added to the nominal values; a zero range disables that variation.
+    """
+
+    camera_position: tuple[Range, Range, Range] = ((-0.08, 0.08), (-0.10, 0.10), (-0.06, 0.06))
+    camera_target: tuple[Range, Range, Range] = ((-0.04, 0.04), (-0.04, 0.04), (-0.02, 0.02))
+    fov_deg: Range = (-4.0, 4.0)
+    bin_xy: tuple[Range, Range] = ((-0.03, 0.03), (-0.03, 0.03))
+    bin_yaw_deg: Range = (-6.0, 6.0)
+    light_elevation_deg: Range = (35.0, 80.0)
+    light_azimuth_deg: Range = (0.0, 360.0)
+    light_color: Range = (0.75, 1.0)
+    light_ambient: Range = (0.45, 0.75)
+    shadow_probability: float = Field(0.7, ge=0.0, le=1.0)
+    #: gripper wear: finger-pad friction and the finger-tip closing angle (radians)
+    finger_friction: Range = (0.6, 1.2)
+    finger_tip_angle: Range = (-0.05, 0.05)
+    #: actuation error: a fixed per-robot bias (m, rad) plus fresh noise on every move
+    actuation_bias_xy: float = Field(0.004, ge=0.0)
+    actuation_noise_xy: float = Field(0.002, ge=0.0)
+    actuation_noise_yaw: float = Field(0.02, ge=0.0)
+
+    @field_validator("fov_deg", "bin_yaw_deg", "light_color", "light_ambient", "finger_friction")
+    @classmethod
+    def _ranges(cls, v: Range) -> Range:
+        return _check_range("range", v)
+
+
+class ObjectsConfig(Config):
+    """Which objects go in the bin and how they are made household-like."""
+
+    #: "train" (900 procedural objects), "novel" (the other 100), or URDF file paths
+    set: Literal["train", "novel"] | list[str] = "train"
+    per_bin: int = Field(5, ge=0, le=40)
+    #: longest axis after scaling, metres (the paper's objects: 4-20 cm)
+    longest_axis: Range = (0.05, 0.14)
+    #: density (kg/m^3) applied to a fraction of the bounding-box volume
+    density: Range = (250.0, 700.0)
+    fill_fraction: float = Field(0.4, gt=0.0, le=1.0)
+    mass_limits: Range = (0.02, 1.0)
+    lateral_friction: Range = (0.6, 1.0)
+    #: the cell replaces the bin's objects every K attempts (0 = never)
+    swap_every: int = Field(20, ge=0)
+
+    @field_validator("longest_axis")
+    @classmethod
+    def _longest(cls, v: Range) -> Range:
+        _check_range("objects.longest_axis", v)
+        if v[0] < 0.04 - 1e-9 or v[1] > 0.20 + 1e-9:
+            raise ValueError(f"objects.longest_axis: expected within (0.04, 0.20) m, got {v}")
+        return v
+
+
+class ControlConfig(Config):
+    """Physics and the task-space controller."""
+
+    time_step: float = Field(1.0 / 120.0, gt=0.0, le=0.02)
+    solver_iterations: int = Field(20, ge=1)
+    #: Cartesian waypoint spacing and the physics steps spent per waypoint
+    waypoint_spacing: float = Field(0.04, gt=0.0)
+    steps_per_waypoint: int = Field(3, ge=1)
+    #: after the last waypoint, step until the arm stops, at most this many steps
+    settle_steps: int = Field(30, ge=0)
+    position_gain: float = Field(0.6, gt=0.0, le=1.0)
+    max_joint_velocity: float = Field(5.0, gt=0.0)
+    #: the gripper's own yaw joint (light, unlimited) turns faster than the arm joints
+    max_wrist_velocity: float = Field(8.0, gt=0.0)
+    arm_force: float = Field(300.0, gt=0.0)
+    finger_force: float = Field(30.0, gt=0.0)
+    close_steps: int = Field(20, ge=1)
+    #: reach tolerance reported by tests and used by :meth:`SimCell.move_to` warnings
+    position_tolerance: float = Field(0.01, gt=0.0)
+    #: objects faster than this (m/s) mean the simulation blew up
+    max_object_speed: float = Field(8.0, gt=0.0)
+
+
+class CellConfig(Config):
+    """A simulated robot cell: arm, bin, objects, camera and variation."""
+
+    seed: int = 0
+    camera: CameraConfig = CameraConfig()
+    variation: VariationConfig = VariationConfig()
+    objects: ObjectsConfig = ObjectsConfig()
+    control: ControlConfig = ControlConfig()
+    #: workspace margin inside the bin floor's edges, and its height above the floor (m)
+    workspace_margin: float = Field(0.02, ge=0.0)
+    workspace_height: float = Field(0.30, gt=0.05)
+    #: where the gripper waits out of the camera's view: height above the bin floor (m)
+    out_of_view_height: float = Field(0.55, gt=0.2)
+
+
+PRESETS = {
+    "cpu": None,
+    "paper": {"camera": {"width": 512, "height": 512}},
+}
+
+
+def cell_config(
+    preset: str = "cpu", path: str | Path | None = None, **overrides: object
+) -> CellConfig:
+    """The cell config of a named preset, optionally from a YAML file, with overrides."""
+    if preset not in PRESETS:
+        raise ValueError(f"cell preset: expected one of {sorted(PRESETS)}, got {preset!r}")
+    base = PRESETS[preset] or {}
+    flat: dict[str, object] = {}
+    for section, values in base.items():
+        for k, v in values.items():
+            flat[f"{section}.{k}"] = v
+    flat.update(overrides)
+    return load_config(CellConfig, path, **flat)
