@@ -4,6 +4,8 @@
   pipeline (synthetic attempts written as shards at the preset's image size, read by
   ``GraspSamples`` through a ``DataLoader``, random crops, normalisation, Adam step),
   against ``raw_images_per_s``: the same steps on random tensors already in memory.
+Each training case runs ``--rounds`` times interleaved; the best round is reported.
+
 - ``crop_sizes``: raw images/s at other crop sizes (the measurement behind the preset).
 - ``score_ms_64``: ``GraspPredictor.score`` latency for one image pair, 64 candidates.
 - ``paper``: GFLOPs per image of the paper preset (forward, and forward+backward; from
@@ -127,6 +129,7 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--workers", type=int, default=0, help="DataLoader workers (pipeline)")
     ap.add_argument("--records", type=int, default=96, help="synthetic attempts (3 steps each)")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved repetitions")
     ap.add_argument("--paper-iters", type=int, default=2)
     ap.add_argument("--paper-batch", type=int, default=2)
     a = ap.parse_args()
@@ -148,9 +151,16 @@ def main() -> None:
         with ShardWriter(tmp / "data", {"benchmark": True}, records_per_shard=32) as w:
             for r in make_records(a.records, steps=3, size=config.image_size, robots=4):
                 w.write(r)
-        raw = _raw_rate(config, a.batch, a.steps)
-        streamed = _pipeline_rate(config, tmp / "data", a.batch, a.steps, a.workers, False)
-        cached = _pipeline_rate(config, tmp / "data", a.batch, a.steps, a.workers, True)
+        # interleaved rounds, best of each: other load on a shared machine only slows
+        # a case down, so the maximum is the least disturbed measurement
+        rates: dict[str, list[float]] = {"raw": [], "streamed": [], "cached": []}
+        for _ in range(a.rounds):
+            rates["raw"].append(_raw_rate(config, a.batch, a.steps))
+            for name, cache in (("streamed", False), ("cached", True)):
+                rates[name].append(
+                    _pipeline_rate(config, tmp / "data", a.batch, a.steps, a.workers, cache)
+                )
+        raw, streamed, cached = (max(rates[k]) for k in ("raw", "streamed", "cached"))
         out |= {
             "raw_images_per_s": raw,
             "pipeline_images_per_s": streamed,
@@ -158,6 +168,7 @@ def main() -> None:
             "pipeline_cached_images_per_s": cached,
             "pipeline_cached_fraction_of_raw": cached / raw,
             "workers": a.workers,
+            "rounds": a.rounds,
         }
         print(f"cpu preset: raw {raw:.1f} img/s, pipeline {streamed:.1f} ({streamed / raw:.0%})")
         sizes = {}

@@ -178,6 +178,15 @@ def test_predictor_scores_like_the_network(tmp_path: Path) -> None:
         ref = torch.sigmoid(model(x.expand(5, -1, -1, -1), torch.from_numpy(motions))).numpy()
     np.testing.assert_allclose(p, ref, rtol=1e-5, atol=1e-6)
     assert pred.version == load_checkpoint(path).version
+    # the trunk runs once per image pair; a new I_t runs it again
+    calls = []
+    trunk = pred.model.trunk
+    pred.model.trunk = lambda x: calls.append(1) or trunk(x)  # type: ignore[method-assign]
+    np.testing.assert_array_equal(pred.score(i0, it, motions), p)
+    it2 = it.copy()
+    it2[0, 0, 0] ^= 1
+    pred.score(i0, it2, motions)
+    assert len(calls) == 1
     assert pred.score(i0, it, np.zeros((0, 5), np.float32)).shape == (0,)
     with pytest.raises(ValueError, match=r"\(20, 20, 3\) uint8"):
         pred.score(i0[:16], it, motions)

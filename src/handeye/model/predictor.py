@@ -15,12 +15,17 @@ from handeye.model.network import GraspNet, center_crop, normalize, pair
 
 class GraspPredictor:
     """Scores candidate motor commands for one image pair: eval mode, no gradients,
-    centre crop to the model's crop size, the training normalisation."""
+    centre crop to the model's crop size, the training normalisation.
+
+    The trunk's features of the last image pair are kept, so the servo's repeated calls
+    on one observation (three CEM iterations, then g(I_t, close)) run the trunk once.
+    """
 
     def __init__(self, model: GraspNet, version: str, device: str | torch.device = "cpu") -> None:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self._version = version
+        self._last: tuple[np.ndarray, np.ndarray, torch.Tensor] | None = None
 
     @classmethod
     def from_checkpoint(
@@ -57,10 +62,21 @@ class GraspPredictor:
         if v.shape[0] == 0:
             return np.zeros(0, dtype=np.float32)
 
+        features = self.features(i0, it)
+        logits = self.model.head(features, torch.from_numpy(v)[None].to(self.device))
+        return torch.sigmoid(logits[0]).float().cpu().numpy()
+
+    @torch.inference_mode()
+    def features(self, i0: np.ndarray, it: np.ndarray) -> torch.Tensor:
+        """Trunk features ``(1, C, h, w)`` of an image pair (reused for the same pair)."""
+        last = self._last
+        if last is not None and np.array_equal(last[0], i0) and np.array_equal(last[1], it):
+            return last[2]
+
         def to_tensor(a: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(a)).permute(2, 0, 1)[None]
 
         images = center_crop(pair(to_tensor(i0), to_tensor(it)), self.config.crop_size)
-        features = self.model.trunk(normalize(images).to(self.device))
-        logits = self.model.head(features, torch.from_numpy(v)[None].to(self.device))
-        return torch.sigmoid(logits[0]).float().cpu().numpy()
+        feats = self.model.trunk(normalize(images).to(self.device))
+        self._last = (i0.copy(), it.copy(), feats)
+        return feats
