@@ -28,6 +28,22 @@ def command(name: str, help: str) -> Callable[[Builder], Builder]:
 # ---------------------------------------------------------------- cameras / demo (sim)
 
 
+@command("demo", "the built-in demonstration: robots making random grasp attempts")
+def _demo(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("--out", default="runs/demo", help="output directory")
+    p.add_argument("--robots", type=int, default=4)
+    p.add_argument("--attempts", type=int, default=4, help="attempts per robot")
+    p.add_argument("--steps", type=int, default=3, help="time steps T per attempt")
+
+    def run(a: argparse.Namespace) -> int:
+        from handeye.demo import run_demo
+
+        run_demo(a.out, robots=a.robots, attempts=a.attempts, steps=a.steps)
+        return 0
+
+    return run
+
+
 @command("cameras", "contact sheet of the robots' camera views (the paper's Fig. 7)")
 def _cameras(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--robots", type=int, default=14, help="robot ids 0..N-1")
