@@ -9,6 +9,7 @@ import pytest
 from fakes import FakeRobot
 from PIL import Image
 
+from handeye.collect.episode import AttemptConfig, run_attempt
 from handeye.robot import Robot
 from handeye.servo import (
     CLOSE_NOW,
@@ -18,7 +19,6 @@ from handeye.servo import (
     ServoConfig,
     ServoPolicy,
     ServoStep,
-    run_attempt,
     servo_step,
 )
 from handeye.servo.visualize import save_attempt, score_colour
@@ -58,26 +58,22 @@ def test_close_branch_descends_and_closes() -> None:
     robot, step = decide(ConstScorer(close=0.95, move=1.0))
     assert step.branch == "close" and step.p == pytest.approx(0.95)
     np.testing.assert_allclose(step.target, [0.5, 0.0, robot.table_height, 0.0])
-    trace = run_attempt(robot, ServoPolicy(ConstScorer(0.95, 1.0)), np.random.default_rng(0))
-    assert trace.closed_by == "policy" and len(trace.steps) == 1
-    assert not robot.gripper_open and robot.history[-1][0] == "close"
-    assert robot.pose()[2] == pytest.approx(robot.table_height)
+    attempt = run_attempt(robot, ServoPolicy(ConstScorer(0.95, 1.0)), np.random.default_rng(0))
+    assert attempt.closed_by == "policy" and len(attempt.decisions) == 1
+    # one move (down to the table), then the closing step: "close without moving"
+    assert attempt.steps == 2
+    assert attempt.poses[-1][2] == pytest.approx(robot.table_height)
+    assert "close" in [k for k, _ in robot.history]
 
 
 def test_close_target_stays_in_the_workspace_when_the_pose_drifted_out() -> None:
     robot = FakeRobot()
     pose = np.array([0.7005, 0.0, 0.1, 0.0])  # 0.5 mm past the workspace's x edge
-    for at_table in (True, False):
-        step = servo_step(
-            ConstScorer(0.95, 1.0), IMG, IMG, pose, robot.workspace, robot.table_height,
-            np.random.default_rng(0), ServoConfig(close_at_table=at_table),
-        )  # fmt: skip
-        assert step.branch == "close" and robot.workspace.contains(step.target)
-
-
-def test_close_in_place_when_configured() -> None:
-    _, step = decide(ConstScorer(close=0.95, move=1.0), close_at_table=False)
-    np.testing.assert_allclose(step.target, step.pose)
+    step = servo_step(
+        ConstScorer(0.95, 1.0), IMG, IMG, pose, robot.workspace, robot.table_height,
+        np.random.default_rng(0), ServoConfig(),
+    )  # fmt: skip
+    assert step.branch == "close" and robot.workspace.contains(step.target)
 
 
 @pytest.mark.parametrize("seed", range(10))
@@ -111,14 +107,12 @@ def test_thresholds_are_config() -> None:
 
 def test_step_limit_closes_anyway_on_the_table() -> None:
     robot = FakeRobot()
-    cfg = ServoConfig(max_steps=3)
-    trace = run_attempt(
-        robot, ServoPolicy(ConstScorer(0.6, 0.9), cfg), np.random.default_rng(0), cfg
+    attempt = run_attempt(
+        robot, ServoPolicy(ConstScorer(0.6, 0.9)), np.random.default_rng(0), AttemptConfig(steps=4)
     )
-    assert trace.closed_by == "step_limit" and len(trace.steps) == 3
-    assert [s.branch for s in trace.steps] == ["move"] * 3
-    assert not robot.gripper_open
-    assert robot.pose()[2] == pytest.approx(robot.table_height)
+    assert attempt.closed_by == "step_limit" and len(attempt.decisions) == 3
+    assert [s.branch for s in attempt.decisions] == ["move"] * 3
+    assert attempt.poses[-1][2] == pytest.approx(robot.table_height)
     # I_0 was taken with the arm out of view, before any move into the workspace
     assert [k for k, _ in robot.history[:2]] == ["open", "out_of_view"]
 
@@ -152,11 +146,13 @@ def test_epsilon_greedy_explores_one_step_in_ten() -> None:
 
 def test_visualiser_writes_one_frame_per_step(tmp_path: Path) -> None:
     robot = FakeRobot()
-    cfg = ServoConfig(max_steps=4)
-    trace = run_attempt(
-        robot, ServoPolicy(ConstScorer(0.6, 0.9), cfg), np.random.default_rng(0), cfg
+    attempt = run_attempt(
+        robot, ServoPolicy(ConstScorer(0.6, 0.9)), np.random.default_rng(0), AttemptConfig(steps=5)
     )
-    gif = save_attempt(trace, robot.calibration(), robot.table_height, tmp_path, scale=2)
+    gif = save_attempt(
+        attempt.images[1:], attempt.decisions, robot.calibration(), robot.table_height, tmp_path,
+        scale=2,
+    )  # fmt: skip
     with Image.open(gif) as im:
         assert im.n_frames == 4
         assert im.size == (2 * robot.camera.width, 2 * robot.camera.height)

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from handeye.collect.episode import AttemptConfig, run_attempt
 from handeye.geometry import decode_motion
-from handeye.servo import ServoConfig, ServoPolicy, run_attempt
+from handeye.servo import ServoPolicy
 
 pytestmark = pytest.mark.sim
 
@@ -33,16 +34,16 @@ def test_servo_closes_the_gripper_over_a_known_object() -> None:
     try:
         (name,) = cell.object_names()
         goal = cell.object_position(name)[:2]
-        cell.open_gripper()
-        opened = cell.gripper_opening()
-        servo = ServoConfig(max_steps=10)
         rng = np.random.default_rng(0)
-        trace = run_attempt(cell, ServoPolicy(OracleScorer(cell, goal), servo), rng, servo)
-        assert trace.closed_by == "policy"
-        assert {"raise", "move"} & {s.branch for s in trace.steps}
-        final = cell.pose()
-        assert np.linalg.norm(final[:2] - goal) < 0.02
-        assert final[2] < cell.table_height + 0.03
-        assert cell.gripper_opening() < opened - 0.005
+        attempt = run_attempt(
+            cell, ServoPolicy(OracleScorer(cell, goal)), rng, AttemptConfig(steps=10),
+            held_object=cell.held_object,
+        )  # fmt: skip
+        assert attempt.closed_by == "policy"
+        assert {"raise", "move"} & {s.branch for s in attempt.decisions}
+        closed_at = attempt.poses[-1]  # where the gripper closed
+        assert np.linalg.norm(closed_at[:2] - goal) < 0.02
+        assert closed_at[2] < cell.table_height + 0.03
+        assert attempt.commanded[-1][2] == closed_at[2]  # closed without moving
     finally:
         cell.close()

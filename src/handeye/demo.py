@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from rich.progress import track
 
-from handeye.collect.episode import AttemptConfig, make_record, run_attempt
+from handeye.collect.episode import AttemptConfig, run_attempt
 from handeye.data.inspect import dataset_info, print_info, show_grid
 from handeye.data.shards import ShardWriter
 from handeye.servo.servo import RandomPolicy
@@ -41,12 +41,11 @@ def run_demo(
             cell = cells.get(robot_id) or cells.setdefault(robot_id, SimCell(robot_id, cell_config))
             seed = int(np.random.SeedSequence([robot_id, attempt]).generate_state(1)[0])
             objects = cell.object_names()
-            measured = run_attempt(
+            attempt_result = run_attempt(
                 cell, RandomPolicy(), np.random.default_rng(seed), attempt_config, cell.held_object
             )
             writer.write(
-                make_record(
-                    measured,
+                attempt_result.record(
                     episode_id=f"demo-robot{robot_id:03d}-{attempt:06d}",
                     robot_id=robot_id,
                     attempt=attempt,

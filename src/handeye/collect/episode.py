@@ -11,16 +11,19 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
+from numpy.typing import NDArray
 from pydantic import Field
 
-from handeye.collect.success import DetectorConfig, close_lift_and_detect
+from handeye.collect.success import Detection, DetectorConfig, close_lift_and_detect
 from handeye.config import Config
 from handeye.data.schema import EpisodeRecord
 from handeye.geometry import FloatArray
 from handeye.robot import Robot
-from handeye.servo.servo import Policy
+from handeye.servo.servo import Policy, ServoStep
 
 
 class AttemptConfig(Config):
@@ -48,17 +51,80 @@ def on_table(target: FloatArray, table_height: float) -> FloatArray:
     return out
 
 
+@dataclass
+class Attempt:
+    """What one attempt measured. ``images``/``depths``: T+1 frames (I_0..I_T);
+    ``poses``/``commanded``: (T, 4); ``decisions``: the policy's diagnostics per move."""
+
+    images: list[NDArray[np.uint8]]
+    depths: list[NDArray[np.float32]]
+    poses: FloatArray
+    commanded: FloatArray
+    decisions: list[ServoStep]
+    detection: Detection
+    closed_by: Literal["policy", "step_limit"]
+    started_at: float
+    finished_at: float
+
+    @property
+    def steps(self) -> int:
+        return len(self.poses)
+
+    @property
+    def label(self) -> int:
+        return int(self.detection.success)
+
+    def record(
+        self,
+        *,
+        episode_id: str,
+        robot_id: int,
+        attempt: int,
+        round: int,
+        seed: int,
+        policy: str,
+        objects: list[str],
+        variation: dict[str, object],
+        model_version: str | None = None,
+        epsilon: float = 0.0,
+    ) -> EpisodeRecord:
+        """The attempt as a dataset record, with its bookkeeping attached."""
+        d = self.detection
+        return EpisodeRecord(
+            episode_id=episode_id,
+            robot_id=robot_id,
+            attempt=attempt,
+            round=round,
+            seed=seed,
+            policy=policy,
+            steps=self.steps,
+            images=self.images,
+            depths=self.depths,
+            poses=self.poses,
+            commanded=self.commanded,
+            label=self.label,
+            gripper_opening=d.opening,
+            drop_difference=d.drop_difference,
+            lifted_truth=bool(d.lifted_truth),
+            objects=objects,
+            variation=variation,
+            model_version=model_version,
+            epsilon=epsilon,
+            started_at=self.started_at,
+            finished_at=self.finished_at,
+        )
+
+
 def run_attempt(
     robot: Robot,
     policy: Policy,
     rng: np.random.Generator,
     config: AttemptConfig | None = None,
     held_object: Callable[[], str | None] | None = None,
-    on_step: Callable[[int, object], None] | None = None,
-) -> dict[str, object]:
-    """Run one attempt; returns the fields of an :class:`EpisodeRecord` that it measured.
+) -> Attempt:
+    """Run one attempt of at most ``config.steps`` time steps with ``policy``.
 
-    ``on_step(t, action_info)`` sees each decision (for visualisation).
+    ``held_object``: the simulator's ground truth, recorded beside the detector's label.
     """
     cfg = config or AttemptConfig()
     started = time.time()
@@ -68,8 +134,9 @@ def run_attempt(
     images, depths = [first.rgb], [_depth(first.depth)]
     poses: list[FloatArray] = []
     commanded: list[FloatArray] = []
+    decisions: list[ServoStep] = []
     robot.move_to(start_pose(robot, rng, cfg.start_height))
-    last = cfg.steps
+    last, closed_by = cfg.steps, "step_limit"
     for t in range(1, cfg.steps + 1):
         obs = robot.observe(depth=True)
         images.append(obs.rgb)
@@ -79,61 +146,29 @@ def run_attempt(
             commanded.append(poses[-1])  # close without moving
             break
         action = policy.act(robot, images[0], obs.rgb, t - 1, rng)
-        if on_step is not None:
-            on_step(t, action.info)
+        decisions.append(action.info)
         target = np.asarray(action.target, dtype=np.float64)
         if action.close or t == last - 1:
             target = on_table(target, robot.table_height)
             last = t + 1
+            closed_by = "policy" if action.close else "step_limit"
         commanded.append(target)
-        robot.move_to(target)
+        robot.move_to(robot.workspace.clip(target))
     detection = close_lift_and_detect(robot, cfg.detector, held_object)
-    return {
-        "steps": len(poses),
-        "images": images,
-        "depths": depths,
-        "poses": np.array(poses),
-        "commanded": np.array(commanded),
-        "label": int(detection.success),
-        "gripper_opening": detection.opening,
-        "drop_difference": detection.drop_difference,
-        "lifted_truth": bool(detection.lifted_truth),
-        "started_at": started,
-        "finished_at": time.time(),
-    }
+    return Attempt(
+        images=images,
+        depths=depths,
+        poses=np.array(poses),
+        commanded=np.array(commanded),
+        decisions=decisions,
+        detection=detection,
+        closed_by=closed_by,  # type: ignore[arg-type]
+        started_at=started,
+        finished_at=time.time(),
+    )
 
 
-def _depth(depth: np.ndarray | None) -> np.ndarray:
+def _depth(depth: NDArray[np.float32] | None) -> NDArray[np.float32]:
     if depth is None:
         raise ValueError("robot.observe(depth=True) returned no depth image")
     return depth
-
-
-def make_record(
-    measured: dict[str, object],
-    *,
-    episode_id: str,
-    robot_id: int,
-    attempt: int,
-    round: int,
-    seed: int,
-    policy: str,
-    objects: list[str],
-    variation: dict[str, object],
-    model_version: str | None = None,
-    epsilon: float = 0.0,
-) -> EpisodeRecord:
-    """Attach the bookkeeping to an attempt's measurements."""
-    return EpisodeRecord(
-        episode_id=episode_id,
-        robot_id=robot_id,
-        attempt=attempt,
-        round=round,
-        seed=seed,
-        policy=policy,
-        objects=objects,
-        variation=variation,
-        model_version=model_version,
-        epsilon=epsilon,
-        **measured,  # type: ignore[arg-type]
-    )

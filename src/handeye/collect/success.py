@@ -45,6 +45,7 @@ class Detection:
     opening: float  # metres, read while the lifted gripper is closed
     drop_difference: float  # fraction of pixels changed by the drop
     lifted_truth: bool | None = None  # ground truth from the simulator, if available
+    held_name: str | None = None  # ...and which object was lifted
 
 
 def image_difference(a: NDArray[np.uint8], b: NDArray[np.uint8], pixel_threshold: int) -> float:
@@ -75,11 +76,12 @@ def close_lift_and_detect(
     robot.move_out_of_view()
     opening = robot.gripper_opening()
     robot.wait(cfg.settle_wait)
-    truth = None if held_object is None else held_object() is not None
+    held = None if held_object is None else held_object()
+    truth = None if held_object is None else held is not None
     before = robot.observe().rgb
     robot.open_gripper()
     robot.wait(cfg.drop_wait)
     after = robot.observe().rgb
     diff = image_difference(before, after, cfg.pixel_threshold)
     success = opening > cfg.min_opening or diff >= cfg.changed_fraction
-    return Detection(success=success, opening=opening, drop_difference=diff, lifted_truth=truth)
+    return Detection(success, opening, diff, lifted_truth=truth, held_name=held)

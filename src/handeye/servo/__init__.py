@@ -11,7 +11,6 @@ from handeye.servo.cem import (
 from handeye.servo.servo import (
     CLOSE_NOW,
     Action,
-    AttemptTrace,
     EpsilonGreedy,
     GraspScorer,
     Policy,
@@ -19,14 +18,12 @@ from handeye.servo.servo import (
     ServoConfig,
     ServoPolicy,
     ServoStep,
-    run_attempt,
     servo_step,
 )
 
 __all__ = [
     "CLOSE_NOW",
     "Action",
-    "AttemptTrace",
     "CemConfig",
     "CemConstraintError",
     "CemResult",
@@ -40,6 +37,5 @@ __all__ = [
     "ServoPolicy",
     "ServoStep",
     "cem",
-    "run_attempt",
     "servo_step",
 ]

@@ -10,11 +10,10 @@ One decision (:func:`servo_step`): infer v* by CEM with the network g, then comp
 - otherwise: execute v* (with its sampled height).
 
 Interpretation (documented choice): g only saw sequences ending on the table, so "close
-now" means closing on the table: with ``close_at_table`` (default) the gripper first moves
-straight down to the table height, then closes. :func:`run_attempt` ends an attempt that
-reaches ``max_steps`` without closing the same way (descend, close), so that every attempt
-ends with a grasp, as in data collection. Lifting and success detection belong to the
-caller (the episode runner).
+now" means closing on the table: the gripper first moves straight down to the table
+height, then closes. The episode runner
+(:func:`handeye.collect.episode.run_attempt`) executes the decisions, ends an attempt
+that reaches its step limit the same way (descend, close), lifts and detects success.
 """
 
 from __future__ import annotations
@@ -57,8 +56,6 @@ class ServoConfig(Config):
     raise_ratio: float = Field(default=0.5, gt=0.0)
     raise_height: tuple[float, float] = (0.04, 0.10)
     """Raised height range above the table (metres), drawn uniformly."""
-    close_at_table: bool = True
-    max_steps: int = Field(default=20, ge=1)
     region: RegionBox | None = None
     """Where grasps are allowed (final x, y); None: anywhere in the workspace."""
 
@@ -161,8 +158,7 @@ def servo_step(
     branch: Branch
     if p > config.close_ratio:
         branch = "close"
-        at_table = config.close_at_table
-        target = closing_pose(p0, workspace, table_height) if at_table else workspace.clip(p0)
+        target = closing_pose(p0, workspace, table_height)
     elif p <= config.raise_ratio:
         branch = "raise"
         z = table_height + rng.uniform(*config.raise_height)
@@ -248,57 +244,3 @@ class EpsilonGreedy:
     ) -> Action:
         chosen = self.explore if rng.random() < self.epsilon else self.policy
         return chosen.act(robot, i0, it, step, rng)
-
-
-@dataclass(frozen=True)
-class AttemptTrace:
-    """One attempt: ``i0`` (H, W, 3), each step's image I_t and decision, and how it ended
-    (``closed_by``: "policy", or "step_limit" when ``max_steps`` ran out)."""
-
-    i0: NDArray[np.uint8]
-    images: list[NDArray[np.uint8]]
-    steps: list[ServoStep]
-    closed_by: Literal["policy", "step_limit"]
-    final_pose: FloatArray
-
-
-def run_attempt(
-    robot: Robot,
-    policy: Policy,
-    rng: np.random.Generator,
-    config: ServoConfig | None = None,
-    start_pose: ArrayLike | None = None,
-) -> AttemptTrace:
-    """Run one grasp attempt with ``policy`` and end with the gripper closed.
-
-    Opens the gripper, records I_0 with the arm out of view, moves to ``start_pose`` (4,)
-    (default: the workspace's centre in x, y at its top, yaw 0), then observes and acts
-    until the policy closes or ``config.max_steps`` decisions were made; then it closes
-    anyway (after descending to the table when ``config.close_at_table``). Only those two
-    fields of ``config`` are used here, so any :class:`Policy` runs with it.
-    """
-    cfg = config or ServoConfig()
-    ws = robot.workspace
-    robot.open_gripper()
-    robot.move_out_of_view()
-    i0 = robot.observe().rgb
-    if start_pose is None:
-        lo, hi = np.asarray(ws.low), np.asarray(ws.high)
-        start_pose = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2], 0.0])
-    robot.move_to(start_pose)
-    images: list[NDArray[np.uint8]] = []
-    steps: list[ServoStep] = []
-    for t in range(cfg.max_steps):
-        it = robot.observe().rgb
-        action = policy.act(robot, i0, it, t, rng)
-        images.append(it)
-        steps.append(action.info)
-        robot.move_to(action.target)
-        if action.close:
-            robot.close_gripper()
-            return AttemptTrace(i0, images, steps, "policy", robot.pose())
-    pose = robot.pose()
-    if cfg.close_at_table:
-        robot.move_to(closing_pose(pose, ws, robot.table_height))
-    robot.close_gripper()
-    return AttemptTrace(i0, images, steps, "step_limit", robot.pose())

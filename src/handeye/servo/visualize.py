@@ -8,6 +8,7 @@ calibration, so this is for inspection only: the controller never sees it.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,7 @@ from PIL import Image, ImageDraw
 
 from handeye.geometry import project
 from handeye.robot import Calibration
-from handeye.servo.servo import AttemptTrace, ServoStep
+from handeye.servo.servo import ServoStep
 
 
 def score_colour(score: float) -> tuple[int, int, int]:
@@ -59,22 +60,23 @@ def draw_step(
 
 
 def save_attempt(
-    trace: AttemptTrace,
+    images: Sequence[NDArray[np.uint8]],
+    decisions: Sequence[ServoStep],
     calibration: Calibration,
     table_height: float,
     out_dir: str | Path,
     scale: int = 4,
     frame_ms: int = 500,
 ) -> Path:
-    """Write ``step_XXX.png`` per step and ``attempt.gif`` (one frame per step) to
-    ``out_dir``; returns the GIF's path."""
+    """Write ``step_XXX.png`` per decision and ``attempt.gif`` (one frame per decision) to
+    ``out_dir``; ``images[k]`` is the image decision ``k`` was made on. Returns the GIF."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    if not trace.steps:
-        raise ValueError(f"save_attempt: the trace has no steps to draw (out_dir={out})")
+    if not decisions:
+        raise ValueError(f"save_attempt: the attempt has no decisions to draw (out_dir={out})")
     frames = [
         Image.fromarray(draw_step(im, st, calibration, table_height, scale))
-        for im, st in zip(trace.images, trace.steps, strict=True)
+        for im, st in zip(images, decisions, strict=False)
     ]
     for i, frame in enumerate(frames):
         frame.save(out / f"step_{i:03d}.png")
