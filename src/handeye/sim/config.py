@@ -24,10 +24,14 @@ def _check_range(name: str, r: Range) -> Range:
 
 
 class CameraConfig(Config):
-    """The over-the-shoulder camera. Poses are in the robot's frame (metres, degrees)."""
+    """The over-the-shoulder camera. Poses are in the robot's frame (metres, degrees).
 
-    width: int = Field(64, ge=16, le=1024)
-    height: int = Field(64, ge=16, le=1024)
+    The default 72x72 matches the network's ``cpu`` preset (72 stored, 64 cropped); the
+    ``paper`` cell preset renders 512x512 (the paper's crop of its 640x512 camera).
+    """
+
+    width: int = Field(72, ge=16, le=1024)
+    height: int = Field(72, ge=16, le=1024)
     #: camera position: behind and above the robot base, looking over its shoulder
     position: tuple[float, float, float] = (0.05, 0.55, 0.50)
     #: the point the camera looks at, relative to the bin centre
