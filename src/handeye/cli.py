@@ -193,6 +193,45 @@ def _train(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
+# ---------------------------------------------------------------- collect (the fleet)
+
+
+@command("collect", "grasp attempts from a fleet of simulated robots (Ray actors) into shards")
+def _collect(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("--robots", type=int, default=14, help="robot ids 0..R-1, one actor each")
+    p.add_argument("--attempts", type=int, required=True, help="N in total; a rerun continues")
+    p.add_argument("--steps", type=int, default=None, help="T: time steps per attempt")
+    p.add_argument("--out", required=True, help="dataset directory (shared by all robots)")
+    p.add_argument("--round", type=int, default=None, help="collection round (default 0)")
+    p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
+    p.add_argument("--checkpoint", default=None, help="run dir or .pt: ε-greedy servo policy")
+    p.add_argument("--epsilon", type=float, default=None, help="ε of the servo policy (0.1)")
+    p.add_argument("--cell-preset", default="cpu", choices=["cpu", "paper"])
+    p.add_argument("--cell-config", default=None, help="cell config YAML over the preset")
+    p.add_argument("--records-per-shard", type=int, default=None, help="shard size (16)")
+    p.add_argument("--cpus-per-robot", type=float, default=None, help="default: CPUs shared")
+
+    def run(a: argparse.Namespace) -> int:
+        from handeye.collect import collect, collect_config
+
+        config = collect_config(
+            a.attempts,
+            robots=a.robots,
+            steps=a.steps,
+            round=a.round,
+            checkpoint=a.checkpoint,
+            epsilon=a.epsilon,
+            cell_preset=a.cell_preset,
+            cell_path=a.cell_config,
+            records_per_shard=a.records_per_shard,
+            cpus_per_robot=a.cpus_per_robot,
+        )
+        print(collect(config, a.out, ray_address=a.ray_address).summary())
+        return 0
+
+    return run
+
+
 # ---------------------------------------------------------------- entry point
 
 

@@ -1,0 +1,571 @@
+"""A fleet of simulated robots collecting grasp attempts (paper §5.2): one Ray actor per
+robot, each holding its own :class:`~handeye.sim.cell.SimCell` and its own shard writer.
+
+- Work split: attempt ``i`` (0..N-1) of a round belongs to robot ``i mod R``, so raising N
+  never moves an attempt to another robot.
+- Ids and seeds are functions of (round, robot, attempt): :func:`episode_id`,
+  :func:`attempt_seed`. A resumed attempt has the same id and seed as it would have had in
+  an uninterrupted run, but not necessarily the same bin contents or actuation noise: the
+  cell's state (objects swapped every K attempts, its noise generator) depends on what
+  that robot process did before. The seed drives the attempt's own choices (start pose,
+  random commands, the ε draws); objects and variation are recorded with every attempt.
+- Resume: episode ids already in the output directory are skipped, so the same command
+  again continues to N without duplicates.
+- Faults: every actor writes small shards itself (temporary name, then rename), and its
+  replies say when its buffer reached the disk. A robot whose worker dies (or whose attempt
+  raises) is re-created; the attempts it had not written yet are re-queued, after
+  checking the robot's shards on disk. A robot that fails more than ``max_restarts``
+  times stops the collection with its last error.
+- The driver only sees small :class:`AttemptSummary` replies; images never leave the
+  actor. Ray is imported when a collection starts, not with this module.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from pydantic import Field
+
+from handeye import __version__
+from handeye.collect.episode import AttemptConfig, run_attempt
+from handeye.config import Config, ConfigError, load_config
+from handeye.data.shards import episode_ids, list_shards, read_index, shard_config
+from handeye.servo.servo import ServoConfig
+from handeye.sim.config import CellConfig, cell_config
+
+if TYPE_CHECKING:
+    from ray.actor import ActorHandle
+
+COLLECT_FORMAT_VERSION = 1
+"""Version of the collection metadata stored in every shard (``handeye.config``)."""
+
+#: settings that must match the shards a round already has for a rerun to continue it
+_SAME_ROUND = ("robots", "seed", "attempt", "cell", "checkpoint", "epsilon", "servo")
+
+
+class CollectError(RuntimeError):
+    """A collection that cannot start or cannot go on (bad output, a robot failing)."""
+
+
+class CollectConfig(Config):
+    """One collection round of the fleet."""
+
+    #: R robots, ids 0..R-1; each is one Ray actor with its own cell
+    robots: int = Field(14, ge=1, le=100_000)
+    #: N: attempts of this round in total; a rerun into the same directory continues to N
+    attempts: int = Field(ge=0)
+    round: int = Field(0, ge=0)
+    #: mixed into every attempt's seed (with round, robot and attempt index)
+    seed: int = Field(0, ge=0)
+    attempt: AttemptConfig = AttemptConfig()
+    cell: CellConfig = CellConfig()
+    #: a checkpoint file (or a training run directory: its best.pt): ε-greedy servo policy
+    #: with that network; None: random motor commands
+    checkpoint: str | None = None
+    #: ε of the ε-greedy servo policy (one decision in ten at random in the paper)
+    epsilon: float = Field(0.1, ge=0.0, le=1.0)
+    servo: ServoConfig = ServoConfig()
+    #: small shards: a killed robot loses (and redoes) at most this many attempts
+    records_per_shard: int = Field(16, ge=1)
+    #: how often one robot may fail (worker died, attempt raised) before collection stops
+    max_restarts: int = Field(3, ge=0)
+    #: Ray CPUs reserved per robot actor; None: the cluster's CPUs shared evenly, at most 1
+    cpus_per_robot: float | None = Field(None, gt=0.0)
+
+    @property
+    def policy(self) -> str:
+        """The policy name recorded with each attempt."""
+        return "random" if self.checkpoint is None else "servo"
+
+
+def collect_config(
+    attempts: int,
+    *,
+    robots: int | None = None,
+    steps: int | None = None,
+    round: int | None = None,
+    checkpoint: str | Path | None = None,
+    epsilon: float | None = None,
+    cell_preset: str = "cpu",
+    cell_path: str | Path | None = None,
+    records_per_shard: int | None = None,
+    cpus_per_robot: float | None = None,
+    **overrides: Any,
+) -> CollectConfig:
+    """A :class:`CollectConfig` from the command line's options (None: the default) and
+    dotted ``overrides`` (e.g. ``**{"attempt.detector.drop_wait": 0.5}``)."""
+    if epsilon is not None and checkpoint is None:
+        raise ConfigError("epsilon: only used by the servo policy; pass a checkpoint as well")
+    given = {
+        "attempts": attempts,
+        "robots": robots,
+        "attempt.steps": steps,
+        "round": round,
+        "checkpoint": None if checkpoint is None else str(checkpoint),
+        "epsilon": epsilon,
+        "records_per_shard": records_per_shard,
+        "cpus_per_robot": cpus_per_robot,
+    }
+    values: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
+    values["cell"] = cell_config(cell_preset, cell_path).model_dump()
+    return load_config(CollectConfig, None, **values, **overrides)
+
+
+def episode_id(round: int, robot: int, attempt: int) -> str:
+    """The id of attempt ``attempt`` (global index in its round) of ``robot``."""
+    return f"r{round}-robot{robot:03d}-{attempt:08d}"
+
+
+def attempt_seed(seed: int, round: int, robot: int, attempt: int) -> int:
+    """The seed of one attempt: the same in every run, whatever ran before it."""
+    return int(np.random.SeedSequence([seed, round, robot, attempt]).generate_state(1)[0])
+
+
+def shard_prefix(round: int, robot: int) -> str:
+    """File-name prefix of a robot's shards in a round (the writer appends ``-...``)."""
+    return f"r{round}-robot{robot:03d}"
+
+
+@dataclass(frozen=True)
+class AttemptSummary:
+    """What a robot reports per attempt. ``written``: this attempt and every earlier one
+    of this robot process are in shards on disk (``shards``: those written now)."""
+
+    attempt: int
+    episode_id: str
+    robot_id: int
+    label: int
+    written: bool
+    shards: list[str]
+    pid: int
+
+
+@dataclass(frozen=True)
+class CollectSummary:
+    """The outcome of :func:`collect`. ``new``: attempts this run wrote; ``skipped``:
+    already in the directory; ``shards``/``bytes``: shards this run wrote."""
+
+    out_dir: str
+    round: int
+    attempts: int
+    new: int
+    skipped: int
+    successes: int
+    restarts: int
+    seconds: float
+    shards: list[str] = field(default_factory=list)
+    bytes: int = 0
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / self.new if self.new else float("nan")
+
+    @property
+    def attempts_per_second(self) -> float:
+        return self.new / self.seconds if self.seconds > 0 else float("nan")
+
+    @property
+    def bytes_per_attempt(self) -> float:
+        return self.bytes / self.new if self.new else float("nan")
+
+    def to_dict(self) -> dict[str, object]:
+        out = asdict(self)
+        out.pop("shards")
+        out["shard_count"] = len(self.shards)
+        out["success_rate"] = self.success_rate
+        out["attempts_per_second"] = self.attempts_per_second
+        out["bytes_per_attempt"] = self.bytes_per_attempt
+        return out
+
+    def summary(self) -> str:
+        return (
+            f"{self.out_dir}: round {self.round}, {self.attempts} attempts "
+            f"({self.new} new, {self.skipped} already there), success rate "
+            f"{self.success_rate:.1%}, {self.attempts_per_second:.2f} attempts/s, "
+            f"{self.bytes_per_attempt / 1e3:.1f} kB/attempt, {self.restarts} restarts"
+        )
+
+
+# ---------------------------------------------------------------- the robot (a Ray actor)
+
+
+class RobotWorker:
+    """One robot: a simulated cell, its policy and its shard writer (run as a Ray actor)."""
+
+    def __init__(self, robot_id: int, config: CollectConfig, out_dir: str) -> None:
+        from handeye.data.shards import ShardWriter
+        from handeye.sim.cell import SimCell
+
+        self.robot_id = robot_id
+        self.config = config
+        self.cell = SimCell(robot_id, config.cell)
+        self.policy, self.model_version = _make_policy(config)
+        self.writer = ShardWriter(
+            out_dir,
+            shard_metadata(config),
+            prefix=shard_prefix(config.round, robot_id),
+            records_per_shard=config.records_per_shard,
+        )
+
+    def pid(self) -> int:
+        return os.getpid()
+
+    def attempt(self, index: int) -> AttemptSummary:
+        cfg, cell, k = self.config, self.cell, self.robot_id
+        seed = attempt_seed(cfg.seed, cfg.round, k, index)
+        eid = episode_id(cfg.round, k, index)
+        objects = cell.object_names()
+        attempt = run_attempt(
+            cell, self.policy, np.random.default_rng(seed), cfg.attempt, cell.held_object
+        )
+        record = attempt.record(
+            episode_id=eid,
+            robot_id=k,
+            attempt=index,
+            round=cfg.round,
+            seed=seed,
+            policy=cfg.policy,
+            objects=objects,
+            variation=cell.variation.to_dict(),
+            model_version=self.model_version,
+            epsilon=cfg.epsilon if cfg.checkpoint is not None else 0.0,
+        )
+        before = len(self.writer.paths)
+        self.writer.write(record)
+        written = [str(p) for p in self.writer.paths[before:]]
+        cell.maintain()
+        return AttemptSummary(index, eid, k, record.label, bool(written), written, os.getpid())
+
+    def close(self) -> list[str]:
+        """Flush the buffer; returns the shards written by this call."""
+        before = len(self.writer.paths)
+        self.writer.close()
+        return [str(p) for p in self.writer.paths[before:]]
+
+
+def _make_policy(config: CollectConfig) -> tuple[Any, str | None]:
+    from handeye.servo.servo import EpsilonGreedy, RandomPolicy, ServoPolicy
+
+    if config.checkpoint is None:
+        return RandomPolicy(), None
+    from handeye.model.predictor import GraspPredictor
+
+    predictor = GraspPredictor.from_checkpoint(config.checkpoint)
+    return EpsilonGreedy(ServoPolicy(predictor, config.servo), config.epsilon), predictor.version
+
+
+def shard_metadata(config: CollectConfig) -> dict[str, Any]:
+    """What every shard of a collection stores as ``handeye.config``."""
+    return {
+        "source": "handeye.collect",
+        "format_version": COLLECT_FORMAT_VERSION,
+        "handeye_version": __version__,
+        "collect": config.model_dump(mode="json"),
+    }
+
+
+# ---------------------------------------------------------------- checks before starting
+
+
+def _check_out_dir(out_dir: str | Path) -> Path:
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise CollectError(f"--out {out}: expected a dataset directory, but it is a file")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CollectError(f"--out {out}: cannot create the dataset directory: {e}") from e
+    if not os.access(out, os.W_OK):
+        raise CollectError(f"--out {out}: the dataset directory is not writable")
+    return out
+
+
+def _resolve_checkpoint(config: CollectConfig) -> CollectConfig:
+    """The checkpoint as an absolute file path, checked against the cell's camera."""
+    if config.checkpoint is None:
+        return config
+    path = Path(config.checkpoint)
+    if path.is_dir():
+        path = path / "best.pt"
+    if not path.is_file():
+        raise CollectError(
+            f"checkpoint {config.checkpoint}: expected a checkpoint file or a training run "
+            f"directory with best.pt; {path} not found"
+        )
+    from handeye.model.checkpoint import load_checkpoint
+
+    size = load_checkpoint(path).config.image_size
+    cam = config.cell.camera
+    if (cam.width, cam.height) != (size, size):
+        raise CollectError(
+            f"checkpoint {path}: the model takes {size}x{size} images but cell.camera is "
+            f"{cam.width}x{cam.height}; collect with a cell preset of that image size"
+        )
+    return config.model_copy(update={"checkpoint": str(path.resolve())})
+
+
+def _round_shards(out: Path, round: int, robot: int | None = None) -> list[Path]:
+    prefix = f"r{round}-robot" if robot is None else f"{shard_prefix(round, robot)}-"
+    return [p for p in list_shards(out) if p.name.startswith(prefix)]
+
+
+def _check_same_round(out: Path, config: CollectConfig) -> None:
+    """A rerun continues a round only with the settings that round was collected with."""
+    shards = _round_shards(out, config.round)
+    if not shards:
+        return
+    stored = shard_config(shards[0]).get("collect")
+    if not isinstance(stored, dict):
+        raise CollectError(f"{shards[0]}: no 'collect' settings in its metadata")
+    new = config.model_dump(mode="json")
+    differ = [k for k in _SAME_ROUND if stored.get(k) != new[k]]
+    if differ:
+        raise CollectError(
+            f"{out}: round {config.round} was collected with other settings of {differ} "
+            f"(see {shards[0].name}); rerun with those, or use another --round or --out"
+        )
+
+
+# ---------------------------------------------------------------- the driver
+
+
+def collect(
+    config: CollectConfig,
+    out_dir: str | Path,
+    ray_address: str | None = None,
+    progress: bool = True,
+    on_attempt: Callable[[AttemptSummary], None] | None = None,
+) -> CollectSummary:
+    """Run (or continue) one collection round: ``config.attempts`` attempts in total, spread
+    over ``config.robots`` Ray actors, written as shards into ``out_dir``.
+
+    Uses the running Ray instance if there is one, else connects to ``ray_address`` or
+    starts a local one (all of this machine's CPUs; shut down again at the end).
+    ``on_attempt`` sees every robot's reply as it arrives. The summary's ``seconds`` count
+    from the fleet's start (robots starting included, Ray's own start not).
+    """
+    out = _check_out_dir(out_dir)
+    config = _resolve_checkpoint(config)
+    _check_same_round(out, config)
+    done = episode_ids(out)
+    todo: dict[int, deque[int]] = {k: deque() for k in range(config.robots)}
+    for i in range(config.attempts):
+        k = i % config.robots
+        if episode_id(config.round, k, i) not in done:
+            todo[k].append(i)
+    queued = sum(len(q) for q in todo.values())
+    result: dict[str, Any] = dict(out_dir=str(out), round=config.round, attempts=config.attempts)
+    if not queued:
+        return CollectSummary(
+            **result, new=0, skipped=config.attempts, successes=0, restarts=0, seconds=0.0
+        )
+
+    import ray
+
+    started = False
+    if not ray.is_initialized():
+        if ray_address is None:
+            ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=ray_address, log_to_driver=False)
+        started = True
+    start = time.perf_counter()  # after Ray's start: the fleet's own time
+    try:
+        fleet = _Fleet(config, out, todo, progress, on_attempt)
+        fleet.run()
+    finally:
+        if started:
+            ray.shutdown()
+    new = len(fleet.durable)
+    if new != queued:  # every queued attempt must have reached a shard
+        raise CollectError(f"{out}: {queued} attempts queued but {new} written (a bug)")
+    return CollectSummary(
+        **result,
+        new=new,
+        skipped=config.attempts - queued,
+        successes=sum(fleet.labels.values()),
+        restarts=sum(fleet.restarts.values()),
+        seconds=time.perf_counter() - start,
+        shards=fleet.shards,
+        bytes=sum(Path(p).stat().st_size for p in fleet.shards),
+    )
+
+
+_CLOSE = -1  # the attempt index of a robot's final close() call
+
+
+class _Fleet:
+    """The driver's bookkeeping: one call in flight per robot; ``pending[k]``: attempts
+    given to robot k's current process and not yet known to be on disk."""
+
+    def __init__(
+        self,
+        config: CollectConfig,
+        out: Path,
+        todo: dict[int, deque[int]],
+        progress: bool,
+        on_attempt: Callable[[AttemptSummary], None] | None,
+    ) -> None:
+        import ray
+
+        self.config, self.out, self.todo, self.on_attempt = config, out, todo, on_attempt
+        total = ray.cluster_resources().get("CPU", 1.0)
+        share = config.cpus_per_robot or min(1.0, total / config.robots)
+        self.cpus = max(math.floor(share * 1e4) / 1e4, 1e-4)  # Ray's resource granularity
+        self.actor_class: Any = ray.remote(num_cpus=self.cpus, max_restarts=0)(RobotWorker)
+        self.actors: dict[int, ActorHandle] = {}
+        self.in_flight: dict[Any, tuple[int, int]] = {}
+        self.pending: dict[int, set[int]] = {k: set() for k in todo}
+        self.labels: dict[int, int] = {}
+        self.durable: set[int] = set()
+        self.restarts: dict[int, int] = {k: 0 for k in todo}
+        self.shards: list[str] = []
+        self.queued = sum(len(q) for q in todo.values())
+        self.progress = progress
+
+    def run(self) -> None:
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        skipped = self.config.attempts - self.queued
+        self.bar = Progress(
+            TextColumn(f"collect round {self.config.round}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]:.2f} attempts/s, success {task.fields[success]}"),
+            TextColumn("restarts {task.fields[restarts]}"),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            disable=not self.progress,
+        )
+        self.t0 = time.perf_counter()
+        finished = False
+        with self.bar:
+            self.task = self.bar.add_task(
+                "collect",
+                total=self.config.attempts,
+                completed=skipped,
+                rate=0.0,
+                success="-",
+                restarts=0,
+            )
+            try:
+                for k in self.todo:
+                    if self.todo[k]:
+                        self.actors[k] = self._spawn(k)
+                        self._submit(k)
+                while self.in_flight:
+                    self._receive()
+                finished = True
+            finally:
+                self._stop(flush=not finished)
+
+    def _spawn(self, k: int) -> ActorHandle:
+        return self.actor_class.remote(k, self.config, str(self.out))
+
+    def _submit(self, k: int) -> None:
+        actor = self.actors[k]
+        if self.todo[k]:
+            i = self.todo[k].popleft()
+            self.pending[k].add(i)
+            self.in_flight[actor.attempt.remote(i)] = (k, i)
+        else:
+            self.in_flight[actor.close.remote()] = (k, _CLOSE)
+
+    def _receive(self) -> None:
+        import ray
+        from ray.exceptions import RayActorError, RayTaskError
+
+        (ref,), _ = ray.wait(list(self.in_flight), num_returns=1)
+        k, i = self.in_flight.pop(ref)
+        try:
+            reply = ray.get(ref)
+        except (RayActorError, RayTaskError) as e:
+            self._restart(k, e)
+            self._submit(k)
+            return
+        if i == _CLOSE:
+            self.shards += reply
+            self._written(k)
+            ray.kill(self.actors.pop(k))
+        else:
+            self.labels[i] = reply.label
+            self.shards += reply.shards
+            if reply.written:
+                self._written(k)
+            self._submit(k)
+            if self.on_attempt is not None:
+                self.on_attempt(reply)
+        self._show()
+
+    def _written(self, k: int) -> None:
+        self.durable |= self.pending[k]
+        self.pending[k] = set()
+
+    def _restart(self, k: int, error: Exception) -> None:
+        """Replace robot k's process; re-queue what it had not written to disk."""
+        import ray
+
+        self.restarts[k] += 1
+        if self.restarts[k] > self.config.max_restarts:
+            raise CollectError(
+                f"robot {k} failed {self.restarts[k]} times (max_restarts "
+                f"{self.config.max_restarts}); last error: {error}"
+            ) from error
+        ray.kill(self.actors[k], no_restart=True)
+        shards = _round_shards(self.out, self.config.round, k)
+        on_disk = set(read_index(shards).column("episode_id").to_pylist()) if shards else set()
+        r = self.config.round
+        lost = sorted(i for i in self.pending[k] if episode_id(r, k, i) not in on_disk)
+        self.durable |= self.pending[k] - set(lost)
+        for i in lost:
+            self.labels.pop(i, None)
+        self.todo[k].extendleft(reversed(lost))
+        self.pending[k] = set()
+        self.actors[k] = self._spawn(k)
+        why = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        self.bar.console.print(
+            f"robot {k}: worker failed ({type(error).__name__}: {why[:120]}); restarted, "
+            f"{len(lost)} unwritten attempts re-queued"
+        )
+
+    def _show(self) -> None:
+        n = len(self.labels)
+        elapsed = max(time.perf_counter() - self.t0, 1e-9)
+        self.bar.update(
+            self.task,
+            completed=self.config.attempts - self.queued + n,
+            rate=n / elapsed,
+            success=f"{sum(self.labels.values()) / n:.1%}" if n else "-",
+            restarts=sum(self.restarts.values()),
+        )
+
+    def _stop(self, flush: bool) -> None:
+        """Release the actors; after a failure, first let them write their buffers."""
+        import ray
+        from ray.exceptions import GetTimeoutError, RayError
+
+        if flush:
+            closing: list[Any] = [a.close.remote() for a in self.actors.values()]
+            for ref in closing:  # each after its robot's attempt in flight
+                # a dead robot has nothing left to write; the original error follows
+                with contextlib.suppress(RayError, GetTimeoutError):
+                    self.shards += ray.get(ref, timeout=120)
+        for actor in self.actors.values():
+            ray.kill(actor)
+        self.actors = {}
