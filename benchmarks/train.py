@@ -3,7 +3,9 @@
 - ``pipeline_images_per_s``: training steps of the ``cpu`` preset through the real input
   pipeline (synthetic attempts written as shards at the preset's image size, read by
   ``GraspSamples`` through a ``DataLoader``, random crops, normalisation, Adam step),
-  against ``raw_images_per_s``: the same steps on random tensors already in memory.
+  with the decoded cache the trainer uses for datasets under ``cache_mb``, against
+  ``raw_images_per_s``: the same steps on random tensors already in memory.
+  ``streamed_images_per_s``: the same without the cache (datasets over ``cache_mb``).
 Each training case runs ``--rounds`` times interleaved; the best round is reported.
 
 - ``crop_sizes``: raw images/s at other crop sizes (the measurement behind the preset).
@@ -163,14 +165,17 @@ def main() -> None:
         raw, streamed, cached = (max(rates[k]) for k in ("raw", "streamed", "cached"))
         out |= {
             "raw_images_per_s": raw,
-            "pipeline_images_per_s": streamed,
-            "pipeline_fraction_of_raw": streamed / raw,
-            "pipeline_cached_images_per_s": cached,
-            "pipeline_cached_fraction_of_raw": cached / raw,
+            "pipeline_images_per_s": cached,  # the trainer caches data under cache_mb
+            "pipeline_fraction_of_raw": cached / raw,
+            "streamed_images_per_s": streamed,  # datasets over cache_mb
+            "streamed_fraction_of_raw": streamed / raw,
             "workers": a.workers,
             "rounds": a.rounds,
         }
-        print(f"cpu preset: raw {raw:.1f} img/s, pipeline {streamed:.1f} ({streamed / raw:.0%})")
+        print(
+            f"cpu preset: raw {raw:.1f} img/s, pipeline {cached:.1f} ({cached / raw:.0%}), "
+            f"streamed {streamed:.1f} ({streamed / raw:.0%})"
+        )
         sizes = {}
         for crop in (72, 96):
             c = ModelConfig(image_size=crop + 8, crop_size=crop, pool_strides=(2, 2, 2))

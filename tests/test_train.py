@@ -66,6 +66,7 @@ def test_training_writes_the_run(data: Path, tmp_path: Path) -> None:
     assert result.best.is_file() and result.last.is_file() and result.epoch == 3
     run = json.loads((tmp_path / "run" / "config.json").read_text())
     assert run["format_version"] == 1 and run["config"]["model"]["crop_size"] == 16
+    assert run["cached"] is True  # 30 tiny attempts fit the default cache_mb
     assert TrainConfig.model_validate(run["config"]) == config
     splits = json.loads((tmp_path / "run" / "splits.json").read_text())
     assert run["val_attempts"] == len(splits["val"]) == 10  # robot 2 of 0..2
@@ -78,8 +79,11 @@ def test_training_writes_the_run(data: Path, tmp_path: Path) -> None:
 
 def test_explicit_train_attempts_and_object_holdout(data: Path, tmp_path: Path) -> None:
     ids = [f"synthetic-0-{i:06d}" for i in range(12)]
-    config = TINY.model_copy(update={"epochs": 1, "val_objects": ["synthetic/obj_0"]})
+    config = TINY.model_copy(
+        update={"epochs": 1, "val_objects": ["synthetic/obj_0"], "cache_mb": 0}
+    )
     train(config, data, tmp_path / "r", train_attempts=ids, progress=False)
+    assert json.loads((tmp_path / "r" / "config.json").read_text())["cached"] is False
     splits = json.loads((tmp_path / "r" / "splits.json").read_text())
     assert set(splits["train"]) <= set(ids)
     assert all(int(a[-6:]) % 3 != 2 for a in splits["train"])  # robot 2 held out

@@ -82,7 +82,7 @@ class GraspNet(nn.Module):
 
 def normalize(images: Tensor) -> Tensor:
     """uint8 (..., H, W) in [0, 255] -> float32 in [-1, 1]; the one normalisation."""
-    return images.to(torch.float32).div_(127.5).sub_(1.0)
+    return images.to(torch.float32, copy=True).mul_(1 / 127.5).sub_(1.0)
 
 
 def center_crop(images: Tensor, size: int) -> Tensor:

@@ -41,7 +41,10 @@ class TrainConfig(Config):
     # object names, or a fraction of the distinct objects drawn with ``seed``; 0 = none
     val_objects: list[str] | float = 0.05
     num_workers: int = Field(default=0, ge=0)  # DataLoader worker processes
-    cache: bool = False  # decode every image up front (small datasets, fast epochs)
+    # decode every image up front when the decoded dataset fits in this many MiB (0 =
+    # never): streaming reads and decodes each sample's attempt, about 1-2 ms per sample
+    # on a 2-core CPU, a sixth of a cpu-preset training step; cached epochs cost nothing
+    cache_mb: int = Field(default=1024, ge=0)
     amp: bool = True  # bfloat16 autocast; only ever used on CUDA
     checkpoint_every: int = Field(default=0, ge=0)  # steps between "last" saves; 0 = epochs
     log_every: int = Field(default=10, ge=1)  # steps between TensorBoard train scalars

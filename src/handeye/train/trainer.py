@@ -437,8 +437,10 @@ def train(
     train_ids, val_ids = _split(index, config, train_attempts)
     if not train_ids:
         raise TrainError(f"{data_dir}: no training attempts left after holding out validation")
-    train_set = GraspSamples(data_dir, attempts=train_ids, cache=config.cache)
-    val_set = GraspSamples(data_dir, attempts=val_ids, cache=config.cache) if val_ids else None
+    frames = np.asarray(index.column("steps").to_numpy(), dtype=np.int64) + 1
+    cache = int(frames.sum()) * h * w * 3 <= config.cache_mb * 2**20
+    train_set = GraspSamples(data_dir, attempts=train_ids, cache=cache)
+    val_set = GraspSamples(data_dir, attempts=val_ids, cache=cache) if val_ids else None
     out = Path(out_dir)
     splits = {"train": train_ids, "val": val_ids}
     if resume and (out / "splits.json").is_file():
@@ -456,6 +458,7 @@ def train(
         "val_attempts": len(val_ids),
         "train_samples": len(train_set),
         "val_samples": len(val_set) if val_set else 0,
+        "cached": cache,
     }
     return fit(
         config,
