@@ -13,7 +13,7 @@ from torch.utils.data import Subset
 from handeye.data.dataset import GraspSamples
 from handeye.data.shards import ShardWriter
 from handeye.data.synthetic import make_records
-from handeye.model import GraspPredictor, ModelConfig, load_checkpoint
+from handeye.model import GraspNet, GraspPredictor, ModelConfig, load_checkpoint, save_checkpoint
 from handeye.train import TRAIN_PRESETS, TrainConfig, TrainError, fit, train
 from handeye.train.trainer import ResumableSampler
 
@@ -123,6 +123,10 @@ def test_refusals(data: Path, tmp_path: Path) -> None:
         train(TINY, data, tmp_path / "run", progress=False)
     with pytest.raises(TrainError, match=r"different config.*'lr'"):
         train(TINY.model_copy(update={"lr": 0.1}), data, tmp_path / "run", resume=True)
+    weights_only = tmp_path / "bare" / "last.pt"
+    save_checkpoint(weights_only, GraspNet(TINY.model), train_config=TINY.to_json())
+    with pytest.raises(TrainError, match=r"last\.pt: train_state lacks"):
+        train(TINY, data, tmp_path / "bare", resume=True, progress=False)
     with pytest.raises(ValueError, match="extra"):
         TrainConfig.model_validate({**TINY.model_dump(), "learning_rate": 1.0})
 

@@ -55,6 +55,9 @@ from handeye.train.metrics import classification_metrics
 RESUMABLE_CHANGES = frozenset({"epochs", "num_workers", "log_every", "checkpoint_every"})
 
 
+_TRAIN_STATE_KEYS = ("progress", "optimizer", "scheduler", "crop_rng", "torch_rng")
+
+
 class TrainError(ValueError):
     """Data, a run directory or a config that the trainer cannot use as given."""
 
@@ -238,6 +241,9 @@ def fit(
             raise TrainError(f"{last_path}: nothing to resume (no last checkpoint in {out})")
         ckpt = load_checkpoint(last_path, expected=config.model)
         _check_resume(config, ckpt.train_config, last_path)
+        missing = sorted(set(_TRAIN_STATE_KEYS) - set(ckpt.train_state))
+        if missing:
+            raise TrainError(f"{last_path}: train_state lacks {missing}; cannot resume from it")
         net = ckpt.model
         s = json.loads(ckpt.train_state["progress"])
         epoch, step, step_in_epoch = s["epoch"], ckpt.step, s["step_in_epoch"]
