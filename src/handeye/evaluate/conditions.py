@@ -1,0 +1,69 @@
+"""The perturbation condition: objects pushed during the grasp (beyond the paper, which
+showed it qualitatively). A Policy wrapper, so the Robot protocol stays free of it; the
+push is the simulator's (:meth:`handeye.sim.cell.SimCell.push_object`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from handeye.evaluate.config import PushConfig
+from handeye.geometry import FloatArray
+from handeye.robot import Robot
+from handeye.servo.servo import Action, Policy
+
+
+class Pushable(Protocol):
+    """What the push needs of a simulated bin."""
+
+    def object_names(self) -> list[str]: ...
+
+    def object_position(self, name: str) -> FloatArray: ...
+
+    def push_object(self, name: str, velocity: ArrayLike) -> None: ...
+
+
+def choose_pushed(
+    names: list[str],
+    positions: FloatArray,
+    gripper_xy: FloatArray,
+    how: str,
+    rng: np.random.Generator,
+) -> str:
+    """The object to push: the nearest to the gripper (x, y) or a random one.
+
+    ``positions``: (N, 3) object positions in the order of ``names``.
+    """
+    if how == "nearest":
+        d = np.linalg.norm(positions[:, :2] - gripper_xy[None, :2], axis=1)
+        return names[int(np.argmin(d))]
+    return names[int(rng.integers(len(names)))]
+
+
+@dataclass
+class PushDuringGrasp:
+    """Before decision ``config.at_step`` of every attempt, push an object, then decide."""
+
+    policy: Policy
+    bin: Pushable
+    config: PushConfig
+
+    def act(
+        self,
+        robot: Robot,
+        i0: NDArray[np.uint8],
+        it: NDArray[np.uint8],
+        step: int,
+        rng: np.random.Generator,
+    ) -> Action:
+        names = self.bin.object_names()
+        if step == self.config.at_step and names:
+            positions = np.array([self.bin.object_position(n) for n in names])
+            name = choose_pushed(names, positions, robot.pose()[:2], self.config.target, rng)
+            angle = rng.uniform(0.0, 2 * np.pi)
+            v = self.config.speed * np.array([np.cos(angle), np.sin(angle), 0.0])
+            self.bin.push_object(name, v)
+        return self.policy.act(robot, i0, it, step, rng)

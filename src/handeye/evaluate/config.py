@@ -1,0 +1,161 @@
+"""Typed configuration of an evaluation: methods, protocols, conditions, seeds.
+
+Everything that changes a result is here and is written next to it (``evaluation.json``);
+``workers`` and ``ray_address`` only change where the work runs, never what it computes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, model_validator
+
+from handeye.baselines.handeng import HandEngConfig
+from handeye.baselines.open_loop import OpenLoopConfig
+from handeye.baselines.policies import METHODS, Method
+from handeye.collect.episode import AttemptConfig
+from handeye.config import Config, load_config
+from handeye.servo.servo import ServoConfig
+from handeye.sim.config import CellConfig, ObjectsConfig, Range
+
+Protocol = Literal["without", "with"]
+PROTOCOLS: tuple[Protocol, ...] = ("without", "with")
+Condition = Literal["camera", "push", "actuation"]
+CONDITIONS: tuple[Condition, ...] = ("camera", "push", "actuation")
+
+EVALUATION_FORMAT_VERSION = 1
+
+
+class WithReplacementConfig(Config):
+    """Grasping with replacement: a grasped object is dropped back into the bin."""
+
+    attempts: int = Field(100, ge=1)
+    #: the attempts are split into sessions of this many, each a fresh bin fill on the
+    #: next robot, so they can run in parallel (the split never depends on the workers)
+    session_attempts: int = Field(10, ge=1)
+    objects: int = Field(15, ge=1, le=40)
+
+
+class WithoutReplacementConfig(Config):
+    """Grasping without replacement: grasped objects are taken out of the bin.
+
+    15 objects per bin: 30 attempts can clear it (a method that fails a third of the time
+    empties it around attempt 23); 25 (about what the paper's bin held: its servo cleared
+    it in 30 attempts with 17.5% failures) no longer fit in the simulated tray.
+    """
+
+    repetitions: int = Field(4, ge=1)
+    attempts: int = Field(30, ge=1)
+    objects: int = Field(15, ge=1, le=40)
+    #: failure rates over the first N attempts of every repetition
+    windows: tuple[int, ...] = (10, 20, 30)
+
+    @model_validator(mode="after")
+    def _windows(self) -> WithoutReplacementConfig:
+        w = self.windows
+        if not w or list(w) != sorted(set(w)) or w[0] < 1 or w[-1] > self.attempts:
+            raise ValueError(
+                f"without_replacement.windows: expected increasing values in 1..{self.attempts}"
+                f" (attempts), got {w}"
+            )
+        return self
+
+
+class PushConfig(Config):
+    """Objects pushed during the grasp: before decision ``at_step`` an object in the bin
+    gets a horizontal velocity in a random direction (1 m/s moves one 1-5 cm)."""
+
+    at_step: int = Field(1, ge=0)
+    speed: float = Field(1.0, gt=0.0)
+    target: Literal["nearest", "random"] = "nearest"
+
+
+class CameraShiftConfig(Config):
+    """Camera poses outside the training variation: position offsets drawn from these
+    ranges, beyond the training ranges' upper ends on every axis (defaults: training
+    ranges (-0.08, 0.08), (-0.10, 0.10), (-0.06, 0.06))."""
+
+    camera_position: tuple[Range, Range, Range] = ((0.08, 0.14), (0.10, 0.18), (0.06, 0.10))
+
+
+class ConditionsConfig(Config):
+    """Conditions beyond the paper; the defaults are the paper's (none)."""
+
+    camera: CameraShiftConfig | None = None
+    push: PushConfig | None = None
+    #: multiplies the per-robot actuation bias and the per-move noise ("actuation": 2)
+    actuation_scale: float = Field(1.0, gt=0.0)
+
+    @classmethod
+    def from_names(cls, names: list[Condition]) -> ConditionsConfig:
+        """The conditions named on the command line, each with its default setting."""
+        unknown = [n for n in names if n not in CONDITIONS]
+        if unknown:
+            raise ValueError(f"condition: expected some of {list(CONDITIONS)}, got {unknown}")
+        return cls(
+            camera=CameraShiftConfig() if "camera" in names else None,
+            push=PushConfig() if "push" in names else None,
+            actuation_scale=2.0 if "actuation" in names else 1.0,
+        )
+
+    def names(self) -> list[str]:
+        out = [n for n in ("camera", "push") if getattr(self, n) is not None]
+        return out + ([f"actuation x{self.actuation_scale:g}"] if self.actuation_scale != 1 else [])
+
+
+def _novel_cell() -> CellConfig:
+    return CellConfig(objects=ObjectsConfig(set="novel", per_bin=0, swap_every=0))
+
+
+class EvaluationConfig(Config):
+    """One evaluation: every method on the same sessions (robots, bin fills, seeds)."""
+
+    methods: list[Method] = Field(default_factory=lambda: list(METHODS))
+    protocols: list[Protocol] = Field(default_factory=lambda: list(PROTOCOLS))
+    #: mixed into every session's bin fill and every attempt's seed
+    seed: int = Field(0, ge=0)
+    #: session k runs on robot k mod R (robot ids 0..R-1, the training fleet's first R)
+    robots: int = Field(4, ge=1)
+    with_replacement: WithReplacementConfig = WithReplacementConfig()
+    without_replacement: WithoutReplacementConfig = WithoutReplacementConfig()
+    attempt: AttemptConfig = AttemptConfig(steps=10)
+    #: objects.set is the evaluated set (novel by default); the bin's own upkeep (refills,
+    #: swaps: objects.per_bin, objects.swap_every) is switched off during evaluation
+    cell: CellConfig = Field(default_factory=_novel_cell)
+    conditions: ConditionsConfig = ConditionsConfig()
+    #: what counts as a success: the simulator's ground truth (an object lifted in the
+    #: gripper) or the robot's own success detector (App. B), which can be fooled
+    success: Literal["truth", "detector"] = "truth"
+    servo: ServoConfig = ServoConfig()
+    open_loop: OpenLoopConfig = OpenLoopConfig()
+    hand_engineered: HandEngConfig = HandEngConfig()
+    #: the planning baselines' pre-grasp height above the table (metres)
+    pregrasp_height: float = Field(0.10, ge=0.0)
+    #: parallel workers (Ray tasks, one cell each); 0 or 1: in this process
+    workers: int = Field(0, ge=0)
+    ray_address: str | None = None
+
+    @model_validator(mode="after")
+    def _lists(self) -> EvaluationConfig:
+        for name in ("methods", "protocols"):
+            values = getattr(self, name)
+            if not values or len(set(values)) != len(values):
+                raise ValueError(f"{name}: expected a non-empty list without repeats, got {values}")
+        return self
+
+    def cell_config(self) -> CellConfig:
+        """The cell every worker builds: the conditions applied, the bin's upkeep off."""
+        data: dict[str, Any] = self.cell.model_dump()
+        data["objects"].update(per_bin=0, swap_every=0)
+        c = self.conditions
+        if c.camera is not None:
+            data["variation"]["camera_position"] = c.camera.camera_position
+        for key in ("actuation_bias_xy", "actuation_noise_xy", "actuation_noise_yaw"):
+            data["variation"][key] *= c.actuation_scale
+        return CellConfig.model_validate(data)
+
+
+def evaluation_config(path: str | Path | None = None, **overrides: object) -> EvaluationConfig:
+    """An evaluation config from an optional YAML file plus dotted-key overrides."""
+    return load_config(EvaluationConfig, path, **overrides)

@@ -1,0 +1,128 @@
+"""``evaluate``: every method on the same sessions, then Table 1, its CSV, a bar plot and
+``evaluation.json`` (the resolved config, the checkpoint, every session's robot, objects
+and seeds, every attempt) in the output directory."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from handeye import __version__
+from handeye.baselines.policies import NEEDS_NETWORK
+from handeye.evaluate.config import EVALUATION_FORMAT_VERSION, EvaluationConfig
+from handeye.evaluate.protocols import (
+    AttemptResult,
+    JobRunner,
+    Rate,
+    Session,
+    failure_rates,
+    make_jobs,
+    plan_sessions,
+    run_jobs,
+)
+from handeye.evaluate.report import bar_plot, csv_table, markdown_table
+from handeye.sim.objects import object_name, object_set
+
+
+@dataclass
+class EvaluationResult:
+    """The rates of Table 1, every attempt, and where the report files went."""
+
+    config: EvaluationConfig
+    rates: list[Rate]
+    attempts: list[AttemptResult]
+    sessions: list[Session]
+    checkpoint: str | None = None
+    model_version: str | None = None
+    files: dict[str, Path] = field(default_factory=dict)
+
+    def markdown(self) -> str:
+        return markdown_table(self.rates, title=_title(self.config))
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "format_version": EVALUATION_FORMAT_VERSION,
+            "handeye_version": __version__,
+            "config": self.config.model_dump(mode="json"),
+            "cell": self.config.cell_config().model_dump(mode="json"),
+            "checkpoint": self.checkpoint,
+            "model_version": self.model_version,
+            "rates": [r.to_dict() for r in self.rates],
+            "sessions": [asdict(s) for s in self.sessions],
+            "attempts": [asdict(a) for a in self.attempts],
+        }
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A checkpoint file, or a training run directory's ``best.pt``."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "best.pt"
+    if not p.is_file():
+        raise FileNotFoundError(
+            f"--checkpoint: expected a checkpoint file or a training run directory with "
+            f"best.pt; {p} not found"
+        )
+    return p
+
+
+def _title(config: EvaluationConfig) -> str:
+    conditions = config.conditions.names()
+    extra = f"; conditions: {', '.join(conditions)}" if conditions else ""
+    return (
+        f"Failure rates on {config.cell.objects.set} objects, 95% Wilson intervals "
+        f"(success: {config.success}){extra}"
+    )
+
+
+def evaluate(
+    config: EvaluationConfig,
+    checkpoint: str | Path | None,
+    out_dir: str | Path,
+    runner: JobRunner | None = None,
+) -> EvaluationResult:
+    """Run ``config.methods`` under ``config.protocols`` and write the report into
+    ``out_dir``. ``checkpoint`` (file or run directory) is needed by servo and open loop.
+    ``runner`` replaces the simulated jobs (tests)."""
+    needs = [m for m in config.methods if m in NEEDS_NETWORK]
+    ckpt: str | None = None
+    version: str | None = None
+    if needs:
+        if checkpoint is None:
+            raise ValueError(f"methods {needs} need a trained network: pass a checkpoint")
+        from handeye.model.checkpoint import load_checkpoint
+
+        path = resolve_checkpoint(checkpoint)
+        loaded = load_checkpoint(path)
+        size, cam = loaded.config.image_size, config.cell.camera
+        if (cam.width, cam.height) != (size, size):
+            raise ValueError(
+                f"{path}: the model expects {size}x{size} images but the cell renders "
+                f"{cam.width}x{cam.height}; set cell.camera.width/height to {size}"
+            )
+        ckpt, version = str(path), loaded.version
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    catalogue = [object_name(p) for p in object_set(config.cell.objects.set)]
+    sessions = plan_sessions(config, catalogue)
+    started = time.time()
+    attempts = run_jobs(make_jobs(config.methods, sessions), config, ckpt, runner)
+    result = EvaluationResult(
+        config, failure_rates(attempts, config), attempts, sessions, ckpt, version
+    )
+    files = {
+        "table": out / "table1.md",
+        "csv": out / "table1.csv",
+        "plot": out / "failure_rates.png",
+        "json": out / "evaluation.json",
+    }
+    files["table"].write_text(result.markdown())
+    files["csv"].write_text(csv_table(result.rates))
+    bar_plot(result.rates, files["plot"], title=_title(config))
+    data = result.to_dict()
+    data["wall_seconds"] = time.time() - started
+    files["json"].write_text(json.dumps(data, indent=2))
+    result.files = files
+    return result

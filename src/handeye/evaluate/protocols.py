@@ -1,0 +1,341 @@
+"""The one protocol runner of the paper's §6: with and without replacement.
+
+An evaluation is a list of *sessions*. A session is one bin fill on one robot followed by
+a run of attempts: with replacement, grasped objects are dropped back (the success
+detector's drop test does that); without replacement, after a success the lifted object
+(the simulator's ground truth, :attr:`Detection.held_name`) is taken out of the bin.
+
+Sessions, bin fills and attempt seeds are functions of (seed, protocol, session, attempt)
+only (:func:`plan_sessions`), so every method meets the same robots, objects and seeds,
+and the result never depends on how many workers ran it. A (method, session) pair is one
+job; jobs run in this process or as Ray tasks, one cell each.
+
+The runner works against the :class:`handeye.robot.Bin` protocol and takes the attempt
+itself as a callable, so tests can inject outcomes (:func:`run_session`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from rich.progress import Progress
+
+from handeye.baselines.policies import NEEDS_NETWORK, Method, make_policy
+from handeye.evaluate.config import EvaluationConfig, Protocol
+from handeye.evaluate.stats import wilson_interval
+from handeye.robot import Bin
+
+_PROTOCOL_KEY = {"with": 1, "without": 2}
+
+
+def derive_seed(seed: int, *keys: int) -> int:
+    """A 32-bit seed from a base seed and integer keys (independent streams per key)."""
+    return int(np.random.SeedSequence([seed, *keys]).generate_state(1)[0])
+
+
+@dataclass(frozen=True)
+class Session:
+    """One bin fill on one robot and the seeds of its attempts."""
+
+    protocol: Protocol
+    index: int
+    robot_id: int
+    objects: tuple[str, ...]
+    fill_seed: int
+    attempt_seeds: tuple[int, ...]
+
+    @property
+    def remove_grasped(self) -> bool:
+        return self.protocol == "without"
+
+
+def plan_sessions(config: EvaluationConfig, catalogue: Sequence[str]) -> list[Session]:
+    """Every session of the configured protocols, from the object set ``catalogue`` (names).
+
+    With replacement: ``attempts`` split into sessions of ``session_attempts``; without:
+    one session per repetition. Session k runs on robot k mod ``robots``.
+    """
+    out: list[Session] = []
+    for protocol in config.protocols:
+        if protocol == "with":
+            w = config.with_replacement
+            sizes = [w.session_attempts] * (w.attempts // w.session_attempts)
+            if w.attempts % w.session_attempts:
+                sizes.append(w.attempts % w.session_attempts)
+            n_objects = w.objects
+        else:
+            wo = config.without_replacement
+            sizes, n_objects = [wo.attempts] * wo.repetitions, wo.objects
+        if n_objects > len(catalogue):
+            raise ValueError(
+                f"{protocol} replacement: {n_objects} objects per bin, but the object set "
+                f"{config.cell.objects.set!r} has {len(catalogue)}"
+            )
+        key = _PROTOCOL_KEY[protocol]
+        for s, size in enumerate(sizes):
+            rng = np.random.default_rng(derive_seed(config.seed, key, s, 0))
+            pick = rng.choice(len(catalogue), size=n_objects, replace=False)
+            out.append(
+                Session(
+                    protocol=protocol,
+                    index=s,
+                    robot_id=s % config.robots,
+                    objects=tuple(catalogue[int(i)] for i in pick),
+                    fill_seed=derive_seed(config.seed, key, s, 1),
+                    attempt_seeds=tuple(
+                        derive_seed(config.seed, key, s, 2, k) for k in range(size)
+                    ),
+                )
+            )
+    return out
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What one attempt gave: the detector's verdict, the simulator's truth (None on a
+    real robot) and the lifted object's name (ground truth, None if nothing)."""
+
+    detected: bool
+    truth: bool | None
+    held_name: str | None
+
+
+@dataclass(frozen=True)
+class AttemptResult:
+    """One evaluated attempt. ``success`` is what the tables count."""
+
+    method: str
+    protocol: str
+    session: int
+    attempt: int
+    robot_id: int
+    seed: int
+    success: bool
+    detected: bool
+    truth: bool | None
+    held_name: str | None
+    removed: str | None
+    objects_before: int
+    seconds: float
+
+
+AttemptFn = Callable[[np.random.Generator], Outcome]
+
+
+def run_session(
+    method: str,
+    session: Session,
+    bin: Bin,
+    attempt: AttemptFn,
+    success_from: Literal["truth", "detector"] = "truth",
+    upkeep: Callable[[], object] | None = None,
+) -> list[AttemptResult]:
+    """Fill ``bin``, run the session's attempts with ``attempt`` (given each attempt's
+    generator), remove grasped objects when the protocol says so, call ``upkeep`` (the
+    cell's repairs) between attempts."""
+    bin.fill(list(session.objects), session.fill_seed)
+    results: list[AttemptResult] = []
+    for k, seed in enumerate(session.attempt_seeds):
+        before = len(bin.object_names())
+        t0 = time.perf_counter()
+        out = attempt(np.random.default_rng(seed))
+        if success_from == "truth":
+            if out.truth is None:
+                raise ValueError(
+                    "success='truth' needs the simulator's ground truth; use success='detector'"
+                )
+            success = out.truth
+        else:
+            success = out.detected
+        removed = None
+        if session.remove_grasped and success and out.held_name in bin.object_names():
+            removed = out.held_name
+            bin.remove_object(removed)
+        if upkeep is not None:
+            upkeep()
+        results.append(
+            AttemptResult(
+                method=method,
+                protocol=session.protocol,
+                session=session.index,
+                attempt=k,
+                robot_id=session.robot_id,
+                seed=seed,
+                success=bool(success),
+                detected=out.detected,
+                truth=out.truth,
+                held_name=out.held_name,
+                removed=removed,
+                objects_before=before,
+                seconds=time.perf_counter() - t0,
+            )
+        )
+    return results
+
+
+@dataclass(frozen=True)
+class Job:
+    """One method on one session."""
+
+    method: Method
+    session: Session
+
+
+def run_job(job: Job, config: EvaluationConfig, checkpoint: str | None) -> list[AttemptResult]:
+    """Run one job in a fresh simulated cell (what a worker does)."""
+    from handeye.collect.episode import run_attempt
+    from handeye.evaluate.conditions import PushDuringGrasp
+    from handeye.servo.servo import Policy
+    from handeye.sim.cell import SimCell
+
+    scorer = None
+    if job.method in NEEDS_NETWORK:
+        if checkpoint is None:
+            raise ValueError(f"method {job.method!r} needs a checkpoint")
+        from handeye.model.predictor import GraspPredictor
+
+        scorer = GraspPredictor.from_checkpoint(checkpoint)
+    policy: Policy = make_policy(
+        job.method,
+        scorer,
+        servo=config.servo,
+        open_loop=config.open_loop,
+        hand_engineered=config.hand_engineered,
+        pregrasp_height=config.pregrasp_height,
+    )
+    cell = SimCell(job.session.robot_id, config.cell_config())
+    if config.conditions.push is not None:
+        policy = PushDuringGrasp(policy, cell, config.conditions.push)
+
+    def attempt(rng: np.random.Generator) -> Outcome:
+        a = run_attempt(cell, policy, rng, config.attempt, cell.held_object)
+        return Outcome(a.detection.success, a.detection.lifted_truth, a.detection.held_name)
+
+    try:
+        return run_session(job.method, job.session, cell, attempt, config.success, cell.maintain)
+    finally:
+        cell.close()
+
+
+def _ray_job(job: Job, config: EvaluationConfig, checkpoint: str | None) -> list[AttemptResult]:
+    import torch
+
+    torch.set_num_threads(1)  # one CPU per worker: the cell and the network share it
+    return run_job(job, config, checkpoint)
+
+
+JobRunner = Callable[[Job], list[AttemptResult]]
+
+
+def run_jobs(
+    jobs: Sequence[Job],
+    config: EvaluationConfig,
+    checkpoint: str | None,
+    runner: JobRunner | None = None,
+) -> list[AttemptResult]:
+    """Run ``jobs`` in this process (``workers`` 0 or 1, or a custom ``runner``) or as Ray
+    tasks on ``workers`` CPUs (one cell per task); results in job order."""
+    results: list[list[AttemptResult]] = [[] for _ in jobs]
+    with Progress(transient=True) as progress:
+        bar = progress.add_task("evaluation sessions", total=len(jobs))
+        if runner is not None or config.workers <= 1:
+            run = runner or (lambda job: run_job(job, config, checkpoint))
+            for i, job in enumerate(jobs):
+                results[i] = run(job)
+                progress.advance(bar)
+        else:
+            import ray
+
+            started = not ray.is_initialized()
+            if started:
+                kwargs: dict[str, Any] = {"include_dashboard": False}
+                if config.ray_address:
+                    kwargs["address"] = config.ray_address
+                else:
+                    kwargs["num_cpus"] = config.workers
+                ray.init(**kwargs)
+            try:
+                remote = ray.remote(num_cpus=1)(_ray_job)
+                refs = [remote.remote(job, config, checkpoint) for job in jobs]
+                index = {ref: i for i, ref in enumerate(refs)}
+                pending = list(refs)
+                while pending:
+                    done, pending = ray.wait(pending, num_returns=1)
+                    results[index[done[0]]] = ray.get(done[0])
+                    progress.advance(bar)
+            finally:
+                if started:
+                    ray.shutdown()
+    return [r for batch in results for r in batch]
+
+
+def make_jobs(methods: Sequence[Method], sessions: Sequence[Session]) -> list[Job]:
+    """Every method on every session; the longest sessions first (they bound the wall
+    time), methods interleaved so all of them progress together."""
+    order = sorted(sessions, key=lambda s: -len(s.attempt_seeds))
+    return [Job(m, s) for s in order for m in methods]
+
+
+# ---------------------------------------------------------------- failure rates
+
+
+@dataclass(frozen=True)
+class Rate:
+    """A failure rate with its 95% Wilson interval, for one method and table column."""
+
+    method: str
+    column: str
+    failures: int
+    n: int
+
+    @property
+    def rate(self) -> float:
+        return self.failures / self.n
+
+    @property
+    def interval(self) -> tuple[float, float]:
+        return wilson_interval(self.failures, self.n)
+
+    def to_dict(self) -> dict[str, object]:
+        lo, hi = self.interval
+        return {
+            "method": self.method,
+            "column": self.column,
+            "failures": self.failures,
+            "n": self.n,
+            "failure_rate": self.rate,
+            "ci95": [lo, hi],
+        }
+
+
+def table_columns(config: EvaluationConfig) -> list[tuple[str, Protocol, int | None]]:
+    """The table's columns: (name, protocol, first-N window or None for all attempts)."""
+    cols: list[tuple[str, Protocol, int | None]] = []
+    if "without" in config.protocols:
+        windows = config.without_replacement.windows
+        cols += [(f"without replacement, first {w}", "without", w) for w in windows]
+    if "with" in config.protocols:
+        cols.append(("with replacement", "with", None))
+    return cols
+
+
+def failure_rates(results: Sequence[AttemptResult], config: EvaluationConfig) -> list[Rate]:
+    """Failure rates per method and column: without replacement over the first N attempts
+    of every repetition (N x repetitions attempts), with replacement over all attempts."""
+    rates = []
+    for method in config.methods:
+        for name, protocol, window in table_columns(config):
+            mine = [
+                r
+                for r in results
+                if r.method == method
+                and r.protocol == protocol
+                and (window is None or r.attempt < window)
+            ]
+            if mine:
+                rates.append(Rate(method, name, sum(not r.success for r in mine), len(mine)))
+    return rates

@@ -1,0 +1,93 @@
+"""The paper's Table 1 from failure rates: markdown, CSV, and a bar plot with 95% Wilson
+intervals. Rows are methods, columns the protocols' windows; a cell reads
+``failure% [low, high]``."""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Sequence
+from pathlib import Path
+
+from handeye.evaluate.protocols import Rate
+
+
+def format_rate(rate: Rate) -> str:
+    """``"35.0% [26.4, 44.7]"``: the failure rate and its 95% interval, in percent."""
+    lo, hi = rate.interval
+    return f"{100 * rate.rate:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def _grid(rates: Sequence[Rate]) -> tuple[list[str], list[str], dict[tuple[str, str], Rate]]:
+    methods = list(dict.fromkeys(r.method for r in rates))
+    columns = list(dict.fromkeys(r.column for r in rates))
+    return methods, columns, {(r.method, r.column): r for r in rates}
+
+
+def _header(column: str, rates: dict[tuple[str, str], Rate]) -> str:
+    ns = {r.n for (_, c), r in rates.items() if c == column}
+    n = f"N = {ns.pop()}" if len(ns) == 1 else "N varies"
+    return f"{column} ({n})"
+
+
+def table_rows(rates: Sequence[Rate]) -> list[list[str]]:
+    """Header row then one row per method; a missing cell is ``"-"``."""
+    methods, columns, by = _grid(rates)
+    rows = [["method", *(_header(c, by) for c in columns)]]
+    for m in methods:
+        rows.append([m, *(format_rate(by[m, c]) if (m, c) in by else "-" for c in columns)])
+    return rows
+
+
+def markdown_table(rates: Sequence[Rate], title: str | None = None) -> str:
+    """Table 1 as a markdown table (failure rates, lower is better)."""
+    rows = table_rows(rates)
+    lines = [f"**{title}**", ""] if title else []
+    lines.append("| " + " | ".join(rows[0]) + " |")
+    lines.append("|" + "---|" * len(rows[0]))
+    lines += ["| " + " | ".join(r) + " |" for r in rows[1:]]
+    return "\n".join(lines) + "\n"
+
+
+def csv_table(rates: Sequence[Rate]) -> str:
+    """Table 1 as CSV, the same cells as :func:`markdown_table`."""
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerows(table_rows(rates))
+    return buf.getvalue()
+
+
+def bar_plot(rates: Sequence[Rate], path: str | Path, title: str = "Failure rates") -> Path:
+    """Grouped bars (one group per column, one bar per method) with 95% interval whiskers."""
+    import textwrap
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    methods, columns, by = _grid(rates)
+    x = np.arange(len(columns))
+    width = 0.8 / max(len(methods), 1)
+    fig, ax = plt.subplots(figsize=(3.5 + 1.6 * len(columns), 4.0))
+    for i, m in enumerate(methods):
+        vals: list[float] = []
+        err: list[list[float]] = [[], []]
+        for c in columns:
+            r = by.get((m, c))
+            v = 100 * r.rate if r else np.nan
+            lo, hi = (100 * b for b in r.interval) if r else (np.nan, np.nan)
+            vals.append(v)
+            err[0].append(v - lo)
+            err[1].append(hi - v)
+        ax.bar(x + (i - (len(methods) - 1) / 2) * width, vals, width, yerr=err, capsize=3, label=m)
+    ax.set_xticks(x, [textwrap.fill(_header(c, by), 18) for c in columns], fontsize=8)
+    ax.set_ylabel("failure rate (%)")
+    ax.set_ylim(0, 100)
+    ax.set_title(textwrap.fill(title, 70), fontsize=9)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out

@@ -1,0 +1,25 @@
+"""Confidence intervals for the failure rates of the paper's tables (pure functions)."""
+
+from __future__ import annotations
+
+import math
+from statistics import NormalDist
+
+
+def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion k / n: (low, high) in [0, 1].
+
+    The same as statsmodels' ``proportion_confint(k, n, alpha=1 - confidence,
+    method="wilson")``. Unlike the normal approximation it stays inside [0, 1] and is
+    sensible at 0 or n failures, which small evaluations (N = 40) often give.
+    """
+    if n <= 0 or not 0 <= k <= n:
+        raise ValueError(f"wilson_interval: expected 0 <= k <= n and n > 0, got k={k}, n={n}")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"wilson_interval: confidence must be in (0, 1), got {confidence}")
+    z = NormalDist().inv_cdf(0.5 + confidence / 2)
+    p = k / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
