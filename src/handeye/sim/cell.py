@@ -370,6 +370,15 @@ class SimCell:
         """Ground truth position of an object (tests and visualisation only)."""
         return np.array(self._client.getBasePositionAndOrientation(self._objects[name])[0])
 
+    def push_object(self, name: str, velocity: ArrayLike) -> None:
+        """Give an object a linear velocity (m/s, (3,)): the evaluation's perturbation
+        condition (objects moving during a grasp). Simulation only, not in the Robot API."""
+        if name not in self._objects:
+            raise KeyError(f"push_object: {name!r} is not in the bin (have {self.object_names()})")
+        body = self._objects[name]
+        self._client.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_WAKE_UP)
+        self._client.resetBaseVelocity(body, [float(x) for x in np.asarray(velocity)], (0, 0, 0))
+
     def arm_pixels(self) -> int:
         """How many pixels of the camera image show the arm (tests: is it out of view?)."""
         _, _, seg = self._camera_image(flags=0)
