@@ -232,6 +232,85 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
+# ---------------------------------------------------------------- evaluate (the paper's Table 1)
+
+
+@command("evaluate", "the paper's evaluation protocols: Table 1 with 95% intervals, a bar plot")
+def _evaluate(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("--checkpoint", default=None, help="checkpoint file or training run directory")
+    p.add_argument(
+        "--methods",
+        default=None,
+        help="comma list of servo,open-loop,hand-engineered,random (default: all; without a "
+        "checkpoint, the ones that need none)",
+    )
+    p.add_argument("--protocol", default="both", choices=["with", "without", "both"])
+    p.add_argument("--attempts", type=int, default=None, help="with replacement (100)")
+    p.add_argument("--repetitions", type=int, default=None, help="without replacement (4)")
+    p.add_argument("--workers", type=int, default=None, help="Ray workers; 0/1: in process")
+    p.add_argument(
+        "--condition",
+        action="append",
+        default=[],
+        help="camera (poses outside the training variation), push (objects pushed during "
+        "the grasp), actuation (doubled actuation error); repeat or comma-separate",
+    )
+    p.add_argument("--objects", default=None, choices=["train", "novel"], help="(novel)")
+    p.add_argument("--steps", type=int, default=None, help="T: step limit per attempt (10)")
+    p.add_argument("--robots", type=int, default=None, help="robot ids 0..R-1 (4)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--success", default=None, choices=["truth", "detector"], help="(truth)")
+    p.add_argument("--config", default=None, help="YAML with EvaluationConfig keys")
+    p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
+    p.add_argument("--out", required=True, help="directory for the table, CSV, plot and JSON")
+    p.add_argument("--json", action="store_true", help="print the rates as JSON")
+
+    def run(a: argparse.Namespace) -> int:
+        import json
+
+        from handeye.baselines import METHODS, NEEDS_NETWORK
+        from handeye.evaluate import ConditionsConfig, evaluate, evaluation_config
+
+        if a.methods is None:
+            methods = [m for m in METHODS if a.checkpoint or m not in NEEDS_NETWORK]
+            if not a.checkpoint:
+                print("no --checkpoint: skipping servo and open-loop", file=sys.stderr)
+        else:
+            methods = [m.strip() for m in a.methods.split(",") if m.strip()]
+            needy = [m for m in methods if m in NEEDS_NETWORK]
+            if needy and not a.checkpoint:
+                p.error(f"--methods {','.join(needy)} need a trained network: pass --checkpoint")
+        names = [n.strip() for c in a.condition for n in c.split(",") if n.strip()]
+        given = {
+            "protocols": ["with", "without"] if a.protocol == "both" else [a.protocol],
+            "with_replacement.attempts": a.attempts,
+            "without_replacement.repetitions": a.repetitions,
+            "workers": a.workers,
+            "cell.objects.set": a.objects,
+            "attempt.steps": a.steps,
+            "robots": a.robots,
+            "seed": a.seed,
+            "success": a.success,
+            "ray_address": a.ray_address,
+        }
+        overrides = {k: v for k, v in given.items() if v is not None}
+        overrides["methods"] = methods
+        if names:
+            conditions = ConditionsConfig.from_names(names).model_dump()
+            overrides.update({f"conditions.{k}": v for k, v in conditions.items()})
+        config = evaluation_config(a.config, **overrides)
+        result = evaluate(config, a.checkpoint, a.out)
+        if a.json:
+            files = {k: str(v) for k, v in result.files.items()}
+            print(json.dumps({"rates": [r.to_dict() for r in result.rates], "files": files}))
+        else:
+            print(result.markdown())
+            print(f"wrote {', '.join(str(f) for f in result.files.values())}")
+        return 0
+
+    return run
+
+
 # ---------------------------------------------------------------- entry point
 
 
