@@ -380,9 +380,11 @@ class SimCell:
         self._client.resetBaseVelocity(body, [float(x) for x in np.asarray(velocity)], (0, 0, 0))
 
     def arm_pixels(self) -> int:
-        """How many pixels of the camera image show the arm (tests: is it out of view?)."""
-        _, _, seg = self._camera_image(flags=0)
-        return int(np.count_nonzero((seg & ((1 << 24) - 1)) == self._arm))
+        """How many pixels of the camera image show the moving arm (tests: is it out of
+        view?). The fixed base (link -1) is left out: it is the same in every image."""
+        _, _, seg = self._camera_image(flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX)
+        body, link = seg & ((1 << 24) - 1), (seg >> 24) - 1
+        return int(np.count_nonzero((body == self._arm) & (seg >= 0) & (link >= 0)))
 
     def close(self) -> None:
         self._client.disconnect()
@@ -485,8 +487,9 @@ class SimCell:
         return self.pose()
 
     def _wait_for_arm(self) -> bool:
-        """Step until the joints reach their targets (True) or stop short of them, blocked
-        (False); at most settle_steps."""
+        """Step until the joints reach their targets (True) or stop short of them: True
+        for a small steady-state offset (the caller corrects the residual), False when
+        blocked (by an object or the bin); at most settle_steps."""
         c, ctl = self._client, self.config.control
         joints = list(_ARM_JOINTS)
         for k in range(0, ctl.settle_steps, 3):
@@ -496,7 +499,7 @@ class SimCell:
             if error < 2e-3:
                 return True
             if k >= 6 and max(abs(s[1]) for s in states) < 1e-3:
-                return False
+                return bool(error < 1e-2)
         return True
 
     def _view_matrix(self) -> list[float]:

@@ -1,0 +1,104 @@
+"""Speed of the simulated cell: random grasp attempts per second on one core; prints one
+JSON line at the end.
+
+One process, one cell (robot 0, five training objects, the CPU preset's camera), random
+motor commands with T time steps (rendering I_0..I_T, the drop test's two images and
+depth included), the cell's upkeep between attempts. Reports attempts/s by CPU time
+(``time.process_time``, i.e. per core) and by wall time, physics steps per attempt
+(``SimCell.physics_steps``), and how the time splits between physics, rendering and the
+rest (IK, Python), measured by timing the cell's step and render calls.
+
+Reference: PyBullet's ``KukaDiverseObjectEnv`` takes about 1.08 s per random 8-step
+episode at 48x48 on one core.
+
+    .venv/bin/python benchmarks/sim.py [--attempts 50] [--warmup 5] [--steps 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from handeye.collect.episode import AttemptConfig, run_attempt
+from handeye.servo.servo import RandomPolicy
+from handeye.sim.cell import SimCell
+from handeye.sim.config import CellConfig
+
+
+def _timed(fn: Callable[..., Any], total: list[float]) -> Callable[..., Any]:
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        t = time.process_time()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            total[0] += time.process_time() - t
+
+    return wrapper
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--attempts", type=int, default=50)
+    ap.add_argument("--warmup", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=5, help="T, time steps per attempt")
+    ap.add_argument("--size", type=int, default=None, help="camera side (default: preset)")
+    a = ap.parse_args()
+
+    config = CellConfig()
+    if a.size is not None:
+        config = CellConfig.model_validate(
+            {
+                **config.model_dump(),
+                "camera": {**config.camera.model_dump(), "width": a.size, "height": a.size},
+            }
+        )
+    cell = SimCell(0, config)
+    physics, render = [0.0], [0.0]
+    cell._step = _timed(cell._step, physics)  # type: ignore[method-assign]
+    cell._camera_image = _timed(cell._camera_image, render)  # type: ignore[method-assign]
+    rng = np.random.default_rng(0)
+    attempt = AttemptConfig(steps=a.steps)
+    policy = RandomPolicy()
+
+    def one() -> int:
+        label = int(run_attempt(cell, policy, rng, attempt).detection.success)
+        cell.maintain()
+        return label
+
+    for _ in range(a.warmup):
+        one()
+    physics[0] = render[0] = 0.0
+    steps0 = cell.physics_steps
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    labels = [one() for _ in range(a.attempts)]
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    cell.close()
+    result = {
+        "benchmark": "sim",
+        "attempts": a.attempts,
+        "T": a.steps,
+        "image": [config.camera.width, config.camera.height],
+        "attempts_per_s_cpu": round(a.attempts / cpu, 3),
+        "attempts_per_s_wall": round(a.attempts / wall, 3),
+        "s_per_attempt_cpu": round(cpu / a.attempts, 4),
+        "physics_steps_per_attempt": round((cell.physics_steps - steps0) / a.attempts, 1),
+        "time_split": {
+            "physics": round(physics[0] / cpu, 3),
+            "render": round(render[0] / cpu, 3),
+            "other": round(1 - (physics[0] + render[0]) / cpu, 3),
+        },
+        "success_rate": round(float(np.mean(labels)), 3),
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+    }
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

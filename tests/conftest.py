@@ -1,0 +1,53 @@
+"""Shared fixtures: small simulated cells (48x48 camera) that build in well under a second."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import pytest
+
+SMALL_CAMERA = {"width": 48, "height": 48}
+NO_ACTUATION_ERROR = {
+    "actuation_bias_xy": 0.0,
+    "actuation_noise_xy": 0.0,
+    "actuation_noise_yaw": 0.0,
+}
+
+
+def small_config(**sections: Any) -> Any:
+    """A CellConfig with a 48x48 camera; ``sections`` override whole sections' fields,
+    e.g. ``small_config(objects={"per_bin": 1})``."""
+    from handeye.sim.config import CellConfig
+
+    data: dict[str, Any] = {"camera": dict(SMALL_CAMERA)}
+    for key, value in sections.items():
+        data[key] = {**data.get(key, {}), **value} if isinstance(value, dict) else value
+    return CellConfig.model_validate(data)
+
+
+@pytest.fixture
+def make_cell() -> Iterator[Callable[..., Any]]:
+    """A factory of small cells ``make_cell(robot_id=0, **sections)``, closed after the test."""
+    from handeye.sim.cell import SimCell
+
+    cells: list[Any] = []
+
+    def make(robot_id: int = 0, **sections: Any) -> Any:
+        cell = SimCell(robot_id, small_config(**sections))
+        cells.append(cell)
+        return cell
+
+    yield make
+    for cell in cells:
+        cell.close()
+
+
+@pytest.fixture(scope="module")
+def small_cell() -> Iterator[Any]:
+    """One small cell shared by a module's tests (robot 0, five training objects)."""
+    from handeye.sim.cell import SimCell
+
+    cell = SimCell(0, small_config())
+    yield cell
+    cell.close()

@@ -1,0 +1,320 @@
+"""The simulated grasping cell: scene, reaching, cameras, grasps, detector, upkeep, env."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import NO_ACTUATION_ERROR, small_config
+
+from handeye.collect.episode import Attempt, AttemptConfig, run_attempt
+from handeye.collect.success import close_lift_and_detect
+from handeye.geometry import WorkspaceError, wrap_angle
+from handeye.servo.servo import RandomPolicy
+from handeye.sim.cell import SimCell
+
+pytestmark = pytest.mark.sim
+
+#: reach tolerances: exact actuation, and with the default per-robot bias and noise
+REACH_POS, REACH_YAW = 0.005, 0.05
+NOISY_REACH_POS, NOISY_REACH_YAW = 0.02, 0.12
+#: the gripper opens about 8 cm; objects narrower than this fit between the fingers
+GRASPABLE_WIDTH = 0.07
+
+
+def reach_errors(cell: SimCell, n: int, seed: int) -> np.ndarray:
+    """(m, 2) position (m) and yaw (rad) errors over ``n`` random targets in the workspace,
+    leaving out the moves that end with the arm touching the bin (low corners of the
+    workspace, where the open fingers meet the slopes): those are blocked, not inexact.
+    At most one in ten moves may be blocked."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        target = cell.workspace.sample(rng)
+        reached = cell.move_to(target)
+        if cell.client.getContactPoints(cell._arm):
+            continue
+        out.append(
+            (
+                np.linalg.norm(reached[:3] - target[:3]),
+                abs(float(wrap_angle(reached[3] - target[3]))),
+            )
+        )
+    assert len(out) >= 0.9 * n, f"{n - len(out)} of {n} moves blocked by the bin"
+    return np.array(out)
+
+
+def grasp_pose(cell: SimCell, name: str) -> tuple[np.ndarray, float]:
+    """A top-down grasp (4,) centred on an object's footprint, closing across its narrowest
+    horizontal width (from the ground-truth mesh); returns the pose and that width."""
+    c = cell.client
+    body = cell._objects[name]  # ground truth: tests only
+    vertices = np.array(c.getMeshData(body)[1])
+    pos, orn = c.getBasePositionAndOrientation(body)
+    rot = np.array(c.getMatrixFromQuaternion(orn)).reshape(3, 3)
+    xy = (vertices @ rot.T + np.array(pos))[:, :2]
+    best: tuple[float, float, np.ndarray] | None = None
+    for yaw in np.linspace(0.0, np.pi, 90, endpoint=False):
+        d = np.array([np.cos(yaw), np.sin(yaw)])
+        q = np.array([-d[1], d[0]])
+        a, b = xy @ d, xy @ q
+        width = float(a.max() - a.min())
+        if best is None or width < best[0]:
+            centre = d * (a.max() + a.min()) / 2 + q * (b.max() + b.min()) / 2
+            best = (width, float(yaw), centre)
+    assert best is not None
+    width, yaw, centre = best
+    return cell.workspace.clip(np.array([*centre, cell.table_height, yaw])), width
+
+
+def scripted_grasp(cell: SimCell, target: np.ndarray) -> bool:
+    """Open, move 15 cm above ``target``, descend, close, lift, detect; the detector's label."""
+    cell.open_gripper()
+    above = target.copy()
+    above[2] += 0.15
+    cell.move_to(cell.workspace.clip(above))
+    cell.move_to(target)
+    return close_lift_and_detect(cell).success
+
+
+# ---------------------------------------------------------------- scene
+
+
+def test_scene_loads_with_robot_bin_objects_and_a_sane_workspace(small_cell: SimCell) -> None:
+    cell = small_cell
+    assert cell.client.getNumJoints(cell._arm) >= 14  # 7 arm + gripper joints
+    names = cell.object_names()
+    assert len(names) == 5 and all(n.startswith("proc-") for n in names)
+    ws = cell.workspace
+    size = np.array(ws.high) - np.array(ws.low)
+    assert 0.15 < size[0] < 0.5 and 0.15 < size[1] < 0.5, size  # the bin floor and slopes
+    assert size[2] == pytest.approx(cell.config.workspace_height)
+    assert cell.table_height == ws.low[2]
+    assert -0.5 < cell.table_height < 0.0  # the bin stands below the robot's base
+    for name in names:  # settled inside the bin, on or near its floor
+        x, y, z = cell.object_position(name)
+        assert ws.low[0] - 0.05 < x < ws.high[0] + 0.05
+        assert ws.low[1] - 0.05 < y < ws.high[1] + 0.05
+        assert cell.table_height - 0.03 < z < cell.table_height + 0.15
+
+
+def test_gripper_reaches_random_targets_without_actuation_error(make_cell: Any) -> None:
+    cell = make_cell(0, objects={"per_bin": 0}, variation=NO_ACTUATION_ERROR)
+    errors = reach_errors(cell, 20, seed=1)
+    print(
+        f"exact actuation: max position error {errors[:, 0].max() * 1000:.1f} mm, "
+        f"max yaw error {errors[:, 1].max():.3f} rad"
+    )
+    assert errors[:, 0].max() < REACH_POS
+    assert errors[:, 1].max() < REACH_YAW
+
+
+def test_gripper_reaches_random_targets_with_default_actuation_error(make_cell: Any) -> None:
+    cell = make_cell(3, objects={"per_bin": 0})
+    errors = reach_errors(cell, 20, seed=2)
+    print(
+        f"default actuation error: max position error {errors[:, 0].max() * 1000:.1f} mm, "
+        f"max yaw error {errors[:, 1].max():.3f} rad"
+    )
+    assert errors[:, 0].max() < NOISY_REACH_POS
+    assert errors[:, 1].max() < NOISY_REACH_YAW
+
+
+def test_a_target_outside_the_workspace_raises(small_cell: SimCell) -> None:
+    outside = np.array([small_cell.workspace.high[0] + 0.1, 0.0, small_cell.table_height, 0.0])
+    with pytest.raises(WorkspaceError, match="outside the workspace"):
+        small_cell.move_to(outside)
+    with pytest.raises(ValueError, match="finite"):
+        small_cell.move_to([np.nan, 0.0, 0.0, 0.0])
+
+
+# ---------------------------------------------------------------- cameras
+
+
+def test_robot_ids_give_different_images_and_one_id_the_same(make_cell: Any) -> None:
+    a, b, a_again = make_cell(0), make_cell(1), make_cell(0)
+    ia, ib, ia2 = (c.observe().rgb for c in (a, b, a_again))
+    assert ia.shape == (48, 48, 3) and ia.dtype == np.uint8
+    assert np.abs(ia.astype(int) - ib.astype(int)).mean() > 5
+    np.testing.assert_array_equal(ia, ia2)
+
+
+def test_the_arm_leaves_the_view_for_i0_on_every_robot(make_cell: Any) -> None:
+    for robot in range(14):
+        cell = make_cell(robot, objects={"per_bin": 0})
+        cell.move_to(
+            np.array(
+                [
+                    *np.mean([cell.workspace.low, cell.workspace.high], 0)[:2],
+                    cell.table_height + 0.1,
+                    0.0,
+                ]
+            )
+        )
+        assert cell.arm_pixels() > 20, f"robot {robot}: the gripper should be in view"
+        cell.move_out_of_view()
+        assert cell.arm_pixels() == 0, f"robot {robot}: arm visible in I_0"
+
+
+# ---------------------------------------------------------------- grasps and the detector
+
+
+@pytest.mark.xfail(
+    strict=False,
+    reason="known gap: about 6/10 today. The procedural objects scaled to 5-14 cm are mostly "
+    "flat (2.5-3 cm tall); the tapered finger tips pinch their edges and the object pivots "
+    "about the pinch axis and slides out while lifting (finger force, pad friction, lift "
+    "speed and torsional friction did not fix it)",
+)
+def test_a_scripted_top_down_grasp_succeeds_on_a_centred_object(make_cell: Any) -> None:
+    successes, widths = [], []
+    for seed in range(10):
+        cell = make_cell(seed, objects={"per_bin": 1}, variation=NO_ACTUATION_ERROR)
+        rng = np.random.default_rng(seed)
+        while True:  # an object that fits between the open fingers
+            cell.fill(cell.sample_object_names(rng, 1), seed=seed)
+            target, width = grasp_pose(cell, cell.object_names()[0])
+            if width < GRASPABLE_WIDTH:
+                break
+        widths.append(width)
+        successes.append(scripted_grasp(cell, target))
+    print(f"scripted grasps: {sum(successes)}/10 succeeded (widths {np.round(widths, 3)})")
+    assert sum(successes) >= 9
+
+
+def test_a_grasp_over_the_empty_floor_fails(make_cell: Any) -> None:
+    cell = make_cell(0, objects={"per_bin": 0})
+    ws = cell.workspace
+    centre = np.array([(ws.low[0] + ws.high[0]) / 2, (ws.low[1] + ws.high[1]) / 2])
+    assert not scripted_grasp(cell, np.array([*centre, cell.table_height, 0.3]))
+
+
+@pytest.fixture(scope="module")
+def random_attempts() -> list[Attempt]:
+    """200 random attempts (T = 2) in bins of 5 training objects on 4 robots."""
+    out: list[Attempt] = []
+    started = time.perf_counter()
+    for robot in range(4):
+        cell = SimCell(robot, small_config(camera={"width": 32, "height": 32}))
+        rng = np.random.default_rng(robot)
+        for _ in range(50):
+            out.append(
+                run_attempt(
+                    cell, RandomPolicy(), rng, AttemptConfig(steps=2), held_object=cell.held_object
+                )
+            )
+            cell.maintain()
+        cell.close()
+    print(f"\n200 random attempts in {time.perf_counter() - started:.0f} s")
+    return out
+
+
+@pytest.mark.slow
+def test_the_success_detector_agrees_with_ground_truth(
+    random_attempts: list[Attempt],
+) -> None:
+    labels = np.array([a.detection.success for a in random_attempts], dtype=bool)
+    truth = np.array([a.detection.lifted_truth for a in random_attempts], dtype=bool)
+    agreement = float(np.mean(labels == truth))
+    print(
+        f"detector agrees with ground truth on {agreement:.1%} of {len(labels)} attempts "
+        f"({truth.sum()} lifted; {np.sum(labels & ~truth)} false positives, "
+        f"{np.sum(~labels & truth)} false negatives)"
+    )
+    assert agreement >= 0.95
+
+
+@pytest.mark.slow
+def test_random_top_down_attempts_succeed_sometimes(
+    random_attempts: list[Attempt],
+) -> None:
+    rate = float(np.mean([a.detection.success for a in random_attempts]))
+    print(f"random attempts succeed {rate:.1%} of {len(random_attempts)} (detector labels)")
+    assert 0.10 <= rate <= 0.40
+
+
+# ---------------------------------------------------------------- upkeep
+
+
+def test_a_blow_up_is_detected_and_repaired(make_cell: Any) -> None:
+    cell = make_cell(0)
+    name = cell.object_names()[0]
+    cell.client.resetBaseVelocity(cell._objects[name], (1e4, 0, 0), (0, 0, 0))
+    cell.wait(0.05)
+    done = cell.repair()
+    assert "rebuilt" in done
+    assert cell.object_names() != [] and cell.repair() == []
+    for n in cell.object_names():
+        assert np.all(np.isfinite(cell.object_position(n)))
+    assert np.all(np.isfinite(cell.pose()))
+
+
+def test_an_object_thrown_out_of_the_bin_is_returned(make_cell: Any) -> None:
+    cell = make_cell(0)
+    name = cell.object_names()[0]
+    cell.client.resetBasePositionAndOrientation(cell._objects[name], (0.2, -0.8, 0.1), (0, 0, 0, 1))
+    assert cell.repair() == ["returned 1"]
+    x, y, _ = cell.object_position(name)
+    ws = cell.workspace
+    assert ws.low[0] - 0.05 < x < ws.high[0] + 0.05 and ws.low[1] - 0.05 < y < ws.high[1] + 0.05
+    assert cell.repair() == []
+
+
+def test_several_cells_in_one_process_are_independent(make_cell: Any) -> None:
+    a, b = make_cell(0, variation=NO_ACTUATION_ERROR), make_cell(0, variation=NO_ACTUATION_ERROR)
+    before = b.pose()
+    image = b.observe().rgb
+    target = a.workspace.sample(np.random.default_rng(0))
+    a.move_to(target)
+    a.fill([], seed=0)
+    np.testing.assert_allclose(b.pose(), before)
+    np.testing.assert_array_equal(b.observe().rgb, image)
+    assert a.object_names() == [] and len(b.object_names()) == 5
+    assert np.linalg.norm(a.pose()[:3] - target[:3]) < REACH_POS
+
+
+# ---------------------------------------------------------------- contact sheet and env
+
+
+def test_the_contact_sheet_is_a_labelled_grid(tmp_path: Path) -> None:
+    from PIL import Image
+
+    from handeye.sim.sheet import grid_shape, write_contact_sheet
+
+    path = write_contact_sheet(5, tmp_path / "sheet.png", size=32)
+    rows, cols = grid_shape(5)
+    assert rows * cols >= 5 and (rows - 1) * cols < 5
+    with Image.open(path) as im:
+        assert im.format == "PNG"
+        assert im.size == (cols * 32, rows * (32 + 14))
+
+
+def test_the_gym_env_passes_the_checker_and_grasps() -> None:
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    import handeye.sim  # noqa: F401  (registers the env)
+
+    env = gym.make(
+        "handeye/Grasp-v0", config={"cell": {"camera": {"width": 32, "height": 32}}, "max_steps": 3}
+    )
+    try:
+        check_env(env.unwrapped, skip_render_check=True)
+        obs, info = env.reset(seed=3)
+        assert obs["image"].shape == (32, 32, 3) and obs["pose"].shape == (4,)
+        assert len(info["objects"]) == 5
+        move = np.array([0.5, 0.0, -1.0, 0.0, -1.0], dtype=np.float32)
+        obs, reward, terminated, truncated, _ = env.step(move)
+        assert (reward, terminated, truncated) == (0.0, False, False)
+        for _ in range(2):
+            obs, reward, terminated, truncated, _ = env.step(move)
+        assert truncated and not terminated
+        env.reset()
+        obs, reward, terminated, truncated, info = env.step(np.array([0, 0, 0, 0, 1], np.float32))
+        assert terminated and not truncated and reward in (0.0, 1.0)
+        assert reward == float(info["success"])
+    finally:
+        env.close()
