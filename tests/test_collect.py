@@ -172,3 +172,22 @@ def test_servo_policy_records_model_version_and_epsilon(local_ray: None, tmp_pat
     stored = shard_config(list_shards(tmp_path / "ds")[0])["collect"]
     assert stored["checkpoint"] == str(path.resolve())
     assert np.isfinite(summary.attempts_per_second)
+
+
+@pytest.mark.sim
+def test_a_cell_that_cannot_be_repaired_is_replaced(tmp_path: Path) -> None:
+    from handeye.collect.fleet import NEW_CELL, RobotWorker
+    from handeye.sim.cell import SimulationError
+
+    worker = RobotWorker(0, tiny_config(2, records_per_shard=4), str(tmp_path))
+    broken = worker.cell
+
+    def fail() -> list[str]:
+        raise SimulationError("robot 0: simulation unstable after a rebuild")
+
+    broken.maintain = fail  # type: ignore[method-assign]
+    reply = worker.attempt(0)
+    assert reply.upkeep and reply.upkeep[0].startswith(NEW_CELL) and "unstable" in reply.upkeep[0]
+    assert worker.cell is not broken and worker.cell.object_names()
+    assert worker.attempt(2).upkeep == [] and worker.close()
+    assert ids(tmp_path) == ["r0-robot000-00000000", "r0-robot000-00000002"]

@@ -48,6 +48,8 @@ if TYPE_CHECKING:
 COLLECT_FORMAT_VERSION = 1
 """Version of the collection metadata stored in every shard (``handeye.config``)."""
 
+NEW_CELL = "new cell"  # an upkeep entry: the robot's cell was replaced
+
 #: settings that must match the shards a round already has for a rerun to continue it
 _SAME_ROUND = ("robots", "seed", "attempt", "cell", "checkpoint", "epsilon", "servo")
 
@@ -138,7 +140,8 @@ def shard_prefix(round: int, robot: int) -> str:
 @dataclass(frozen=True)
 class AttemptSummary:
     """What a robot reports per attempt. ``written``: this attempt and every earlier one
-    of this robot process are in shards on disk (``shards``: those written now)."""
+    of this robot process are in shards on disk (``shards``: those written now);
+    ``upkeep``: what the cell's maintenance after the attempt did (swap, repairs)."""
 
     attempt: int
     episode_id: str
@@ -147,6 +150,7 @@ class AttemptSummary:
     written: bool
     shards: list[str]
     pid: int
+    upkeep: list[str] = field(default_factory=list)  # what the cell's maintenance did
 
 
 @dataclass(frozen=True)
@@ -162,6 +166,7 @@ class CollectSummary:
     successes: int
     restarts: int
     seconds: float
+    new_cells: int = 0  # cells replaced because they could not be repaired
     shards: list[str] = field(default_factory=list)
     bytes: int = 0
 
@@ -191,7 +196,8 @@ class CollectSummary:
             f"{self.out_dir}: round {self.round}, {self.attempts} attempts "
             f"({self.new} new, {self.skipped} already there), success rate "
             f"{self.success_rate:.1%}, {self.attempts_per_second:.2f} attempts/s, "
-            f"{self.bytes_per_attempt / 1e3:.1f} kB/attempt, {self.restarts} restarts"
+            f"{self.bytes_per_attempt / 1e3:.1f} kB/attempt, {self.restarts} restarts, "
+            f"{self.new_cells} new cells"
         )
 
 
@@ -242,8 +248,25 @@ class RobotWorker:
         before = len(self.writer.paths)
         self.writer.write(record)
         written = [str(p) for p in self.writer.paths[before:]]
-        cell.maintain()
-        return AttemptSummary(index, eid, k, record.label, bool(written), written, os.getpid())
+        upkeep = self._maintain(seed)
+        return AttemptSummary(
+            index, eid, k, record.label, bool(written), written, os.getpid(), upkeep
+        )
+
+    def _maintain(self, seed: int) -> list[str]:
+        """The cell's upkeep between attempts. A cell that cannot repair itself (e.g. an
+        object that keeps falling through the floor) is replaced by a new cell of the same
+        robot with a fresh draw of objects (from ``seed``), so the robot goes on."""
+        from handeye.sim.cell import SimCell, SimulationError
+
+        try:
+            return self.cell.maintain()
+        except SimulationError as e:
+            self.cell.close()
+            self.cell = SimCell(self.robot_id, self.config.cell)
+            rng = np.random.default_rng([seed, 0xCE11])
+            self.cell.fill(self.cell.sample_object_names(rng), seed=int(rng.integers(2**31)))
+            return [f"{NEW_CELL} after {type(e).__name__}: {e}"]
 
     def close(self) -> list[str]:
         """Flush the buffer; returns the shards written by this call."""
@@ -395,6 +418,7 @@ def collect(
         successes=sum(fleet.labels.values()),
         restarts=sum(fleet.restarts.values()),
         seconds=time.perf_counter() - start,
+        new_cells=fleet.new_cells,
         shards=fleet.shards,
         bytes=sum(Path(p).stat().st_size for p in fleet.shards),
     )
@@ -429,6 +453,7 @@ class _Fleet:
         self.durable: set[int] = set()
         self.restarts: dict[int, int] = {k: 0 for k in todo}
         self.shards: list[str] = []
+        self.new_cells = 0
         self.queued = sum(len(q) for q in todo.values())
         self.progress = progress
 
@@ -453,7 +478,7 @@ class _Fleet:
             TimeRemainingColumn(),
             disable=not self.progress,
         )
-        self.t0 = time.perf_counter()
+        self.t0 = self.logged = time.perf_counter()
         finished = False
         with self.bar:
             self.task = self.bar.add_task(
@@ -508,6 +533,10 @@ class _Fleet:
             self.shards += reply.shards
             if reply.written:
                 self._written(k)
+            for note in reply.upkeep:
+                if note.startswith(NEW_CELL):
+                    self.new_cells += 1
+                    self.bar.console.print(f"robot {k}: {note}")
             self._submit(k)
             if self.on_attempt is not None:
                 self.on_attempt(reply)
@@ -546,14 +575,20 @@ class _Fleet:
 
     def _show(self) -> None:
         n = len(self.labels)
-        elapsed = max(time.perf_counter() - self.t0, 1e-9)
+        now = time.perf_counter()
+        completed = self.config.attempts - self.queued + n
+        rate = n / max(now - self.t0, 1e-9)
+        success = f"{sum(self.labels.values()) / n:.1%}" if n else "-"
+        restarts = sum(self.restarts.values())
         self.bar.update(
-            self.task,
-            completed=self.config.attempts - self.queued + n,
-            rate=n / elapsed,
-            success=f"{sum(self.labels.values()) / n:.1%}" if n else "-",
-            restarts=sum(self.restarts.values()),
+            self.task, completed=completed, rate=rate, success=success, restarts=restarts
         )
+        if self.progress and not self.bar.console.is_terminal and now - self.logged > 60:
+            self.logged = now  # no live bar in a log file: a line a minute instead
+            self.bar.console.print(
+                f"{completed}/{self.config.attempts} attempts, {rate:.2f} attempts/s, "
+                f"success {success}, restarts {restarts}, new cells {self.new_cells}"
+            )
 
     def _stop(self, flush: bool) -> None:
         """Release the actors; after a failure, first let them write their buffers."""
