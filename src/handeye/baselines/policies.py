@@ -81,16 +81,15 @@ class _PlanThenGrasp:
         rng: np.random.Generator,
     ) -> Action:
         ws, table = robot.workspace, robot.table_height
+        pose = robot.pose()  # where I_t was taken (planning may move the arm away)
         if step == 0:
             self._grasp, scores = self.plan(robot, i0, it, rng)
-            pose = robot.pose()
             if self._grasp is None:
                 here = closing_pose(pose, ws, table)
                 return Action(here, True, BaselineStep(0, "close", pose, here, found=False))
             above = pregrasp_pose(self._grasp, ws, self.pregrasp_height)
             info = BaselineStep(0, "move", pose, above, grasp=self._grasp, scores=scores)
             return Action(above, False, info)
-        pose = robot.pose()
         found = self._grasp is not None
         target = closing_pose(self._grasp if self._grasp is not None else pose, ws, table)
         return Action(target, True, BaselineStep(step, "close", pose, target, found=found))
