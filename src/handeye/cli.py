@@ -193,6 +193,32 @@ def _train(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
+@command("servo", "closed-loop grasps with a trained network, drawn as in the paper's Fig. 3")
+def _servo(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("--checkpoint", required=True, help="checkpoint file, or a run directory")
+    p.add_argument("--robot-id", type=int, default=0)
+    p.add_argument("--attempts", type=int, default=3)
+    p.add_argument("--steps", type=int, default=10, help="step limit per attempt")
+    p.add_argument("--objects", default="novel", choices=["train", "novel"], help="object set")
+    p.add_argument("--out", required=True, help="directory for GIFs, PNG frames, summary.json")
+
+    def run(a: argparse.Namespace) -> int:
+        from handeye.model.checkpoint import resolve_checkpoint
+        from handeye.servo.run import run_servo
+        from handeye.sim.config import cell_config
+
+        ckpt = resolve_checkpoint(a.checkpoint)
+        cfg = cell_config(**{"objects.set": a.objects})
+        results = run_servo(
+            ckpt, a.out, robot_id=a.robot_id, attempts=a.attempts, steps=a.steps, cell_config=cfg
+        )
+        wins = sum(bool(r["success"]) for r in results)
+        print(f"{wins}/{len(results)} grasps succeeded; GIFs in {a.out}")
+        return 0
+
+    return run
+
+
 # ---------------------------------------------------------------- collect (the fleet)
 
 

@@ -142,3 +142,15 @@ def load_checkpoint(
         train_config=json.loads(tc) if tc else None,
         train_state=dict(raw.get("train_state") or {}),
     )
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A checkpoint file, or a training run directory (its ``best.pt``), as a file path."""
+    p = Path(path)
+    file = p / "best.pt" if p.is_dir() else p
+    if not file.is_file():
+        raise CheckpointError(
+            f"{path}: expected a checkpoint file or a training run directory with best.pt; "
+            f"{file} not found"
+        )
+    return file
