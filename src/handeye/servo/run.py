@@ -45,7 +45,7 @@ def run_servo(
     cell = SimCell(robot_id, cfg)
     policy = ServoPolicy(predictor, servo_config or ServoConfig())
     attempt_config = AttemptConfig(steps=steps)
-    summaries = []
+    summaries: list[dict[str, object]] = []
     try:
         for k in track(range(attempts), description=f"servo on robot {robot_id}"):
             rng = np.random.default_rng([seed, robot_id, k])
