@@ -208,6 +208,8 @@ def test_conditions_change_the_cell() -> None:
     for (lo, _), (_, train_hi) in zip(cell.variation.camera_position, train, strict=True):
         assert lo >= train_hi  # outside the training variation
     assert cell.objects.per_bin == 0 and cell.objects.swap_every == 0
+    assert evaluation_config(**{"cell.camera.width": 48}).cell.objects.set == "novel"
+    assert evaluation_config(**{"cell.objects.set": "train"}).cell.objects.set == "train"
     with pytest.raises(ValueError, match="condition"):
         ConditionsConfig.from_names(["wind"])  # type: ignore[list-item]
 
@@ -264,7 +266,7 @@ def test_tiny_evaluation_in_the_cell(tmp_path: Path, capsys: pytest.CaptureFixtu
         "--steps", "3", "--workers", "0", "--out", str(tmp_path / "out"), "--json",
     ]  # fmt: skip
     (tmp_path / "tiny.yaml").write_text(
-        "cell: {camera: {width: 48, height: 48}, objects: {set: novel}}\n"
+        "cell: {camera: {width: 48, height: 48}}\n"
         "with_replacement: {session_attempts: 2, objects: 3}\n"
     )
     assert main(["evaluate", "--methods", "random,hand-engineered", *overrides]) == 0
@@ -276,3 +278,19 @@ def test_tiny_evaluation_in_the_cell(tmp_path: Path, capsys: pytest.CaptureFixtu
         assert (out / name).stat().st_size > 0
     data = json.loads((out / "evaluation.json").read_text())
     assert len(data["attempts"]) == 4 and data["cell"]["camera"]["width"] == 48
+    assert data["cell"]["objects"]["set"] == "novel"
+
+
+@pytest.mark.sim
+@pytest.mark.ray
+def test_ray_workers_give_the_same_sessions_as_in_process(tmp_path: Path) -> None:
+    cfg = small_config(**{
+        "methods": ["random"], "protocols": ["with"], "attempt.steps": 2,
+        "with_replacement.attempts": 2, "with_replacement.session_attempts": 1,
+        "with_replacement.objects": 2, "cell.camera.width": 48, "cell.camera.height": 48,
+    })  # fmt: skip
+    local = evaluate(cfg, None, tmp_path / "local")
+    parallel = evaluate(cfg.model_copy(update={"workers": 2}), None, tmp_path / "ray")
+    key = [(a.session, a.attempt, a.robot_id, a.seed) for a in local.attempts]
+    assert [(a.session, a.attempt, a.robot_id, a.seed) for a in parallel.attempts] == key
+    assert {a.robot_id for a in parallel.attempts} == {0, 1}

@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from handeye.baselines.handeng import HandEngConfig
 from handeye.baselines.open_loop import OpenLoopConfig
@@ -135,6 +135,15 @@ class EvaluationConfig(Config):
     #: parallel workers (Ray tasks, one cell each); 0 or 1: in this process
     workers: int = Field(0, ge=0)
     ray_address: str | None = None
+
+    @field_validator("cell", mode="before")
+    @classmethod
+    def _novel_by_default(cls, value: Any) -> Any:
+        """A cell given without objects.set evaluates the novel objects (not CellConfig's
+        default, the training set)."""
+        if isinstance(value, dict):
+            value = {**value, "objects": {"set": "novel", **value.get("objects", {})}}
+        return value
 
     @model_validator(mode="after")
     def _lists(self) -> EvaluationConfig:
