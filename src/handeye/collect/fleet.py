@@ -25,9 +25,11 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import signal
+import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -404,7 +406,8 @@ def collect(
     start = time.perf_counter()  # after Ray's start: the fleet's own time
     try:
         fleet = _Fleet(config, out, todo, progress, on_attempt)
-        fleet.run()
+        with _sigterm_interrupts():
+            fleet.run()
     finally:
         if started:
             ray.shutdown()
@@ -422,6 +425,24 @@ def collect(
         shards=fleet.shards,
         bytes=sum(Path(p).stat().st_size for p in fleet.shards),
     )
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM (a scheduler, ``kill``) raises KeyboardInterrupt while collecting, so that
+    the robots write their buffers and Ray shuts down before the process exits."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 _CLOSE = -1  # the attempt index of a robot's final close() call
