@@ -10,11 +10,12 @@ import pytest
 import torch
 from torch.utils.data import Subset
 
+from handeye.config import ConfigError
 from handeye.data.dataset import GraspSamples
 from handeye.data.shards import ShardWriter
 from handeye.data.synthetic import make_records
 from handeye.model import GraspNet, GraspPredictor, ModelConfig, load_checkpoint, save_checkpoint
-from handeye.train import TRAIN_PRESETS, TrainConfig, TrainError, fit, train
+from handeye.train import TRAIN_PRESETS, TrainConfig, TrainError, fit, resolve_config, train
 from handeye.train.trainer import ResumableSampler
 
 SIZE = 20
@@ -151,3 +152,18 @@ def test_training_on_gpu_with_amp(data: Path, tmp_path: Path) -> None:
     assert result.epoch == 2 and all(
         torch.isfinite(v).all() for v in _weights(result.last).values()
     )
+
+
+def test_resolve_config_layers_preset_yaml_and_flags(tmp_path: Path) -> None:
+    path = tmp_path / "t.yaml"
+    path.write_text("model:\n  image_size: 96\n  crop_size: 88\nbatch_size: 8\n")
+    config = resolve_config("cpu", path, epochs=3, lr=None)
+    assert (config.model.image_size, config.model.crop_size) == (96, 88)
+    assert config.model.pool_strides == (2, 2, 2)  # the rest of the preset's model block
+    assert (config.batch_size, config.epochs, config.lr) == (8, 3, 1e-3)
+    assert resolve_config("paper").model.crop_size == 472
+    path.write_text("model:\n  crop: 88\n")
+    with pytest.raises(ConfigError, match=r"t\.yaml: invalid TrainConfig(.|\n)*model\.crop"):
+        resolve_config("cpu", path)
+    with pytest.raises(ConfigError, match="unknown 'big'"):
+        resolve_config("big")
