@@ -283,6 +283,7 @@ def test_tiny_evaluation_in_the_cell(tmp_path: Path, capsys: pytest.CaptureFixtu
 
 @pytest.mark.sim
 @pytest.mark.ray
+@pytest.mark.slow  # Ray's start: ~5 s idle, over a minute on a loaded 2-core machine
 def test_ray_workers_give_the_same_sessions_as_in_process(tmp_path: Path) -> None:
     cfg = small_config(**{
         "methods": ["random"], "protocols": ["with"], "attempt.steps": 2,
