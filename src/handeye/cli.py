@@ -261,7 +261,7 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
 # ---------------------------------------------------------------- evaluate (the paper's Table 1)
 
 
-@command("evaluate", "the paper's evaluation protocols: Table 1 with 95% intervals, a bar plot")
+@command("evaluate", "the paper's evaluation protocols: Table 1 with Wilson intervals, a bar plot")
 def _evaluate(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--checkpoint", default=None, help="checkpoint file or training run directory")
     p.add_argument(
