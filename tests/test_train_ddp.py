@@ -37,7 +37,9 @@ from handeye.train import TrainConfig, train
 torch.set_num_threads(1)
 config = TrainConfig.model_validate_json(sys.argv[3])
 result = train(config, sys.argv[1], sys.argv[2], progress=False)
-print("RESULT", result.step, result.epoch)
+import os, pathlib
+out = pathlib.Path(sys.argv[2]).parent / f"result-{os.environ['RANK']}.txt"
+out.write_text(f"{result.step} {result.epoch}")
 """
 
 
@@ -51,5 +53,6 @@ def test_ddp_on_cpu_with_torchrun(data: Path, tmp_path: Path) -> None:
     proc = subprocess.run([*cmd, TINY.to_json()], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     # 20 train attempts x 2 steps = 40 samples: 20 per rank, 2 batches (16 + 4) per epoch
-    assert proc.stdout.count("RESULT 4 2") == 2, proc.stdout
+    for rank in (0, 1):
+        assert (tmp_path / f"result-{rank}.txt").read_text() == "4 2"
     assert load_checkpoint(tmp_path / "run" / "last.pt").step == 4
