@@ -295,3 +295,12 @@ def test_ray_workers_give_the_same_sessions_as_in_process(tmp_path: Path) -> Non
     key = [(a.session, a.attempt, a.robot_id, a.seed) for a in local.attempts]
     assert [(a.session, a.attempt, a.robot_id, a.seed) for a in parallel.attempts] == key
     assert {a.robot_id for a in parallel.attempts} == {0, 1}
+
+
+def test_the_command_line_help_renders() -> None:
+    from handeye.cli import build_parser
+
+    assert "evaluate" in build_parser().format_help()
+    with pytest.raises(SystemExit) as exit_:
+        main(["evaluate", "--help"])
+    assert exit_.value.code == 0
