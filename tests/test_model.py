@@ -192,3 +192,12 @@ def test_predictor_scores_like_the_network(tmp_path: Path) -> None:
         pred.score(i0[:16], it, motions)
     with pytest.raises(ValueError, match=r"\(N, 5\)"):
         pred.score(i0, it, motions[:, :4])
+
+
+def test_resolve_checkpoint_accepts_a_run_directory(tmp_path: Path) -> None:
+    from handeye.model.checkpoint import resolve_checkpoint
+
+    path = save_checkpoint(tmp_path / "run" / "best.pt", GraspNet(TINY))
+    assert resolve_checkpoint(tmp_path / "run") == path == resolve_checkpoint(path)
+    with pytest.raises(CheckpointError, match=r"best\.pt"):
+        resolve_checkpoint(tmp_path)
