@@ -7,6 +7,8 @@ import pickle
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 import torch
 from torch.utils.data import DataLoader
@@ -20,7 +22,14 @@ from handeye.data.dataset import (
     split_by_robot,
 )
 from handeye.data.schema import EpisodeRecord
-from handeye.data.shards import DatasetError, read_index, write_records
+from handeye.data.shards import (
+    ARROW_SCHEMA,
+    DatasetError,
+    read_index,
+    read_records,
+    record_to_row,
+    write_records,
+)
 from handeye.data.synthetic import BLOB_RADIUS, make_records
 
 
@@ -69,6 +78,71 @@ def test_motion_encoding_matches_hand_computed_values(tmp_path: Path) -> None:
         assert v.dtype == torch.float32 and v.shape == (5,)
         np.testing.assert_allclose(v.numpy(), EXPECTED_V[t - 1], atol=1e-6)
         assert label.dtype == torch.float32 and label.shape == () and float(label) == 1.0
+
+
+def test_record_without_closing_pose_closes_at_the_last_image(tmp_path: Path) -> None:
+    write_records(tmp_path, [hand_made(POSES)])
+    [back] = read_records(tmp_path)
+    assert back.closing_pose is None
+    np.testing.assert_array_equal(back.final_pose, POSES[-1])
+
+
+# The same images, but the gripper closed one move after the last image (as in the real
+# Google data): p_T = CLOSED, every v_t = CLOSED - p_t, the last one included.
+CLOSED = [0.25, -0.1, -0.02, 0.5]
+EXPECTED_V_CLOSED = [
+    [0.25, -0.1, -0.32, math.sin(0.5 - 3.0), math.cos(0.5 - 3.0)],
+    [0.15, -0.15, -0.12, math.sin(0.5 - math.pi / 2), math.cos(0.5 - math.pi / 2)],
+    [0.05, 0.0, -0.02, math.sin(3.5 - 2 * math.pi), math.cos(3.5)],
+]
+
+
+def test_closing_pose_gives_the_exact_motion_of_every_image(tmp_path: Path) -> None:
+    rec = hand_made(POSES)
+    rec.closing_pose = np.array(CLOSED)
+    np.testing.assert_allclose(
+        motions(np.array(POSES), np.array(CLOSED)), EXPECTED_V_CLOSED, atol=1e-6
+    )
+    write_records(tmp_path, [rec])
+    [back] = read_records(tmp_path)
+    np.testing.assert_array_equal(back.closing_pose, CLOSED)
+    for ds in (GraspSamples(tmp_path), GraspSamples(tmp_path, cache=True)):
+        got = [ds[t - 1][2].numpy() for t in (1, 2, 3)]
+        np.testing.assert_allclose(got, EXPECTED_V_CLOSED, atol=1e-6)
+
+
+def test_closing_pose_of_the_wrong_shape_is_an_error() -> None:
+    rec = hand_made(POSES)
+    with pytest.raises(ValueError, match=r"hand-0: closing_pose: expected shape \(4,\)"):
+        EpisodeRecord(**{**rec.__dict__, "closing_pose": np.zeros(3)})
+
+
+def test_version_1_shard_still_reads(tmp_path: Path) -> None:
+    """A shard written before schema version 2: no closing_pose column, version 1."""
+    row = record_to_row(hand_made(POSES))
+    del row["closing_pose"]
+    schema = pa.schema([f for f in ARROW_SCHEMA if f.name != "closing_pose"])
+    table = pa.Table.from_pylist([row], schema=schema).replace_schema_metadata(
+        {b"handeye.schema_version": b"1", b"handeye.config": b"{}"}
+    )
+    pq.write_table(table, tmp_path / "old.parquet", row_group_size=1)
+    [back] = read_records(tmp_path)
+    assert back.closing_pose is None
+    np.testing.assert_array_equal(back.poses, POSES)
+    ds = GraspSamples(tmp_path)
+    np.testing.assert_allclose([ds[t][2].numpy() for t in range(3)], EXPECTED_V, atol=1e-6)
+
+
+def test_version_2_shard_without_closing_pose_column_is_an_error(tmp_path: Path) -> None:
+    row = record_to_row(hand_made(POSES))
+    del row["closing_pose"]
+    schema = pa.schema([f for f in ARROW_SCHEMA if f.name != "closing_pose"])
+    table = pa.Table.from_pylist([row], schema=schema).replace_schema_metadata(
+        {b"handeye.schema_version": b"2"}
+    )
+    pq.write_table(table, tmp_path / "bad.parquet")
+    with pytest.raises(DatasetError, match=r"bad\.parquet: missing columns \['closing_pose'\]"):
+        list(read_records(tmp_path))
 
 
 @pytest.fixture

@@ -93,7 +93,12 @@ def write_tfrecord(path: Path, payloads: list[bytes]) -> list[int]:
 REACHED_XYZ = [(0.10, 0.20, 0.30), (0.12, 0.18, 0.25), (0.15, 0.16, 0.20), (0.20, 0.10, 0.05)]
 REACHED_YAW = [0.1, 0.3, -0.2, 3.0]
 INTRINSICS = [[600.0, 0.0, 320.0], [0.0, 610.0, 256.0], [0.0, 0.0, 1.0]]
-CAMERA_T_BASE = [[0.0, -1.0, 0.0, 0.1], [-1.0, 0.0, 0.0, 0.2], [0.0, 0.0, -1.0, 0.9], [0, 0, 0, 1]]
+CAMERA_T_BASE = [
+    [0.0, -1.0, 0.0, 0.1],
+    [-1.0, 0.0, 0.0, 0.2],
+    [0.0, 0.0, -1.0, 0.9],
+    [0.0, 0.0, 0.0, 1.0],
+]
 
 
 def vec_quat(xyz: tuple[float, float, float], yaw: float) -> list[float]:
@@ -244,17 +249,19 @@ def test_yaw_of_top_down_quaternion() -> None:
     np.testing.assert_allclose(vec_quat_to_pose(vq)[:, 3], [0.0, 0.5, -2.0, 3.1], atol=1e-12)
 
 
+# image N (N = 1, 2, 3) was taken at reached pose N-1; p_T = reached pose 3.
+# dyaw: 3.0-0.1 = 2.9; 3.0-0.3 = 2.7; 3.0-(-0.2) = 3.2 -> wrapped 3.2 - 2 pi.
+DYAW = np.array([2.9, 2.7, 3.2 - 2 * np.pi])
+EXACT_V = [
+    [0.10, -0.10, -0.25, np.sin(DYAW[0]), np.cos(DYAW[0])],
+    [0.08, -0.08, -0.20, np.sin(DYAW[1]), np.cos(DYAW[1])],
+    [0.05, -0.06, -0.15, np.sin(DYAW[2]), np.cos(DYAW[2])],  # the last image: not "close now"
+]
+
+
 def test_motions_match_hand_computed_values() -> None:
     reached = np.array([vec_quat(x, y) for x, y in zip(REACHED_XYZ, REACHED_YAW, strict=True)])
-    # image N (N = 1, 2, 3) was taken at reached pose N-1; p_T = reached pose 3.
-    # dyaw: 3.0-0.1 = 2.9; 3.0-0.3 = 2.7; 3.0-(-0.2) = 3.2 -> wrapped 3.2 - 2 pi.
-    dyaw = np.array([2.9, 2.7, 3.2 - 2 * np.pi])
-    expected = [
-        [0.10, -0.10, -0.25, np.sin(dyaw[0]), np.cos(dyaw[0])],
-        [0.08, -0.08, -0.20, np.sin(dyaw[1]), np.cos(dyaw[1])],
-        [0.05, -0.06, -0.15, np.sin(dyaw[2]), np.cos(dyaw[2])],
-    ]
-    np.testing.assert_allclose(motions(reached), expected, atol=1e-6)
+    np.testing.assert_allclose(motions(reached), EXACT_V, atol=1e-6)
 
 
 def test_record_pairs_images_with_poses_at_image_time(example: Example) -> None:
@@ -266,17 +273,15 @@ def test_record_pairs_images_with_poses_at_image_time(example: Example) -> None:
         centre = rec.images[t][100:400, 200:500].reshape(-1, 3).mean(axis=0)
         np.testing.assert_allclose(centre, colour(n), atol=3)
     assert rec.images[1].shape == (H, W, 3)
-    # poses[t-1] = pose at I_t = reached pose t-1 (t < T); poses[-1] = p_T = reached 3.
-    np.testing.assert_allclose(rec.poses[:, :3], [REACHED_XYZ[0], REACHED_XYZ[1], REACHED_XYZ[3]])
-    np.testing.assert_allclose(rec.poses[:, 3], [0.1, 0.3, 3.0], atol=1e-12)
-    # extra keeps the exact pose of the last image (reached pose 2).
-    np.testing.assert_allclose(rec.extra["pose_at_image"][2], [*REACHED_XYZ[2], -0.2], atol=1e-12)
-    # the command after I_t: commanded pose of step t.
+    # poses[t-1] = pose at I_t = reached pose t-1, t = 1..3 (the last image's included).
+    np.testing.assert_allclose(rec.poses[:, :3], REACHED_XYZ[:3])
+    np.testing.assert_allclose(rec.poses[:, 3], [0.1, 0.3, -0.2], atol=1e-12)
+    # the gripper closed at reached pose 3, where no image was taken.
+    assert rec.closing_pose is not None
+    np.testing.assert_allclose(rec.closing_pose, [*REACHED_XYZ[3], 3.0], atol=1e-12)
+    np.testing.assert_array_equal(rec.final_pose, rec.closing_pose)
+    # the command after I_t: commanded pose of step t (the last one moves to p_T).
     np.testing.assert_allclose(rec.commanded[:, :3], np.array(REACHED_XYZ[1:]) + 0.01, atol=1e-6)
-    # v_t = p_T - p_t as the training code computes it from the record, t = 1, 2.
-    v = rec.poses[-1] - rec.poses[:2]
-    np.testing.assert_allclose(v[:, :3], [[0.10, -0.10, -0.25], [0.08, -0.08, -0.20]], atol=1e-6)
-    np.testing.assert_allclose(v[:, 3], [2.9, 2.7], atol=1e-12)
 
 
 def test_depth_decodes_24_bit_rule_exactly(example: Example) -> None:
@@ -306,8 +311,9 @@ def test_labels_calibration_and_metadata() -> None:
         assert example_to_record(ex, size=16).label == label
     rec = example_to_record(Example(example_bytes(attempt_features()), "f", 0), size=16)
     assert rec.gripper_opening == pytest.approx(0.35)
-    np.testing.assert_allclose(rec.extra["intrinsics"], INTRINSICS)  # un-transposed
-    np.testing.assert_allclose(rec.extra["camera_T_base"], CAMERA_T_BASE)
+    intrinsics = np.asarray(rec.extra["intrinsics"], float)
+    np.testing.assert_allclose(intrinsics, INTRINSICS)  # un-transposed
+    np.testing.assert_allclose(np.asarray(rec.extra["camera_T_base"], float), CAMERA_T_BASE)
     assert rec.extra["robot_name"] == "kuka_3"
     other = Example(example_bytes(attempt_features()), "g", 5)
     assert example_to_record(other, size=16).robot_id == rec.robot_id  # stable per name
@@ -356,10 +362,26 @@ def test_import_google_round_trip_through_shards(tmp_path: Path) -> None:
     recs = list(read_records(tmp_path / "out"))
     assert [r.label for r in recs] == [1, 0, 1]
     assert [r.episode_id for r in recs] == [f"google/{src.name}/{i}" for i in range(3)]
-    np.testing.assert_allclose(recs[0].poses[:, :3], [REACHED_XYZ[i] for i in (0, 1, 3)])
+    np.testing.assert_allclose(recs[0].poses[:, :3], REACHED_XYZ[:3])
+    np.testing.assert_allclose(recs[0].final_pose[:3], REACHED_XYZ[3])
     np.testing.assert_allclose(recs[0].images[2].reshape(-1, 3).mean(0), colour(2), atol=3)
     expected = (depth_units(1)[8::16, 64 + 8 : 576 : 16] / 256_000.0).astype(np.float32)
     np.testing.assert_allclose(recs[0].depths[1], expected, atol=0.6e-4)  # shards: 0.1 mm
+
+
+def test_imported_attempt_trains_on_the_exact_motion_of_every_image(tmp_path: Path) -> None:
+    from handeye.data.dataset import GraspSamples
+
+    src = tmp_path / "grasping_dataset_052.tfrecord-00000-of-00001"
+    write_tfrecord(src, [example_bytes(attempt_features())])
+    import_google([src], tmp_path / "out", size=16, progress=False)
+    ds = GraspSamples(tmp_path / "out")
+    assert len(ds) == 3  # images 1..3
+    for t in (1, 2, 3):
+        _, it, v, label = ds[t - 1]
+        np.testing.assert_allclose(it.float().mean(dim=(1, 2)), colour(t), atol=3)
+        np.testing.assert_allclose(v.numpy(), EXACT_V[t - 1], atol=1e-6)
+        assert float(label) == 1.0
 
 
 def test_import_google_skip_mode_reports_bad_crc_and_missing_key(tmp_path: Path) -> None:

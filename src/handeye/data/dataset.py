@@ -1,8 +1,11 @@
 """Training samples (I_0, I_t, v_t, label) from Parquet shards, and dataset splits.
 
 Each attempt with T steps yields T samples, t = 1..T, with v_t = p_T - p_t encoded as 5
-values in the robot's frame (paper §3.1; :func:`handeye.geometry.encode_motion`). The
-last sample of an attempt (t = T) has v_T = "close now" = (0, 0, 0, 0, 1).
+values in the robot's frame (paper §3.1; :func:`handeye.geometry.encode_motion`): p_t the
+pose at image I_t (``poses[t-1]``), p_T the pose where the gripper closed
+(:attr:`EpisodeRecord.final_pose`: ``closing_pose`` if the record has one, else
+``poses[-1]``). Without a closing pose the last sample (t = T) has v_T = "close now" =
+(0, 0, 0, 0, 1); with one (real data, no image at p_T) it is the last move.
 
 Splits take the index from :func:`handeye.data.shards.read_index` and return disjoint
 ``(train, val)`` lists of episode ids, in index order.
@@ -24,7 +27,14 @@ import torch
 from numpy.typing import NDArray
 from torch.utils.data import Dataset
 
-from handeye.data.shards import DatasetError, OnError, decode_rgb, open_shard, read_index
+from handeye.data.shards import (
+    DatasetError,
+    OnError,
+    decode_rgb,
+    open_shard,
+    present_columns,
+    read_index,
+)
 from handeye.geometry import encode_motion, motion
 
 Sample = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
@@ -32,10 +42,14 @@ Source = str | Path | Sequence[str | Path]
 _Row = tuple[list[Any], NDArray[np.float32], float]  # frames (PNG bytes or arrays), v, label
 
 
-def motions(poses: NDArray[np.float64]) -> NDArray[np.float32]:
-    """Encoded v_t for t = 1..T of one attempt: poses ``(T, 4)`` -> ``(T, 5)`` float32."""
+def motions(
+    poses: NDArray[np.float64], closing_pose: NDArray[np.float64] | None = None
+) -> NDArray[np.float32]:
+    """Encoded v_t for t = 1..T of one attempt: poses ``(T, 4)`` (pose at each image) and
+    the ``(4,)`` closing pose p_T (None: ``poses[-1]``) -> ``(T, 5)`` float32."""
     p = np.asarray(poses, dtype=np.float64).reshape(-1, 4)
-    return encode_motion(motion(p, p[-1]))
+    final = p[-1] if closing_pose is None else np.asarray(closing_pose, dtype=np.float64)
+    return encode_motion(motion(p, final))
 
 
 class GraspSamples(Dataset[Sample]):
@@ -134,12 +148,16 @@ class GraspSamples(Dataset[Sample]):
         if path not in self._files:
             self._files[path] = open_shard(path)
         group = int(self._groups[a])
+        f = self._files[path]
+        columns = present_columns(f, ["images", "poses", "closing_pose", "label"])
         try:
-            table = self._files[path].read_row_group(group, columns=["images", "poses", "label"])
+            table = f.read_row_group(group, columns=columns)
         except (pa.ArrowException, OSError) as e:
             raise DatasetError(f"{path}: row group {group}: unreadable (corrupt?): {e}") from e
         row = table.slice(int(self._group_rows[a]), 1).to_pylist()[0]
-        return row["images"], motions(np.asarray(row["poses"])), float(row["label"])
+        closing = row.get("closing_pose")  # absent in a version-1 shard, null in the sim's
+        v = motions(np.asarray(row["poses"]), None if closing is None else np.asarray(closing))
+        return row["images"], v, float(row["label"])
 
 
 def _chw(frame: bytes | NDArray[np.uint8]) -> torch.Tensor:

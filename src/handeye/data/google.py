@@ -11,15 +11,14 @@ pose of step N-1, and the gripper closed at the reached pose of step K-1 (p_T). 
 at image 0 is not recorded, so image 0 yields no training sample and is dropped. The
 record has T = K-1 steps::
 
-    images    = [I_0 = grasp/image/encoded, grasp/1/image, ..., grasp/K-1/image]
-    poses     = [reached_0, ..., reached_{K-3}, reached_{K-1}]   (pose at I_t; last = p_T)
-    commanded = [commanded_1, ..., commanded_{K-1}]              (the move after I_t)
+    images       = [I_0 = grasp/image/encoded, grasp/1/image, ..., grasp/K-1/image]
+    poses        = [reached_0, ..., reached_{K-2}]     (the pose at I_t, t = 1..T)
+    closing_pose = reached_{K-1}                       (p_T; no image was taken there)
+    commanded    = [commanded_1, ..., commanded_{K-1}] (the move after I_t)
 
-so ``v_t = p_T - p_t = poses[-1] - poses[t-1]`` is the paper's v_t for t = 1..T-1.
-For the last image (t = T) the true pose is reached_{K-2}, not p_T: the real data
-has no image at the pose where the gripper closed, so the schema's "last step closes
-without moving" holds only approximately. The exact pose at each image is kept in
-``extra["pose_at_image"]`` (and :func:`motions` computes the exact v_t).
+so ``v_t = p_T - p_t = closing_pose - poses[t-1]`` is the paper's exact v_t for every
+t = 1..T, the last image's included (its v_T is the final move, not "close now").
+:func:`motions` computes the same from the raw reached poses.
 """
 
 from __future__ import annotations
@@ -45,7 +44,7 @@ from handeye.data.tfrecord import RawRecord, Skipped, TFRecordError, read_tfreco
 from handeye.geometry import FloatArray, encode_motion, motion
 
 OnError = Literal["raise", "skip"]
-CONVERTER_VERSION = 1
+CONVERTER_VERSION = 2  # 2: poses at the images, p_T in closing_pose
 DEFAULT_SIZE = 512  # the paper's stored image side: a 512x512 centre crop of 640x512
 DEPTH_UNITS_PER_METRE = 256_000.0  # 24-bit depth in 1/256 mm
 
@@ -353,8 +352,7 @@ def example_to_record(ex: Example, size: int | None = DEFAULT_SIZE) -> EpisodeRe
     commanded = np.stack([ex.floats(key_commanded(n), 7) for n in range(1, k)])
     axis = approach_axis(reached)
     at_image = vec_quat_to_pose(reached[:-1], axis)  # pose at images 1..K-1
-    p_final = vec_quat_to_pose(reached[-1:], axis)
-    poses = np.concatenate([at_image[:-1], p_final])
+    p_final = vec_quat_to_pose(reached[-1:], axis)[0]  # where the gripper closed
 
     def image(key: str) -> NDArray[np.uint8]:
         try:
@@ -390,7 +388,6 @@ def example_to_record(ex: Example, size: int | None = DEFAULT_SIZE) -> EpisodeRe
         "num_grasp_steps": k,
         "grasp_success": success,
         "approach_axis": "xyz"[axis],
-        "pose_at_image": at_image.tolist(),
         "params": [ex.floats(key_params(n), 5).tolist() for n in range(1, k)],
         "depth0_missing": KEY_CLEAR_DEPTH not in ex,
         "gripper_opening_unit": "gripper/status reading, 0..1 (not metres)",
@@ -410,8 +407,9 @@ def example_to_record(ex: Example, size: int | None = DEFAULT_SIZE) -> EpisodeRe
         steps=k - 1,
         images=images,
         depths=depths,
-        poses=poses,
+        poses=at_image,
         commanded=vec_quat_to_pose(commanded, axis),
+        closing_pose=p_final,
         label=int(success >= 0.5),
         gripper_opening=float(ex.floats(KEY_GRIPPER, 1)[0]),
         drop_difference=float("nan"),  # not in the dataset

@@ -13,8 +13,9 @@ from numpy.typing import NDArray
 
 from handeye.geometry import FloatArray
 
-SCHEMA_VERSION = 1
-SUPPORTED_SCHEMA_VERSIONS = (1,)
+#: 2 added ``closing_pose``; a version-1 shard reads as records without one.
+SCHEMA_VERSION = 2
+SUPPORTED_SCHEMA_VERSIONS = (1, 2)
 
 
 @dataclass
@@ -24,10 +25,14 @@ class EpisodeRecord:
     images: T+1 RGB frames (H, W, 3) uint8: index 0 is I_0 (arm out of view), index t
         (1..T) is I_t, taken at step t before the command of that step.
     depths: T+1 depth frames (H, W) float32 metres, aligned with ``images``.
-    poses: (T, 4) reached gripper poses p_1..p_T (x, y, z, yaw; robot frame); p_T is
-        the pose at which the gripper closed.
-    commanded: (T, 4) the target commanded at step t (the last equals p_T: "close
-        without moving").
+    poses: (T, 4) the gripper pose p_t at which I_t was taken, t = 1..T (x, y, z, yaw;
+        robot frame).
+    commanded: (T, 4) the target commanded at step t, after I_t (the last is where the
+        gripper closes: p_T, or ``closing_pose``).
+    closing_pose: (4,) the pose at which the gripper closed, when no image was taken
+        there (the real Google data: its last image is one move before closing); None
+        when the gripper closed at ``poses[-1]`` without moving (the simulator's
+        records). See :attr:`final_pose`.
     label: 1 success, 0 failure, from the success detector (never ground truth).
     """
 
@@ -53,6 +58,7 @@ class EpisodeRecord:
     started_at: float = 0.0
     finished_at: float = 0.0
     extra: dict[str, object] = field(default_factory=dict)
+    closing_pose: FloatArray | None = None
 
     def __post_init__(self) -> None:
         t = self.steps
@@ -70,5 +76,18 @@ class EpisodeRecord:
                 f"{self.episode_id}: expected poses and commanded of shape ({t}, 4), "
                 f"got {self.poses.shape} and {self.commanded.shape}"
             )
+        if self.closing_pose is not None:
+            self.closing_pose = np.asarray(self.closing_pose, dtype=np.float64)
+            if self.closing_pose.shape != (4,):
+                raise ValueError(
+                    f"{self.episode_id}: closing_pose: expected shape (4,) or None, "
+                    f"got {self.closing_pose.shape}"
+                )
         if self.label not in (0, 1):
             raise ValueError(f"{self.episode_id}: label must be 0 or 1, got {self.label}")
+
+    @property
+    def final_pose(self) -> FloatArray:
+        """(4,) p_T, the pose at which the gripper closed: ``closing_pose`` if set, else
+        ``poses[-1]``. The paper's v_t = final_pose - poses[t-1]."""
+        return self.poses[-1] if self.closing_pose is None else self.closing_pose

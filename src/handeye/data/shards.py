@@ -8,6 +8,9 @@ rewrites old ones. Layout of a row (all fields of the record, plus two derived o
   (value = round(depth_m * 10000)), clipped to 0..65535, i.e. 0..6.5535 m; NaN and
   non-positive depth are stored as 0 ("no reading"), so decoded depth 0.0 means unknown.
 - ``poses``, ``commanded``: list<float64> of length 4*T, the (T, 4) arrays row-major.
+- ``closing_pose``: list<float64> of length 4, or null (the gripper closed at
+  ``poses[-1]``). Added in schema version 2; version-1 shards have no such column and
+  read as records without a closing pose.
 - ``objects``: list<string>; ``variation``, ``extra``: JSON strings.
 - ``height``, ``width``: the image size, so it can be read without decoding a PNG.
 
@@ -76,8 +79,11 @@ ARROW_SCHEMA = pa.schema(
         ("started_at", pa.float64()),
         ("finished_at", pa.float64()),
         ("extra", pa.string()),
+        ("closing_pose", pa.list_(pa.float64())),
     ]
 )
+#: columns added after version 1: a shard of an older version may lack them
+ADDED_IN_VERSION = {"closing_pose": 2}
 HEAVY_COLUMNS = ("images", "depths")
 COLUMNS = tuple(ARROW_SCHEMA.names)
 # min/max statistics of PNG bytes would be large and useless
@@ -183,12 +189,15 @@ def record_to_row(record: EpisodeRecord) -> dict[str, Any]:
         "started_at": float(record.started_at),
         "finished_at": float(record.finished_at),
         "extra": json.dumps(record.extra, sort_keys=True),
+        "closing_pose": None if record.closing_pose is None else record.closing_pose.tolist(),
     }
 
 
 def row_to_record(row: dict[str, Any]) -> EpisodeRecord:
     """Inverse of :func:`record_to_row`. Frames of a column left out of ``row`` become
-    empty arrays (``(0, 0, 3)`` images, ``(0, 0)`` depths), one per step."""
+    empty arrays (``(0, 0, 3)`` images, ``(0, 0)`` depths), one per step. A row without
+    ``closing_pose`` (a version-1 shard) has none."""
+    closing = row.get("closing_pose")
     n = int(row["steps"]) + 1
     images = (
         [decode_rgb(b) for b in row["images"]]
@@ -223,6 +232,7 @@ def row_to_record(row: dict[str, Any]) -> EpisodeRecord:
         started_at=row["started_at"],
         finished_at=row["finished_at"],
         extra=json.loads(row["extra"]),
+        closing_pose=None if closing is None else np.asarray(closing, dtype=np.float64),
     )
 
 
@@ -385,7 +395,11 @@ def open_shard(path: str | Path) -> pq.ParquetFile:
             f"{p}: schema version {raw!r} is not supported "
             f"(supported: {', '.join(map(str, SUPPORTED_SCHEMA_VERSIONS))})"
         )
-    missing = [c for c in COLUMNS if c not in f.schema_arrow.names]
+    missing = [
+        c
+        for c in COLUMNS
+        if c not in f.schema_arrow.names and ADDED_IN_VERSION.get(c, 1) <= version
+    ]
     if missing:
         raise DatasetError(f"{p}: missing columns {missing} (schema version {version})")
     return f
@@ -424,11 +438,18 @@ def _each_shard(
             warnings.warn(f"skipping shard: {e}", stacklevel=3)
 
 
+def present_columns(f: pq.ParquetFile, columns: Iterable[str]) -> list[str]:
+    """``columns`` that the (opened) shard holds: those added after its schema version
+    are left out of an older shard."""
+    names = set(f.schema_arrow.names)
+    return [c for c in columns if c in names]
+
+
 def _read_group(
     path: Path, f: pq.ParquetFile, group: int, columns: Sequence[str]
 ) -> list[dict[str, Any]]:
     try:
-        return f.read_row_group(group, columns=list(columns)).to_pylist()
+        return f.read_row_group(group, columns=present_columns(f, columns)).to_pylist()
     except (pa.ArrowException, OSError) as e:
         raise DatasetError(f"{path}: row group {group}: unreadable (corrupt?): {e}") from e
 
