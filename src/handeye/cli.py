@@ -337,6 +337,33 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
+@command("loop", "the paper's schedule: random round, then 4 refits with the servo collecting")
+def _loop(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("--out", required=True, help="directory for every round's data and models")
+    p.add_argument("--preset", default="cpu", choices=["cpu", "paper"])
+    p.add_argument("--attempts", type=int, default=None, help="total attempts over all rounds")
+    p.add_argument("--robots", type=int, default=None)
+    p.add_argument("--epochs", type=int, default=None, help="epochs per refit")
+    p.add_argument("--ray-address", default=None, help="an existing Ray cluster")
+
+    def run(a: argparse.Namespace) -> int:
+        from handeye.collect.loop import LOOP_PRESETS, loop_config, run_loop, schedule
+
+        over: dict[str, object] = {}
+        if a.attempts is not None:
+            over["rounds"] = schedule(a.attempts)
+        if a.robots is not None:
+            over["robots"] = a.robots
+        if a.epochs is not None:
+            train = LOOP_PRESETS[a.preset]["train"]
+            over["train"] = train.model_copy(update={"epochs": a.epochs})
+        run_loop(loop_config(a.preset, **over), a.out, ray_address=a.ray_address)
+        print(f"summary: {a.out}/summary.md")
+        return 0
+
+    return run
+
+
 # ---------------------------------------------------------------- entry point
 
 

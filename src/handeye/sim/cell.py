@@ -133,6 +133,7 @@ class SimCell:
         """The fingertip point in the gripper link's frame, and the closed-finger distance."""
         c = self._client
         self._set_fingers_kinematic(_OPEN_ANGLE)
+        c.performCollisionDetection()  # AABBs follow joint resets only after this
         lows, centres = [], []
         for t in _TIPS:
             lo, hi = (np.array(a) for a in c.getAABB(self._arm, t))

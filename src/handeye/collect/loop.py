@@ -1,0 +1,200 @@
+"""The paper's collection schedule end to end (§5.2, §3.3): fitted Q iteration in practice.
+
+Round 0 collects with random motor commands and T = 2. Before each later round the
+network is refit to all data so far, and the fleet collects with the latest network
+(ε-greedy servo, ε = 0.1) while T grows towards 10; about half of all attempts are
+random. After the last round the network is fitted once more to everything: that is the
+loop's final model. Every round's data (one dataset directory, rounds told apart by the
+record's ``round``), model and metrics are kept; ``summary.md``/``summary.json`` put them
+in one table. Running the same command again continues where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, model_validator
+from rich.console import Console
+from rich.table import Table
+
+from handeye.collect.episode import AttemptConfig
+from handeye.collect.fleet import CollectConfig, collect
+from handeye.config import Config
+from handeye.data.shards import read_index
+from handeye.sim.config import CellConfig
+from handeye.train.config import TrainConfig, resolve_config
+from handeye.train.trainer import train
+
+LOOP_FORMAT_VERSION = 1
+
+
+class RoundSpec(Config):
+    """One collection round: how many attempts, with which T and which policy."""
+
+    attempts: int = Field(ge=1)
+    steps: int = Field(ge=2, le=50)
+    policy: Literal["random", "servo"]
+
+
+class LoopConfig(Config):
+    """The schedule and everything each round's collection and refit uses."""
+
+    robots: int = Field(14, ge=1)
+    rounds: list[RoundSpec]
+    epsilon: float = Field(0.1, ge=0.0, le=1.0)
+    cell: CellConfig = CellConfig()
+    train: TrainConfig = resolve_config("cpu")
+    records_per_shard: int = Field(16, ge=1)
+
+    @model_validator(mode="after")
+    def _schedule(self) -> LoopConfig:
+        if self.rounds[0].policy != "random":
+            raise ValueError("rounds[0].policy: the first round has no network yet; use 'random'")
+        return self
+
+
+def schedule(
+    total: int, refits: int = 4, first_steps: int = 2, last_steps: int = 10
+) -> list[RoundSpec]:
+    """The paper's shape: half of ``total`` random with T = ``first_steps``, the other half
+    split over ``refits`` servo rounds whose T grows evenly to ``last_steps``."""
+    if total < 2 * refits:
+        raise ValueError(f"schedule: total attempts {total} too few for {refits} refits")
+    rounds = [RoundSpec(attempts=total // 2, steps=first_steps, policy="random")]
+    rest = total - total // 2
+    for r in range(1, refits + 1):
+        steps = round(first_steps + (last_steps - first_steps) * r / refits)
+        share = rest // refits + (1 if r <= rest % refits else 0)
+        rounds.append(RoundSpec(attempts=share, steps=steps, policy="servo"))
+    return rounds
+
+
+LOOP_PRESETS: dict[str, dict[str, Any]] = {
+    # minutes on a 2-core CPU: 4 refits of 2 epochs over a few hundred attempts
+    "cpu": {"robots": 4, "rounds": schedule(400), "train": resolve_config("cpu", epochs=2)},
+    # the paper's order of magnitude: 800,000 attempts on a cluster, 512x512 images
+    "paper": {
+        "robots": 14,
+        "rounds": schedule(800_000),
+        "cell": CellConfig(camera={"width": 512, "height": 512}),
+        "train": resolve_config("paper"),
+    },
+}
+
+
+def loop_config(preset: str = "cpu", **overrides: Any) -> LoopConfig:
+    if preset not in LOOP_PRESETS:
+        raise ValueError(f"loop preset: expected one of {sorted(LOOP_PRESETS)}, got {preset!r}")
+    return LoopConfig.model_validate({**LOOP_PRESETS[preset], **overrides})
+
+
+def run_loop(
+    config: LoopConfig, out_dir: str | Path, ray_address: str | None = None, progress: bool = True
+) -> list[dict[str, Any]]:
+    """Run (or continue) the schedule into ``out_dir``; returns the summary rows."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(
+        json.dumps(
+            {"format_version": LOOP_FORMAT_VERSION, "loop": config.model_dump(mode="json")},
+            indent=2,
+        )
+    )
+    import ray
+
+    started = not ray.is_initialized()
+    if started:  # one Ray session for every round (the fleet uses a running one)
+        ray.init(address=ray_address, include_dashboard=False, log_to_driver=False)
+    try:
+        return _rounds(config, out, progress)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _rounds(config: LoopConfig, out: Path, progress: bool) -> list[dict[str, Any]]:
+    data = out / "data"
+    rows: list[dict[str, Any]] = []
+    checkpoint: Path | None = None
+    metrics: dict[str, float] = {}
+    for r, spec in enumerate(config.rounds):
+        if spec.policy == "servo":
+            checkpoint, metrics = _refit(config, data, out / "models" / f"round{r}", progress)
+        collect(
+            CollectConfig(
+                robots=config.robots,
+                attempts=spec.attempts,
+                round=r,
+                attempt=AttemptConfig(steps=spec.steps),
+                cell=config.cell,
+                checkpoint=str(checkpoint) if spec.policy == "servo" else None,
+                epsilon=config.epsilon,
+                records_per_shard=config.records_per_shard,
+            ),
+            data,
+            progress=progress,
+        )
+        rows.append(_row(data, r, spec, metrics if spec.policy == "servo" else {}))
+        _write_summary(out, rows)
+    final, metrics = _refit(config, data, out / "models" / "final", progress)
+    rows.append({"round": "final", "model": str(final), **_metric_cols(metrics)})
+    _write_summary(out, rows)
+    return rows
+
+
+def _refit(
+    config: LoopConfig, data: Path, run: Path, progress: bool
+) -> tuple[Path, dict[str, float]]:
+    """Fit the network to all data so far (or reuse the run already there)."""
+    done = run / "result.json"
+    if done.is_file():
+        result = json.loads(done.read_text())
+        return Path(result["best"]), result["metrics"]
+    fitted = train(config.train, data, run, resume=(run / "last.pt").is_file(), progress=progress)
+    done.write_text(json.dumps({"best": str(fitted.best), "metrics": fitted.metrics}))
+    return fitted.best, fitted.metrics
+
+
+def _metric_cols(metrics: dict[str, float]) -> dict[str, Any]:
+    return {"val_auc": metrics.get("auc"), "val_accuracy": metrics.get("accuracy")}
+
+
+def _row(data: Path, r: int, spec: RoundSpec, metrics: dict[str, float]) -> dict[str, Any]:
+    index = read_index(data)
+    rounds = index.column("round").to_pylist()
+    labels = [
+        lab for lab, rr in zip(index.column("label").to_pylist(), rounds, strict=True) if rr == r
+    ]
+    return {
+        "round": r,
+        "attempts": len(labels),
+        "T": spec.steps,
+        "policy": spec.policy,
+        "success_rate": sum(labels) / len(labels) if labels else None,
+        **_metric_cols(metrics),
+    }
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "–"
+    return f"{v:.3f}" if isinstance(v, float) else str(v)
+
+
+def _write_summary(out: Path, rows: list[dict[str, Any]]) -> None:
+    (out / "summary.json").write_text(json.dumps(rows, indent=2))
+    cols = ["round", "attempts", "T", "policy", "success_rate", "val_auc", "val_accuracy"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(_fmt(row.get(c)) for c in cols) + " |" for row in rows]
+    (out / "summary.md").write_text(
+        "Collection success rate per round; validation AUC/accuracy of the model that "
+        "collected it (held-out robots and objects).\n\n" + "\n".join(lines) + "\n"
+    )
+    table = Table(title=f"loop {out}")
+    for c in cols:
+        table.add_column(c)
+    for row in rows:
+        table.add_row(*(_fmt(row.get(c)) for c in cols))
+    Console(stderr=True).print(table)
