@@ -1,0 +1,172 @@
+"""Controller rate of the learned servo: one decision of Algorithm 1 per call; prints one
+JSON line at the end.
+
+A decision is :func:`handeye.servo.servo.servo_step` with a real
+:class:`~handeye.model.predictor.GraspPredictor` around an untrained
+:class:`~handeye.model.network.GraspNet` (weights do not change the cost): the trunk on a
+new image pair, CEM's 3 iterations x 64 candidates through the heads, then the "close
+now" score. No simulator: images are random uint8 of the preset's ``image_size``, a new
+I_t per decision (the predictor caches the trunk per pair, as in a real attempt), and the
+workspace is robot 0's of the default cell.
+
+Reports, per model preset, the median milliseconds per decision and the rate in Hz (wall
+clock and CPU time of this process, which sums all torch threads), and the split of the
+wall time: the trunk (one image pair), the heads (the network on the 3 x 64 + 1
+candidates) and the rest (sampling, rejection, refits; measured with a free scorer).
+The paper's GPU controller ran at 2-5 Hz; the ``cpu`` preset's target is 20 Hz on 2 cores.
+``--bf16`` runs the network under bfloat16 autocast (what the predictor does not do yet),
+to measure what AMX/AVX512-BF16 would give. On a busy machine ``--threads 1`` can beat
+two threads: torch's threads wait on each other at every op.
+
+    .venv/bin/python benchmarks/servo.py [--presets cpu,paper] [--decisions 50]
+        [--paper-decisions 3] [--warmup 3] [--threads N] [--device cpu] [--bf16]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from collections.abc import Callable
+from functools import partial
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from handeye.geometry import Workspace
+from handeye.model import MODEL_PRESETS, GraspNet, GraspPredictor
+from handeye.servo.servo import GraspScorer, ServoConfig, servo_step
+
+# Robot 0's workspace in the default cell (rounded), the table at its bottom.
+WORKSPACE = Workspace(low=(0.531, -0.149, -0.246), high=(0.826, 0.290, 0.054))
+TABLE_HEIGHT = WORKSPACE.low[2]
+START_POSE = np.array([0.68, 0.07, -0.05, 0.0])
+
+
+class _FreeScorer:
+    """Constant scores: what a decision costs without the network."""
+
+    def score(
+        self, i0: NDArray[np.uint8], it: NDArray[np.uint8], motions: NDArray[np.float32]
+    ) -> NDArray[np.float32]:
+        return np.full(len(motions), 0.5, dtype=np.float32)
+
+
+def _median_ms(samples: list[float]) -> float:
+    return 1000.0 * statistics.median(samples)
+
+
+def _timed(fn: Callable[[], object]) -> tuple[float, float]:
+    """(wall s, CPU s) of one call; CUDA work is waited for."""
+    w, c = time.perf_counter(), time.process_time()
+    fn()
+    if torch.cuda.is_available():
+        torch.cuda.synchronize()
+    return time.perf_counter() - w, time.process_time() - c
+
+
+def bench_preset(
+    name: str, decisions: int, warmup: int, device: str, bf16: bool = False
+) -> dict[str, object]:
+    config = MODEL_PRESETS[name]
+    torch.manual_seed(0)
+    predictor = GraspPredictor(GraspNet(config), f"untrained-{name}", device)
+    size = config.image_size
+    rng = np.random.default_rng(0)
+    i0 = rng.integers(0, 256, (size, size, 3), dtype=np.uint8)
+    servo = ServoConfig()
+
+    def new_it() -> NDArray[np.uint8]:
+        return rng.integers(0, 256, (size, size, 3), dtype=np.uint8)
+
+    free = _FreeScorer()
+
+    def decide(scorer: GraspScorer, it: NDArray[np.uint8]) -> None:
+        with torch.autocast(torch.device(device).type, torch.bfloat16, enabled=bf16):
+            servo_step(scorer, i0, it, START_POSE, WORKSPACE, TABLE_HEIGHT, rng, servo)
+
+    for _ in range(warmup):
+        decide(predictor, new_it())
+
+    wall, cpu, trunk, rest = [], [], [], []
+    for _ in range(decisions):
+        it, other = new_it(), new_it()
+        w, c = _timed(partial(decide, predictor, it))
+        wall.append(w)
+        cpu.append(c)
+        with torch.autocast(torch.device(device).type, torch.bfloat16, enabled=bf16):
+            trunk.append(_timed(partial(predictor.features, i0, other))[0])
+        rest.append(_timed(partial(decide, free, it))[0])
+
+    total_ms, cpu_ms = _median_ms(wall), _median_ms(cpu)
+    trunk_ms, rest_ms = _median_ms(trunk), _median_ms(rest)
+    heads_ms = max(total_ms - trunk_ms - rest_ms, 0.0)
+    return {
+        "image": [size, size],
+        "crop": config.crop_size,
+        "decisions": decisions,
+        "ms_per_decision": round(total_ms, 2),
+        "hz": round(1000.0 / total_ms, 2),
+        "cpu_ms_per_decision": round(cpu_ms, 2),
+        "hz_by_cpu_time": round(1000.0 / cpu_ms, 2),
+        "ms_min": round(1000.0 * min(wall), 2),
+        "split_ms": {
+            "trunk": round(trunk_ms, 2),
+            "heads": round(heads_ms, 2),
+            "cem_rest": round(rest_ms, 3),
+        },
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--presets", default="cpu,paper", help="comma list of model presets")
+    ap.add_argument("--decisions", type=int, default=50, help="timed decisions, cpu preset")
+    ap.add_argument("--paper-decisions", type=int, default=3, help="timed decisions, paper")
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=None, help="torch threads (default: cores)")
+    ap.add_argument("--device", default="cpu", help="torch device, e.g. cuda")
+    ap.add_argument("--bf16", action="store_true", help="bfloat16 autocast (AMX on recent x86)")
+    a = ap.parse_args()
+
+    presets = [p.strip() for p in a.presets.split(",") if p.strip()]
+    unknown = [p for p in presets if p not in MODEL_PRESETS]
+    if unknown:
+        ap.error(f"--presets: unknown {unknown}; expected some of {sorted(MODEL_PRESETS)}")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    threads = a.threads or cores or 1
+    torch.set_num_threads(threads)
+
+    results: dict[str, object] = {}
+    for name in presets:
+        n = a.paper_decisions if name == "paper" else a.decisions
+        warmup = min(a.warmup, 1) if name == "paper" else a.warmup
+        results[name] = bench_preset(name, n, warmup, a.device, a.bf16)
+        print(f"{name}: {json.dumps(results[name])}", flush=True)
+
+    cem = ServoConfig().cem
+    print(
+        json.dumps(
+            {
+                "benchmark": "servo",
+                "cem": [cem.iterations, cem.num_samples, cem.num_elites],
+                "device": a.device,
+                "bf16_autocast": a.bf16,
+                "torch_threads": threads,
+                "cores": cores,
+                "load_1min": round(os.getloadavg()[0], 2),
+                "presets": results,
+                "torch": torch.__version__,
+                "python": platform.python_version(),
+                "machine": platform.machine(),
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
