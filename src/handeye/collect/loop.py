@@ -12,6 +12,7 @@ in one table. Running the same command again continues where it stopped.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any, Literal
 
@@ -158,7 +159,13 @@ def _refit(
 
 
 def _metric_cols(metrics: dict[str, float]) -> dict[str, Any]:
-    return {"val_auc": metrics.get("auc"), "val_accuracy": metrics.get("accuracy")}
+    """AUC is undefined (NaN) on a one-class validation set: reported as missing."""
+
+    def value(key: str) -> float | None:
+        v = metrics.get(key)
+        return None if v is None or math.isnan(v) else v
+
+    return {"val_auc": value("auc"), "val_accuracy": value("accuracy")}
 
 
 def _row(data: Path, r: int, spec: RoundSpec, metrics: dict[str, float]) -> dict[str, Any]:

@@ -1,0 +1,57 @@
+"""The paper's collection schedule end to end, at toy scale (tiny images and network)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from handeye.collect.loop import LoopConfig, loop_config, run_loop, schedule
+from handeye.config import ConfigError
+from handeye.data.shards import read_index
+from handeye.model.config import ModelConfig
+from handeye.sim.config import cell_config
+from handeye.train.config import resolve_config
+
+pytestmark = [pytest.mark.ray, pytest.mark.slow, pytest.mark.sim]
+
+
+def test_schedule_is_half_random_and_t_grows_to_ten() -> None:
+    rounds = schedule(1000)
+    assert [r.policy for r in rounds] == ["random"] + ["servo"] * 4
+    assert rounds[0].attempts == 500 and sum(r.attempts for r in rounds) == 1000
+    assert [r.steps for r in rounds] == [2, 4, 6, 8, 10]
+    with pytest.raises(ValueError, match="too few"):
+        schedule(5)
+
+
+def test_first_round_must_be_random() -> None:
+    with pytest.raises(ValueError, match="first round"):
+        LoopConfig.model_validate({"rounds": [{"attempts": 2, "steps": 2, "policy": "servo"}]})
+    with pytest.raises((ValueError, ConfigError), match="extra"):
+        loop_config("cpu", refits=3)
+
+
+def test_tiny_loop_keeps_every_round_and_summarises(tmp_path: Path) -> None:
+    model = ModelConfig(image_size=32, crop_size=28, filters=8, fc_units=8, pool_strides=(2, 2, 2))
+    train = resolve_config("cpu", epochs=1, batch_size=8, val_objects=0.0).model_copy(
+        update={"model": model}
+    )
+    cell = cell_config(**{"camera.width": 32, "camera.height": 32, "objects.per_bin": 2})
+    config = loop_config("cpu", robots=2, rounds=schedule(12), cell=cell, train=train)
+    rows = run_loop(config, tmp_path, progress=False)
+    index = read_index(tmp_path / "data")
+    rounds = index.column("round").to_pylist()
+    assert sorted(set(rounds)) == [0, 1, 2, 3, 4] and len(rounds) == 12
+    policies = dict(zip(rounds, index.column("policy").to_pylist(), strict=True))
+    assert policies[0] == "random" and all(policies[r] != "random" for r in (1, 2, 3, 4))
+    for r in (1, 2, 3, 4):
+        assert (tmp_path / "models" / f"round{r}" / "best.pt").is_file()
+    assert [row["round"] for row in rows] == [0, 1, 2, 3, 4, "final"]
+    assert [row.get("T") for row in rows[:5]] == [2, 4, 6, 8, 10]
+    assert json.loads((tmp_path / "summary.json").read_text()) == json.loads(json.dumps(rows))
+    assert "| round |" in (tmp_path / "summary.md").read_text()
+    # continuing a finished loop adds nothing
+    again = run_loop(config, tmp_path, progress=False)
+    assert len(read_index(tmp_path / "data")) == 12 and again == rows
