@@ -79,7 +79,7 @@ def test_out_that_is_a_file_is_a_clear_error(tmp_path: Path) -> None:
 
 
 def test_checkpoint_of_another_image_size_is_refused(tmp_path: Path) -> None:
-    from handeye.model.checkpoint import save_checkpoint
+    from handeye.model.checkpoint import CheckpointError, save_checkpoint
     from handeye.model.config import ModelConfig
     from handeye.model.network import GraspNet
 
@@ -87,7 +87,7 @@ def test_checkpoint_of_another_image_size_is_refused(tmp_path: Path) -> None:
     save_checkpoint(tmp_path / "run" / "best.pt", model)
     with pytest.raises(CollectError, match=r"20x20 images but cell.camera is 32x32"):
         collect(tiny_config(2, checkpoint=tmp_path / "run"), tmp_path / "out", progress=False)
-    with pytest.raises(CollectError, match="not found"):
+    with pytest.raises(CheckpointError, match="not found"):
         collect(tiny_config(2, checkpoint=tmp_path / "none"), tmp_path / "out", progress=False)
 
 

@@ -318,16 +318,9 @@ def _resolve_checkpoint(config: CollectConfig) -> CollectConfig:
     """The checkpoint as an absolute file path, checked against the cell's camera."""
     if config.checkpoint is None:
         return config
-    path = Path(config.checkpoint)
-    if path.is_dir():
-        path = path / "best.pt"
-    if not path.is_file():
-        raise CollectError(
-            f"checkpoint {config.checkpoint}: expected a checkpoint file or a training run "
-            f"directory with best.pt; {path} not found"
-        )
-    from handeye.model.checkpoint import load_checkpoint
+    from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
 
+    path = resolve_checkpoint(config.checkpoint)
     size = load_checkpoint(path).config.image_size
     cam = config.cell.camera
     if (cam.width, cam.height) != (size, size):

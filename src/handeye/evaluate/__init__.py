@@ -11,7 +11,7 @@ from handeye.evaluate.config import (
     WithReplacementConfig,
     evaluation_config,
 )
-from handeye.evaluate.evaluation import EvaluationResult, evaluate, resolve_checkpoint
+from handeye.evaluate.evaluation import EvaluationResult, evaluate
 from handeye.evaluate.protocols import (
     AttemptResult,
     Job,
@@ -47,7 +47,6 @@ __all__ = [
     "failure_rates",
     "markdown_table",
     "plan_sessions",
-    "resolve_checkpoint",
     "run_session",
     "wilson_interval",
 ]

@@ -23,6 +23,7 @@ from handeye.evaluate.protocols import (
     run_jobs,
 )
 from handeye.evaluate.report import bar_plot, csv_table, markdown_table
+from handeye.model.checkpoint import resolve_checkpoint
 from handeye.sim.objects import object_name, object_set
 
 
@@ -53,19 +54,6 @@ class EvaluationResult:
             "sessions": [asdict(s) for s in self.sessions],
             "attempts": [asdict(a) for a in self.attempts],
         }
-
-
-def resolve_checkpoint(path: str | Path) -> Path:
-    """A checkpoint file, or a training run directory's ``best.pt``."""
-    p = Path(path)
-    if p.is_dir():
-        p = p / "best.pt"
-    if not p.is_file():
-        raise FileNotFoundError(
-            f"--checkpoint: expected a checkpoint file or a training run directory with "
-            f"best.pt; {p} not found"
-        )
-    return p
 
 
 def _title(config: EvaluationConfig) -> str:
