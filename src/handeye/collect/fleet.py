@@ -527,10 +527,20 @@ class _Fleet:
             self.in_flight[actor.close.remote()] = (k, _CLOSE)
 
     def _receive(self) -> None:
+        """Wait for replies and handle every one that is ready (one wait per batch)."""
+        import ray
+
+        refs = list(self.in_flight)
+        ray.wait(refs, num_returns=1)
+        ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0)
+        for ref in ready:
+            self._handle(ref)
+        self._show()
+
+    def _handle(self, ref: Any) -> None:
         import ray
         from ray.exceptions import RayActorError, RayTaskError
 
-        (ref,), _ = ray.wait(list(self.in_flight), num_returns=1)
         k, i = self.in_flight.pop(ref)
         try:
             reply = ray.get(ref)
@@ -542,19 +552,18 @@ class _Fleet:
             self.shards += reply
             self._written(k)
             ray.kill(self.actors.pop(k))
-        else:
-            self.labels[i] = reply.label
-            self.shards += reply.shards
-            if reply.written:
-                self._written(k)
-            for note in reply.upkeep:
-                if note.startswith(NEW_CELL):
-                    self.new_cells += 1
-                    self.bar.console.print(f"robot {k}: {note}")
-            self._submit(k)
-            if self.on_attempt is not None:
-                self.on_attempt(reply)
-        self._show()
+            return
+        self.labels[i] = reply.label
+        self.shards += reply.shards
+        if reply.written:
+            self._written(k)
+        for note in reply.upkeep:
+            if note.startswith(NEW_CELL):
+                self.new_cells += 1
+                self.bar.console.print(f"robot {k}: {note}")
+        self._submit(k)
+        if self.on_attempt is not None:
+            self.on_attempt(reply)
 
     def _written(self, k: int) -> None:
         self.durable |= self.pending[k]
