@@ -1,7 +1,8 @@
 """Object sets: the procedural objects of pybullet_data's ``random_urdfs`` or user URDFs.
 
 The 1000 procedural objects are split by an explicit index list: indices ending in 0
-are the 100 *novel* (test) objects, the other 900 are for training. The split is an
+are the 100 *novel* (test) objects, the other 900 are for training (less
+:data:`BROKEN_INDICES`, checked by loading all 1000). The split is an
 explicit index list rather than a glob over directory names, so it cannot silently
 change with the files on disk.
 """
@@ -13,8 +14,12 @@ from pathlib import Path
 import pybullet_data
 
 NUM_PROCEDURAL = 1000
+#: objects whose collision shape is broken (they fall through the bin and the floor)
+BROKEN_INDICES: frozenset[int] = frozenset({168})
 NOVEL_INDICES: tuple[int, ...] = tuple(i for i in range(NUM_PROCEDURAL) if i % 10 == 0)
-TRAIN_INDICES: tuple[int, ...] = tuple(i for i in range(NUM_PROCEDURAL) if i % 10 != 0)
+TRAIN_INDICES: tuple[int, ...] = tuple(
+    i for i in range(NUM_PROCEDURAL) if i % 10 != 0 and i not in BROKEN_INDICES
+)
 
 
 def procedural_urdf(index: int) -> Path:
