@@ -28,9 +28,9 @@ def test_user_urdfs_and_bad_specs(tmp_path: Path) -> None:
     urdf = tmp_path / "mug.urdf"
     urdf.write_text("<robot name='mug'/>")
     assert [object_name(p) for p in object_set([str(urdf)])] == ["mug"]
-    with pytest.raises(FileNotFoundError, match="missing.urdf"):
+    with pytest.raises(FileNotFoundError, match=r"missing\.urdf"):
         object_set([str(tmp_path / "missing.urdf")])
-    with pytest.raises(ValueError, match="objects.set"):
+    with pytest.raises(ValueError, match=r"objects\.set"):
         object_set("everything")
-    with pytest.raises(ValueError, match="0..999"):
+    with pytest.raises(ValueError, match=r"0\.\.999"):
         procedural_urdf(1000)
