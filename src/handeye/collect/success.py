@@ -33,6 +33,10 @@ class DetectorConfig(Config):
     lift_height: float = Field(0.2, gt=0.0)
     #: how long to let disturbed objects come to rest before the first drop-test image
     settle_wait: float = Field(1.0, ge=0.0)
+    #: the first drop-test image is retaken (this often, this far apart) until two agree:
+    #: objects the attempt disturbed may still be sliding, which is not a drop
+    still_checks: int = Field(3, ge=0)
+    still_wait: float = Field(0.25, gt=0.0)
     #: how long to let a dropped object fall and settle (seconds)
     drop_wait: float = Field(0.8, gt=0.0)
 
@@ -79,6 +83,12 @@ def close_lift_and_detect(
     held = None if held_object is None else held_object()
     truth = None if held_object is None else held is not None
     before = robot.observe().rgb
+    for _ in range(cfg.still_checks):
+        robot.wait(cfg.still_wait)
+        again = robot.observe().rgb
+        if image_difference(before, again, cfg.pixel_threshold) < cfg.changed_fraction:
+            break
+        before = again
     robot.open_gripper()
     robot.wait(cfg.drop_wait)
     after = robot.observe().rgb
