@@ -122,7 +122,7 @@ def show_grid(
     for j, rec in enumerate(records):
         y = head + pad + j * (ch + pad)
         colour = SUCCESS_RGB if rec.label else FAILURE_RGB
-        text = f"{rec.episode_id[-14:]}\n{'success' if rec.label else 'failure'}"
+        text = f"robot {rec.robot_id}\n#{rec.attempt}\n{'success' if rec.label else 'failure'}"
         draw.text((2, y + 2), text, fill=colour)
         for k, img in enumerate(rec.images):
             x = label_w + pad + k * (cw + pad)
