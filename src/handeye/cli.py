@@ -12,17 +12,25 @@ from collections.abc import Callable, Sequence
 
 Handler = Callable[[argparse.Namespace], int | None]
 Builder = Callable[[argparse.ArgumentParser], Handler]
-_COMMANDS: dict[str, tuple[str, Builder]] = {}
+Registry = dict[str, tuple[str, Builder]]
+_COMMANDS: Registry = {}
 
 
-def command(name: str, help: str) -> Callable[[Builder], Builder]:
-    """Register a subcommand: the decorated function adds its arguments, returns its handler."""
+def _registrar(table: Registry) -> Callable[[str, str], Callable[[Builder], Builder]]:
+    """A decorator factory that files builders into ``table`` under a name and help."""
 
-    def register(build: Builder) -> Builder:
-        _COMMANDS[name] = (help, build)
-        return build
+    def decorator(name: str, help: str) -> Callable[[Builder], Builder]:
+        def register(build: Builder) -> Builder:
+            table[name] = (help, build)
+            return build
 
-    return register
+        return register
+
+    return decorator
+
+
+#: Register a subcommand: the decorated function adds its arguments, returns its handler.
+command = _registrar(_COMMANDS)
 
 
 # ---------------------------------------------------------------- cameras / demo (sim)
@@ -64,17 +72,8 @@ def _cameras(p: argparse.ArgumentParser) -> Handler:
 # ---------------------------------------------------------------- data (datasets of attempts)
 
 # `handeye data NAME`: register more with @data_command(NAME, help), same shape as @command.
-_DATA_COMMANDS: dict[str, tuple[str, Builder]] = {}
-
-
-def data_command(name: str, help: str) -> Callable[[Builder], Builder]:
-    """Register a ``handeye data`` sub-subcommand (like :func:`command`)."""
-
-    def register(build: Builder) -> Builder:
-        _DATA_COMMANDS[name] = (help, build)
-        return build
-
-    return register
+_DATA_COMMANDS: Registry = {}
+data_command = _registrar(_DATA_COMMANDS)
 
 
 @command("data", "datasets of grasp attempts: summary, pictures, imports")
