@@ -1,8 +1,9 @@
 """Conversion speed and bytes per attempt on synthetic Google-format attempts.
 
-Run as a script for the figures quoted in docs/google-dataset.md::
+The figures quoted in docs/google-dataset.md come from ``benchmarks/google_import.py``,
+which runs :func:`bench` below::
 
-    .venv/bin/python tests/test_google_bench.py --attempts 8 --sizes 512 256 0 --noise 6
+    .venv/bin/python benchmarks/google_import.py --attempts 8 --sizes 512 256 0 --noise 6
 
 Synthetic attempts: K = 11 steps (the dataset's maximum), 640x512 JPEGs (quality 95) of
 a smooth scene with 12 flat-coloured discs and Gaussian pixel noise (``--noise``, grey
@@ -12,7 +13,6 @@ bytes as an estimate.
 
 from __future__ import annotations
 
-import argparse
 import io
 import shutil
 import time
@@ -124,19 +124,3 @@ def test_bench_converts_full_size_attempts(tmp_path: Path) -> None:
     recs = list(read_records(tmp_path / "out_64"))
     assert [rec.steps for rec in recs] == [K - 1, K - 1]
     assert all(im.shape == (64, 64, 3) for im in recs[0].images)
-
-
-if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--attempts", type=int, default=8)
-    ap.add_argument("--sizes", type=int, nargs="+", default=[512], help="0 = native 640x512")
-    ap.add_argument("--noise", type=float, default=6.0)
-    ap.add_argument("--work", default="/tmp/handeye-google-bench")
-    a = ap.parse_args()
-    for r in bench(Path(a.work), a.attempts, [s or None for s in a.sizes], a.noise):
-        print(
-            f"size={r['size'] or 'native'}: {r['attempts_per_s']:.2f} attempts/s, "
-            f"input {r['input_bytes_per_attempt'] / 1e6:.2f} MB/attempt, stored "
-            f"{r['bytes_per_attempt'] / 1e6:.2f} MB/attempt -> "
-            f"{r['bytes_per_attempt'] * 800_000 / 1e12:.2f} TB for 800,000 attempts"
-        )
