@@ -7,7 +7,9 @@ Presets live in ``configs/*.yaml`` at the repository root and inside the package
 
 from __future__ import annotations
 
+import copy
 import json
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -32,13 +34,33 @@ class ConfigError(ValueError):
     """A config file or override that does not fit its schema."""
 
 
+def merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    """``top`` over ``base``: nested mappings merged key by key, anything else replaced."""
+    out = dict(base)
+    for k, v in top.items():
+        old = out.get(k)
+        out[k] = merge(old, v) if isinstance(v, Mapping) and isinstance(old, Mapping) else v
+    return out
+
+
 def load_config(cls: type[C], path: str | Path | None = None, **overrides: Any) -> C:
     """Build ``cls`` from an optional YAML file, then apply keyword overrides on top.
 
     Overrides use ``a.b.c`` dotted keys for nested fields, e.g.
     ``load_config(CellConfig, "configs/cpu.yaml", **{"camera.width": 128})``.
     """
-    data: dict[str, Any] = {}
+    return config_over(cls, {}, path, overrides)
+
+
+def config_over(
+    cls: type[C],
+    base: Mapping[str, Any],
+    path: str | Path | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> C:
+    """:func:`load_config` over ``base`` (e.g. a preset's dump): the YAML file's keys on
+    top of it (nested blocks merged), then the dotted overrides."""
+    data: dict[str, Any] = copy.deepcopy(dict(base))
     where = "overrides"
     if path is not None:
         p = Path(path)
@@ -51,8 +73,8 @@ def load_config(cls: type[C], path: str | Path | None = None, **overrides: Any) 
         if not isinstance(loaded, dict):
             kind = type(loaded).__name__
             raise ConfigError(f"{p}: expected a mapping at the top level, got {kind}")
-        data = loaded
-    for key, value in overrides.items():
+        data = merge(data, loaded)
+    for key, value in (overrides or {}).items():
         node = data
         parts = key.split(".")
         for part in parts[:-1]:

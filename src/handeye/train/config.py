@@ -19,7 +19,7 @@ from typing import Any
 import yaml
 from pydantic import Field, ValidationError
 
-from handeye.config import Config, ConfigError
+from handeye.config import Config, ConfigError, merge
 from handeye.model.config import MODEL_PRESETS, ModelConfig
 
 TRAIN_FORMAT_VERSION = 1
@@ -59,13 +59,6 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
 }
 
 
-def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in top.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
 def resolve_config(
     preset: str = "cpu", path: str | Path | None = None, **overrides: Any
 ) -> TrainConfig:
@@ -83,7 +76,7 @@ def resolve_config(
         loaded = yaml.safe_load(p.read_text()) or {}
         if not isinstance(loaded, dict):
             raise ConfigError(f"{p}: expected a mapping at the top level")
-        data = _merge(data, loaded)
+        data = merge(data, loaded)
     for key, value in overrides.items():
         if value is None:
             continue
