@@ -26,7 +26,7 @@ from handeye.config import Config
 from handeye.data.shards import read_index
 from handeye.sim.config import CellConfig
 from handeye.train.config import TrainConfig, resolve_config
-from handeye.train.trainer import train
+from handeye.train.trainer import train_once
 
 LOOP_FORMAT_VERSION = 1
 
@@ -122,7 +122,8 @@ def _rounds(config: LoopConfig, out: Path, progress: bool) -> list[dict[str, Any
     metrics: dict[str, float] = {}
     for r, spec in enumerate(config.rounds):
         if spec.policy == "servo":
-            checkpoint, metrics = _refit(config, data, out / "models" / f"round{r}", progress)
+            run = out / "models" / f"round{r}"
+            checkpoint, metrics = train_once(config.train, data, run, progress=progress)
         collect(
             CollectConfig(
                 robots=config.robots,
@@ -139,23 +140,10 @@ def _rounds(config: LoopConfig, out: Path, progress: bool) -> list[dict[str, Any
         )
         rows.append(_row(data, r, spec, metrics if spec.policy == "servo" else {}))
         _write_summary(out, rows)
-    final, metrics = _refit(config, data, out / "models" / "final", progress)
+    final, metrics = train_once(config.train, data, out / "models" / "final", progress=progress)
     rows.append({"round": "final", "model": str(final), **_metric_cols(metrics)})
     _write_summary(out, rows)
     return rows
-
-
-def _refit(
-    config: LoopConfig, data: Path, run: Path, progress: bool
-) -> tuple[Path, dict[str, float]]:
-    """Fit the network to all data so far (or reuse the run already there)."""
-    done = run / "result.json"
-    if done.is_file():
-        result = json.loads(done.read_text())
-        return Path(result["best"]), result["metrics"]
-    fitted = train(config.train, data, run, resume=(run / "last.pt").is_file(), progress=progress)
-    done.write_text(json.dumps({"best": str(fitted.best), "metrics": fitted.metrics}))
-    return fitted.best, fitted.metrics
 
 
 def _metric_cols(metrics: dict[str, float]) -> dict[str, Any]:

@@ -8,6 +8,7 @@ from handeye.train.trainer import (
     evaluate,
     fit,
     train,
+    train_once,
 )
 
 __all__ = [
@@ -21,4 +22,5 @@ __all__ = [
     "fit",
     "resolve_config",
     "train",
+    "train_once",
 ]

@@ -477,3 +477,31 @@ def train(
         device=device,
         run_info=info,
     )
+
+
+def train_once(
+    config: TrainConfig,
+    data_dir: Source,
+    out_dir: str | Path,
+    *,
+    train_attempts: Sequence[str] | None = None,
+    progress: bool = True,
+) -> tuple[Path, dict[str, float]]:
+    """(best checkpoint, its validation metrics) of the finished run in ``out_dir``, or of a
+    new one: a run interrupted before it finished continues from ``last.pt``. For
+    pipelines that are rerun to continue (the loop, the data study)."""
+    out = Path(out_dir)
+    done = out / "result.json"
+    if done.is_file():
+        result = json.loads(done.read_text())
+        return Path(result["best"]), result["metrics"]
+    fitted = train(
+        config,
+        data_dir,
+        out,
+        train_attempts=train_attempts,
+        resume=(out / "last.pt").is_file(),
+        progress=progress,
+    )
+    done.write_text(json.dumps({"best": str(fitted.best), "metrics": fitted.metrics}))
+    return fitted.best, fitted.metrics
