@@ -20,6 +20,7 @@ from handeye.model import (
     random_crop,
     save_checkpoint,
 )
+from handeye.model.predictor import Inference, fold_batch_norm, native_bf16
 
 TINY = ModelConfig(image_size=20, crop_size=16, filters=8, fc_units=8, pool_strides=(2, 2, 2))
 
@@ -161,10 +162,16 @@ def test_bad_checkpoints_name_file_and_problem(tmp_path: Path) -> None:
         load_checkpoint(tmp_path / "mixed.pt")
 
 
-def test_predictor_scores_like_the_network(tmp_path: Path) -> None:
+# Largest |p - p_reference| each inference path may differ by (predictor.py's docstring).
+TOLERANCE = {"reference": 1e-6, "fp32": 1e-5, "bf16": 1e-2}
+
+
+@pytest.mark.parametrize("inference", sorted(TOLERANCE))
+def test_predictor_scores_like_the_network(tmp_path: Path, inference: Inference) -> None:
     model = _trained_like(TINY)
     path = save_checkpoint(tmp_path / "r" / "last.pt", model, step=3)
-    pred = GraspPredictor.from_checkpoint(path)
+    pred = GraspPredictor.from_checkpoint(path, inference=inference)
+    assert pred.inference == inference
     rng = np.random.default_rng(0)
     i0 = rng.integers(0, 256, (20, 20, 3), dtype=np.uint8)
     it = rng.integers(0, 256, (20, 20, 3), dtype=np.uint8)
@@ -176,12 +183,12 @@ def test_predictor_scores_like_the_network(tmp_path: Path) -> None:
     x = x[:, :, 2:18, 2:18].float() / 127.5 - 1.0
     with torch.no_grad():
         ref = torch.sigmoid(model(x.expand(5, -1, -1, -1), torch.from_numpy(motions))).numpy()
-    np.testing.assert_allclose(p, ref, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(p, ref, rtol=0, atol=TOLERANCE[inference])
     assert pred.version == load_checkpoint(path).version
     # the trunk runs once per image pair; a new I_t runs it again
     calls = []
-    trunk = pred.model.trunk
-    pred.model.trunk = lambda x: calls.append(1) or trunk(x)  # type: ignore[method-assign]
+    trunk = pred.net.trunk
+    pred.net.trunk = lambda x: calls.append(1) or trunk(x)  # type: ignore[method-assign]
     np.testing.assert_array_equal(pred.score(i0, it, motions), p)
     it2 = it.copy()
     it2[0, 0, 0] ^= 1
@@ -192,6 +199,41 @@ def test_predictor_scores_like_the_network(tmp_path: Path) -> None:
         pred.score(i0[:16], it, motions)
     with pytest.raises(ValueError, match=r"\(N, 5\)"):
         pred.score(i0, it, motions[:, :4])
+
+
+@pytest.mark.parametrize("inference", ["fp32", "bf16"])
+def test_fast_paths_score_the_cpu_preset_like_the_reference(inference: Inference) -> None:
+    """The full-size network on a CEM-sized batch: what the servo runs, same weights."""
+    model = _trained_like(MODEL_PRESETS["cpu"])
+    with torch.no_grad():  # logits spread over a unit or so, as a trained network's
+        model.joint_layers[-1].weight.mul_(10.0)
+    reference = GraspPredictor(model, "m", inference="reference")
+    fast = GraspPredictor(model, "m", inference=inference)
+    rng = np.random.default_rng(1)
+    i0, it = rng.integers(0, 256, (2, 72, 72, 3), dtype=np.uint8)
+    motions = rng.normal(0.0, [0.1, 0.1, 0.1, 0.7, 0.7], (64, 5)).astype(np.float32)
+    want = reference.score(i0, it, motions)
+    got = fast.score(i0, it, motions)
+    np.testing.assert_allclose(got, want, rtol=0, atol=TOLERANCE[inference])
+    assert np.ptp(want) > 5 * TOLERANCE[inference]  # the scores differ enough to matter
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())  # untouched
+
+
+def test_fold_batch_norm_removes_every_norm_and_keeps_the_function() -> None:
+    model = _trained_like(TINY)
+    folded = fold_batch_norm(model)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    assert sum(isinstance(m, torch.nn.Conv2d) for m in folded.modules()) == 16
+    x, v = torch.randn(3, 6, 16, 16), torch.randn(3, 5)
+    with torch.no_grad():
+        torch.testing.assert_close(folded(x, v), model(x, v), rtol=0, atol=1e-5)
+
+
+def test_auto_inference_uses_bf16_only_where_native() -> None:
+    pred = GraspPredictor(GraspNet(TINY), "m")
+    assert pred.inference == ("bf16" if native_bf16(torch.device("cpu")) else "fp32")
+    with pytest.raises(ValueError, match="inference must be one of"):
+        GraspPredictor(GraspNet(TINY), "m", inference="fp16")  # type: ignore[arg-type]
 
 
 def test_resolve_checkpoint_accepts_a_run_directory(tmp_path: Path) -> None:

@@ -6,10 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from fakes import FakeRobot
 from PIL import Image
 
 from handeye.collect.episode import AttemptConfig, run_attempt
+from handeye.model import GraspNet, GraspPredictor, ModelConfig
+from handeye.model.predictor import Inference
 from handeye.robot import Robot
 from handeye.servo import (
     CLOSE_NOW,
@@ -158,3 +161,27 @@ def test_visualiser_writes_one_frame_per_step(tmp_path: Path) -> None:
         assert im.size == (2 * robot.camera.width, 2 * robot.camera.height)
     assert len(list(tmp_path.glob("step_*.png"))) == 4
     assert score_colour(1.0) == (0, 255, 0) and score_colour(0.0) == (255, 0, 0)
+
+
+def test_servo_decides_alike_on_the_folded_fp32_predictor() -> None:
+    """The fast inference path changes the cost of a decision, not the decision."""
+    torch.manual_seed(0)
+    config = ModelConfig(image_size=20, crop_size=16, filters=8, fc_units=8, pool_strides=(2, 2, 2))
+    net = GraspNet(config)
+    i0, it = np.random.default_rng(0).integers(0, 256, (2, 20, 20, 3), dtype=np.uint8)
+    robot = FakeRobot()
+    robot.move_to([0.5, 0.0, 0.2, 0.0])
+
+    def step(inference: Inference) -> ServoStep:
+        scorer = GraspPredictor(net, "m", inference=inference)
+        rng = np.random.default_rng(3)
+        return servo_step(
+            scorer, i0, it, robot.pose(), robot.workspace, robot.table_height, rng, ServoConfig()
+        )
+
+    ref, fast = step("reference"), step("fp32")
+    assert ref.cem is not None and fast.cem is not None
+    np.testing.assert_array_equal(fast.cem.samples, ref.cem.samples)  # same elites each time
+    np.testing.assert_allclose(fast.cem.scores, ref.cem.scores, rtol=0, atol=1e-5)
+    assert fast.branch == ref.branch
+    np.testing.assert_array_equal(fast.target, ref.target)

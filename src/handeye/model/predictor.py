@@ -1,38 +1,110 @@
-"""Inference wrapper around a trained network: what the servo controller calls."""
+"""Inference wrapper around a trained network: what the servo controller, the evaluation
+and the fleet's epsilon-greedy policy call.
+
+Four inference paths, one architecture and one checkpoint format:
+
+``reference``
+    the network as trained, in eval mode: the definition the other paths are tested
+    against (``tests/test_model.py``).
+``fp32``
+    an inference copy with batch norm folded into each convolution's weights
+    (:func:`torch.nn.utils.fusion.fuse_conv_bn_eval`), fed channels-last images (oneDNN's
+    faster layout; the feature maps follow): the same function, probabilities within
+    1e-5 of the reference.
+``bf16``
+    as ``fp32`` with bfloat16 weights and activations (the convolutions accumulate in
+    float32): probabilities within 0.01 of the reference (at most 1.3e-3 measured with
+    the ``train10k`` checkpoint on collected images), 3-4x the reference's servo rate on
+    a CPU with AMX (BENCHMARKS.md).
+``auto`` (default)
+    ``bf16`` where the device computes bfloat16 natively (a CPU with AVX512-BF16 or AMX,
+    a CUDA device that supports it), ``fp32`` elsewhere (emulated bfloat16 is slower).
+"""
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
+from typing import Literal, get_args
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
+from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from handeye.model.checkpoint import load_checkpoint
 from handeye.model.config import MOTION_DIM, ModelConfig
 from handeye.model.network import GraspNet, center_crop, normalize, pair
 
+Inference = Literal["auto", "reference", "fp32", "bf16"]
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether ``device`` computes bfloat16 in hardware (so that it pays off)."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type == "cpu":
+        return torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
+    return False
+
+
+def fold_batch_norm(model: GraspNet) -> GraspNet:
+    """An eval-mode copy of ``model`` with every conv -> batch norm pair fused into one
+    conv (the norm replaced by an identity); ``model`` itself is untouched."""
+    folded = copy.deepcopy(model).eval()
+    for block in folded.modules():
+        if not isinstance(block, nn.Sequential):
+            continue
+        for i in range(len(block) - 1):
+            conv, bn = block[i], block[i + 1]
+            if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+                block[i] = fuse_conv_bn_eval(conv, bn)
+                block[i + 1] = nn.Identity()
+    return folded
+
 
 class GraspPredictor:
     """Scores candidate motor commands for one image pair: eval mode, no gradients,
-    centre crop to the model's crop size, the training normalisation.
+    centre crop to the model's crop size, the training normalisation, the ``inference``
+    path of the module docstring.
 
     The trunk's features of the last image pair are kept, so the servo's repeated calls
     on one observation (three CEM iterations, then g(I_t, close)) run the trunk once.
     """
 
-    def __init__(self, model: GraspNet, version: str, device: str | torch.device = "cpu") -> None:
+    def __init__(
+        self,
+        model: GraspNet,
+        version: str,
+        device: str | torch.device = "cpu",
+        inference: Inference = "auto",
+    ) -> None:
+        if inference not in get_args(Inference):
+            raise ValueError(
+                f"GraspPredictor: inference must be one of {get_args(Inference)}, got {inference!r}"
+            )
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
+        if inference == "auto":
+            inference = "bf16" if native_bf16(self.device) else "fp32"
+        self.inference: Inference = inference
+        self.dtype = torch.bfloat16 if inference == "bf16" else torch.float32
+        self.memory_format = (
+            torch.preserve_format if inference == "reference" else torch.channels_last
+        )
+        self.net = (
+            self.model if inference == "reference" else fold_batch_norm(self.model).to(self.dtype)
+        )
         self._version = version
         self._last: tuple[np.ndarray, np.ndarray, torch.Tensor] | None = None
 
     @classmethod
     def from_checkpoint(
-        cls, path: str | Path, device: str | torch.device = "cpu"
+        cls, path: str | Path, device: str | torch.device = "cpu", inference: Inference = "auto"
     ) -> GraspPredictor:
         ckpt = load_checkpoint(path)
-        return cls(ckpt.model, ckpt.version, device)
+        return cls(ckpt.model, ckpt.version, device, inference)
 
     @property
     def version(self) -> str:
@@ -63,8 +135,8 @@ class GraspPredictor:
             return np.zeros(0, dtype=np.float32)
 
         features = self.features(i0, it)
-        logits = self.model.head(features, torch.from_numpy(v)[None].to(self.device))
-        return torch.sigmoid(logits[0]).float().cpu().numpy()
+        logits = self.net.head(features, torch.from_numpy(v)[None].to(self.device, self.dtype))
+        return torch.sigmoid(logits[0].float()).cpu().numpy()
 
     @torch.inference_mode()
     def features(self, i0: np.ndarray, it: np.ndarray) -> torch.Tensor:
@@ -77,6 +149,7 @@ class GraspPredictor:
             return torch.from_numpy(np.ascontiguousarray(a)).permute(2, 0, 1)[None]
 
         images = center_crop(pair(to_tensor(i0), to_tensor(it)), self.config.crop_size)
-        feats = self.model.trunk(normalize(images).to(self.device))
+        x = normalize(images).to(self.device, self.dtype, memory_format=self.memory_format)
+        feats = self.net.trunk(x)
         self._last = (i0.copy(), it.copy(), feats)
         return feats
