@@ -9,17 +9,21 @@ now" score. No simulator: images are random uint8 of the preset's ``image_size``
 I_t per decision (the predictor caches the trunk per pair, as in a real attempt), and the
 workspace is robot 0's of the default cell.
 
-Reports, per model preset, the median milliseconds per decision and the rate in Hz (wall
-clock and CPU time of this process, which sums all torch threads), and the split of the
-wall time: the trunk (one image pair), the heads (the network on the 3 x 64 + 1
-candidates) and the rest (sampling, rejection, refits; measured with a free scorer).
-The paper's GPU controller ran at 2-5 Hz; the ``cpu`` preset's target is 20 Hz on 2 cores.
-``--bf16`` runs the network under bfloat16 autocast (what the predictor does not do yet),
-to measure what AMX/AVX512-BF16 would give. On a busy machine ``--threads 1`` can beat
-two threads: torch's threads wait on each other at every op.
+Two predictors on the same weights, taking turns decision by decision: ``reference``
+(the training module in eval mode) and ``fast``, the predictor's ``--inference`` path
+(default ``auto``: bfloat16 where the CPU has it natively, else fp32 with batch norm
+folded; see :mod:`handeye.model.predictor`). Reports, per model preset and predictor, the
+median milliseconds per decision and the rate in Hz (wall clock and CPU time of this
+process, which sums all torch threads), the split of the wall time: the trunk (one image
+pair), the heads (the network on the 3 x 64 + 1 candidates) and the rest (sampling,
+rejection, refits; measured with a free scorer), and the speedup (reference / fast wall
+time). The paper's GPU controller ran at 2-5 Hz; the ``cpu`` preset's target is 20 Hz on
+2 cores. On a busy machine ``--threads 1`` can beat two threads: torch's threads wait on
+each other at every op.
 
     .venv/bin/python benchmarks/servo.py [--presets cpu,paper] [--decisions 50]
-        [--paper-decisions 3] [--warmup 3] [--threads N] [--device cpu] [--bf16]
+        [--paper-decisions 3] [--warmup 3] [--threads N] [--device cpu]
+        [--inference auto|fp32|bf16|reference]
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ import statistics
 import time
 from collections.abc import Callable
 from functools import partial
+from typing import get_args
 
 import numpy as np
 import torch
@@ -39,12 +44,15 @@ from numpy.typing import NDArray
 
 from handeye.geometry import Workspace
 from handeye.model import MODEL_PRESETS, GraspNet, GraspPredictor
+from handeye.model.predictor import Inference
 from handeye.servo.servo import GraspScorer, ServoConfig, servo_step
 
 # Robot 0's workspace in the default cell (rounded), the table at its bottom.
 WORKSPACE = Workspace(low=(0.531, -0.149, -0.246), high=(0.826, 0.290, 0.054))
 TABLE_HEIGHT = WORKSPACE.low[2]
 START_POSE = np.array([0.68, 0.07, -0.05, 0.0])
+
+Row = dict[str, object]
 
 
 class _FreeScorer:
@@ -69,12 +77,34 @@ def _timed(fn: Callable[[], object]) -> tuple[float, float]:
     return time.perf_counter() - w, time.process_time() - c
 
 
+def _rates(wall: list[float], cpu: list[float], trunk: list[float], rest_ms: float) -> Row:
+    total_ms, cpu_ms, trunk_ms = _median_ms(wall), _median_ms(cpu), _median_ms(trunk)
+    return {
+        "ms_per_decision": round(total_ms, 2),
+        "hz": round(1000.0 / total_ms, 2),
+        "cpu_ms_per_decision": round(cpu_ms, 2),
+        "hz_by_cpu_time": round(1000.0 / cpu_ms, 2),
+        "ms_min": round(1000.0 * min(wall), 2),
+        "split_ms": {
+            "trunk": round(trunk_ms, 2),
+            "heads": round(max(total_ms - trunk_ms - rest_ms, 0.0), 2),
+            "cem_rest": round(rest_ms, 3),
+        },
+    }
+
+
 def bench_preset(
-    name: str, decisions: int, warmup: int, device: str, bf16: bool = False
+    name: str, decisions: int, warmup: int, device: str, inference: Inference
 ) -> dict[str, object]:
+    """The reference predictor and the ``inference`` one on the same untrained weights,
+    decision by decision in turn, so that the machine's load weighs on both alike."""
     config = MODEL_PRESETS[name]
     torch.manual_seed(0)
-    predictor = GraspPredictor(GraspNet(config), f"untrained-{name}", device)
+    net = GraspNet(config)
+    predictors = {
+        "reference": GraspPredictor(net, f"untrained-{name}", device, "reference"),
+        "fast": GraspPredictor(net, f"untrained-{name}", device, inference),
+    }
     size = config.image_size
     rng = np.random.default_rng(0)
     i0 = rng.integers(0, 256, (size, size, 3), dtype=np.uint8)
@@ -83,42 +113,37 @@ def bench_preset(
     def new_it() -> NDArray[np.uint8]:
         return rng.integers(0, 256, (size, size, 3), dtype=np.uint8)
 
-    free = _FreeScorer()
-
     def decide(scorer: GraspScorer, it: NDArray[np.uint8]) -> None:
-        with torch.autocast(torch.device(device).type, torch.bfloat16, enabled=bf16):
-            servo_step(scorer, i0, it, START_POSE, WORKSPACE, TABLE_HEIGHT, rng, servo)
+        servo_step(scorer, i0, it, START_POSE, WORKSPACE, TABLE_HEIGHT, rng, servo)
 
     for _ in range(warmup):
-        decide(predictor, new_it())
+        it = new_it()
+        for p in predictors.values():
+            decide(p, it)
 
-    wall, cpu, trunk, rest = [], [], [], []
+    free = _FreeScorer()
+    wall: dict[str, list[float]] = {k: [] for k in predictors}
+    cpu: dict[str, list[float]] = {k: [] for k in predictors}
+    trunk: dict[str, list[float]] = {k: [] for k in predictors}
+    rest = []
     for _ in range(decisions):
         it, other = new_it(), new_it()
-        w, c = _timed(partial(decide, predictor, it))
-        wall.append(w)
-        cpu.append(c)
-        with torch.autocast(torch.device(device).type, torch.bfloat16, enabled=bf16):
-            trunk.append(_timed(partial(predictor.features, i0, other))[0])
+        for k, p in predictors.items():
+            w, c = _timed(partial(decide, p, it))
+            wall[k].append(w)
+            cpu[k].append(c)
+            trunk[k].append(_timed(partial(p.features, i0, other))[0])
         rest.append(_timed(partial(decide, free, it))[0])
 
-    total_ms, cpu_ms = _median_ms(wall), _median_ms(cpu)
-    trunk_ms, rest_ms = _median_ms(trunk), _median_ms(rest)
-    heads_ms = max(total_ms - trunk_ms - rest_ms, 0.0)
+    rest_ms = _median_ms(rest)
+    rows = {k: _rates(wall[k], cpu[k], trunk[k], rest_ms) for k in predictors}
     return {
         "image": [size, size],
         "crop": config.crop_size,
         "decisions": decisions,
-        "ms_per_decision": round(total_ms, 2),
-        "hz": round(1000.0 / total_ms, 2),
-        "cpu_ms_per_decision": round(cpu_ms, 2),
-        "hz_by_cpu_time": round(1000.0 / cpu_ms, 2),
-        "ms_min": round(1000.0 * min(wall), 2),
-        "split_ms": {
-            "trunk": round(trunk_ms, 2),
-            "heads": round(heads_ms, 2),
-            "cem_rest": round(rest_ms, 3),
-        },
+        "inference": predictors["fast"].inference,
+        **rows,
+        "speedup": round(_median_ms(wall["reference"]) / _median_ms(wall["fast"]), 2),
     }
 
 
@@ -130,7 +155,9 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: cores)")
     ap.add_argument("--device", default="cpu", help="torch device, e.g. cuda")
-    ap.add_argument("--bf16", action="store_true", help="bfloat16 autocast (AMX on recent x86)")
+    ap.add_argument(
+        "--inference", default="auto", choices=get_args(Inference), help="the fast predictor's path"
+    )
     a = ap.parse_args()
 
     presets = [p.strip() for p in a.presets.split(",") if p.strip()]
@@ -145,7 +172,7 @@ def main() -> None:
     for name in presets:
         n = a.paper_decisions if name == "paper" else a.decisions
         warmup = min(a.warmup, 1) if name == "paper" else a.warmup
-        results[name] = bench_preset(name, n, warmup, a.device, a.bf16)
+        results[name] = bench_preset(name, n, warmup, a.device, a.inference)
         print(f"{name}: {json.dumps(results[name])}", flush=True)
 
     cem = ServoConfig().cem
@@ -155,7 +182,6 @@ def main() -> None:
                 "benchmark": "servo",
                 "cem": [cem.iterations, cem.num_samples, cem.num_elites],
                 "device": a.device,
-                "bf16_autocast": a.bf16,
                 "torch_threads": threads,
                 "cores": cores,
                 "load_1min": round(os.getloadavg()[0], 2),
