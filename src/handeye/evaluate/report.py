@@ -30,18 +30,21 @@ def _header(column: str, rates: dict[tuple[str, str], Rate]) -> str:
     return f"{column} ({n})"
 
 
-def table_rows(rates: Sequence[Rate]) -> list[list[str]]:
-    """Header row then one row per method; a missing cell is ``"-"``."""
+def table_rows(rates: Sequence[Rate], rows_are: str = "method") -> list[list[str]]:
+    """Header row then one row per method (``Rate.method``, headed ``rows_are``); a
+    missing cell is ``"-"``."""
     methods, columns, by = _grid(rates)
-    rows = [["method", *(_header(c, by) for c in columns)]]
+    rows = [[rows_are, *(_header(c, by) for c in columns)]]
     for m in methods:
         rows.append([m, *(format_rate(by[m, c]) if (m, c) in by else "-" for c in columns)])
     return rows
 
 
-def markdown_table(rates: Sequence[Rate], title: str | None = None) -> str:
+def markdown_table(
+    rates: Sequence[Rate], title: str | None = None, rows_are: str = "method"
+) -> str:
     """Table 1 as a markdown table (failure rates, lower is better)."""
-    rows = table_rows(rates)
+    rows = table_rows(rates, rows_are)
     lines = [f"**{title}**", ""] if title else []
     lines.append("| " + " | ".join(rows[0]) + " |")
     lines.append("|" + "---|" * len(rows[0]))
@@ -49,10 +52,10 @@ def markdown_table(rates: Sequence[Rate], title: str | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def csv_table(rates: Sequence[Rate]) -> str:
+def csv_table(rates: Sequence[Rate], rows_are: str = "method") -> str:
     """Table 1 as CSV, the same cells as :func:`markdown_table`."""
     buf = io.StringIO()
-    csv.writer(buf, lineterminator="\n").writerows(table_rows(rates))
+    csv.writer(buf, lineterminator="\n").writerows(table_rows(rates, rows_are))
     return buf.getvalue()
 
 
