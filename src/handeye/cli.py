@@ -260,6 +260,37 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
 # ---------------------------------------------------------------- evaluate (the paper's Table 1)
 
 
+def _evaluation_flags(p: argparse.ArgumentParser, protocol: str) -> None:
+    """The flags of an EvaluationConfig shared by ``evaluate`` and ``data-study``."""
+    p.add_argument("--protocol", default=protocol, choices=["with", "without", "both"])
+    p.add_argument("--attempts", type=int, default=None, help="with replacement (100)")
+    p.add_argument("--repetitions", type=int, default=None, help="without replacement (4)")
+    p.add_argument("--workers", type=int, default=None, help="Ray workers; 0/1: in process")
+    p.add_argument("--objects", default=None, choices=["train", "novel"], help="(novel)")
+    p.add_argument("--steps", type=int, default=None, help="T: step limit per attempt (10)")
+    p.add_argument("--robots", type=int, default=None, help="robot ids 0..R-1 (4)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--success", default=None, choices=["truth", "detector"], help="(truth)")
+    p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
+
+
+def _evaluation_overrides(a: argparse.Namespace, prefix: str = "") -> dict[str, object]:
+    """Dotted EvaluationConfig overrides (under ``prefix``) of the flags that were given."""
+    given = {
+        "protocols": ["with", "without"] if a.protocol == "both" else [a.protocol],
+        "with_replacement.attempts": a.attempts,
+        "without_replacement.repetitions": a.repetitions,
+        "workers": a.workers,
+        "cell.objects.set": a.objects,
+        "attempt.steps": a.steps,
+        "robots": a.robots,
+        "seed": a.seed,
+        "success": a.success,
+        "ray_address": a.ray_address,
+    }
+    return {prefix + k: v for k, v in given.items() if v is not None}
+
+
 @command("evaluate", "the paper's evaluation protocols: Table 1 with Wilson intervals, a bar plot")
 def _evaluate(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--checkpoint", default=None, help="checkpoint file or training run directory")
@@ -269,10 +300,7 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
         help="comma list of servo,open-loop,hand-engineered,random (default: all; without a "
         "checkpoint, the ones that need none)",
     )
-    p.add_argument("--protocol", default="both", choices=["with", "without", "both"])
-    p.add_argument("--attempts", type=int, default=None, help="with replacement (100)")
-    p.add_argument("--repetitions", type=int, default=None, help="without replacement (4)")
-    p.add_argument("--workers", type=int, default=None, help="Ray workers; 0/1: in process")
+    _evaluation_flags(p, protocol="both")
     p.add_argument(
         "--condition",
         action="append",
@@ -280,13 +308,7 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
         help="camera (poses outside the training variation), push (objects pushed during "
         "the grasp), actuation (doubled actuation error); repeat or comma-separate",
     )
-    p.add_argument("--objects", default=None, choices=["train", "novel"], help="(novel)")
-    p.add_argument("--steps", type=int, default=None, help="T: step limit per attempt (10)")
-    p.add_argument("--robots", type=int, default=None, help="robot ids 0..R-1 (4)")
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--success", default=None, choices=["truth", "detector"], help="(truth)")
     p.add_argument("--config", default=None, help="YAML with EvaluationConfig keys")
-    p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
     p.add_argument("--out", required=True, help="directory for the table, CSV, plot and JSON")
     p.add_argument("--json", action="store_true", help="print the rates as JSON")
 
@@ -306,19 +328,7 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
             if needy and not a.checkpoint:
                 p.error(f"--methods {','.join(needy)} need a trained network: pass --checkpoint")
         names = [n.strip() for c in a.condition for n in c.split(",") if n.strip()]
-        given = {
-            "protocols": ["with", "without"] if a.protocol == "both" else [a.protocol],
-            "with_replacement.attempts": a.attempts,
-            "without_replacement.repetitions": a.repetitions,
-            "workers": a.workers,
-            "cell.objects.set": a.objects,
-            "attempt.steps": a.steps,
-            "robots": a.robots,
-            "seed": a.seed,
-            "success": a.success,
-            "ray_address": a.ray_address,
-        }
-        overrides = {k: v for k, v in given.items() if v is not None}
+        overrides = _evaluation_overrides(a)
         overrides["methods"] = methods
         if names:
             conditions = ConditionsConfig.from_names(names).model_dump()
@@ -358,6 +368,51 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
             over["train"] = train.model_copy(update={"epochs": a.epochs})
         run_loop(loop_config(a.preset, **over), a.out, ray_address=a.ray_address)
         print(f"summary: {a.out}/summary.md")
+        return 0
+
+    return run
+
+
+@command("data-study", "the paper's Table 2: the servo retrained on the first 12-100% of a dataset")
+def _data_study(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("data", help="dataset directory (of Parquet shards)")
+    p.add_argument("--out", required=True, help="directory for models, evaluations, table, plot")
+    p.add_argument("--preset", default="cpu", choices=["cpu", "paper"], help="model + training")
+    p.add_argument("--config", default=None, help="YAML with StudyConfig keys over the preset")
+    p.add_argument("--fractions", default=None, help="comma list (0.12,0.25,0.5,1)")
+    p.add_argument("--epochs", type=int, default=None, help="epochs of every training run")
+    _evaluation_flags(p, protocol="without")
+
+    def run(a: argparse.Namespace) -> int:
+        from handeye.evaluate.study import data_study, study_config
+
+        overrides = _evaluation_overrides(a, prefix="evaluation.")
+        if a.fractions is not None:
+            overrides["fractions"] = [float(f) for f in a.fractions.split(",") if f.strip()]
+        if a.epochs is not None:
+            overrides["train.epochs"] = a.epochs
+        result = data_study(study_config(a.preset, a.config, **overrides), a.data, a.out)
+        print(result.markdown())
+        print(f"wrote {', '.join(str(f) for f in result.files.values())}")
+        return 0
+
+    return run
+
+
+@command("reproduce", "the whole paper: loop, final model, Tables 1 and 2, a servo GIF, a report")
+def _reproduce(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("--out", required=True, help="output directory; a rerun continues it")
+    p.add_argument("--preset", default="cpu", choices=["tiny", "cpu", "paper"])
+    p.add_argument("--config", default=None, help="YAML with ReproduceConfig keys over the preset")
+    p.add_argument("--workers", type=int, default=None, help="evaluation workers (Ray)")
+    p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
+
+    def run(a: argparse.Namespace) -> int:
+        from handeye.reproduce import reproduce_config, run_reproduce
+
+        over = {} if a.workers is None else {"evaluation.workers": a.workers}
+        report = run_reproduce(reproduce_config(a.preset, a.config, **over), a.out, a.ray_address)
+        print(f"report: {report}")
         return 0
 
     return run
