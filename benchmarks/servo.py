@@ -3,9 +3,10 @@ JSON line at the end.
 
 A decision is :func:`handeye.servo.servo.servo_step` with a real
 :class:`~handeye.model.predictor.GraspPredictor` around an untrained
-:class:`~handeye.model.network.GraspNet` (weights do not change the cost): the trunk on a
-new image pair, CEM's 3 iterations x 64 candidates through the heads, then the "close
-now" score. No simulator: images are random uint8 of the preset's ``image_size``, a new
+:class:`~handeye.model.network.GraspNet` (weights do not change the cost; ``--checkpoint``
+loads trained ones, which do change how far apart the two predictors' scores lie): the
+trunk on a new image pair, CEM's 3 iterations x 64 candidates through the heads, then
+the "close now" score. No simulator: images are random uint8 of the preset's ``image_size``, a new
 I_t per decision (the predictor caches the trunk per pair, as in a real attempt), and the
 workspace is robot 0's of the default cell.
 
@@ -16,14 +17,15 @@ folded; see :mod:`handeye.model.predictor`). Reports, per model preset and predi
 median milliseconds per decision and the rate in Hz (wall clock and CPU time of this
 process, which sums all torch threads), the split of the wall time: the trunk (one image
 pair), the heads (the network on the 3 x 64 + 1 candidates) and the rest (sampling,
-rejection, refits; measured with a free scorer), and the speedup (reference / fast wall
-time). The paper's GPU controller ran at 2-5 Hz; the ``cpu`` preset's target is 20 Hz on
-2 cores. On a busy machine ``--threads 1`` can beat two threads: torch's threads wait on
-each other at every op.
+rejection, refits; measured with a free scorer); then the speedup (reference / fast wall
+time) and the largest |p_fast - p_reference| over the fast decisions' candidates. The
+paper's GPU controller ran at 2-5 Hz; the ``cpu`` preset's target is 20 Hz on 2 cores.
+On a busy machine ``--threads 1`` can beat two threads: torch's threads wait on each
+other at every op.
 
     .venv/bin/python benchmarks/servo.py [--presets cpu,paper] [--decisions 50]
         [--paper-decisions 3] [--warmup 3] [--threads N] [--device cpu]
-        [--inference auto|fp32|bf16|reference]
+        [--inference auto|fp32|bf16|reference] [--checkpoint runs/RUN]
 """
 
 from __future__ import annotations
@@ -36,16 +38,18 @@ import statistics
 import time
 from collections.abc import Callable
 from functools import partial
-from typing import get_args
+from typing import TypeVar, get_args
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from handeye.geometry import Workspace
-from handeye.model import MODEL_PRESETS, GraspNet, GraspPredictor
+from handeye.geometry import Workspace, encode_motion
+from handeye.model import MODEL_PRESETS, GraspNet, GraspPredictor, load_checkpoint
+from handeye.model.checkpoint import resolve_checkpoint
 from handeye.model.predictor import Inference
-from handeye.servo.servo import GraspScorer, ServoConfig, servo_step
+from handeye.servo.cem import to_table_height
+from handeye.servo.servo import CLOSE_NOW, GraspScorer, ServoConfig, ServoStep, servo_step
 
 # Robot 0's workspace in the default cell (rounded), the table at its bottom.
 WORKSPACE = Workspace(low=(0.531, -0.149, -0.246), high=(0.826, 0.290, 0.054))
@@ -53,6 +57,7 @@ TABLE_HEIGHT = WORKSPACE.low[2]
 START_POSE = np.array([0.68, 0.07, -0.05, 0.0])
 
 Row = dict[str, object]
+T = TypeVar("T")
 
 
 class _FreeScorer:
@@ -68,13 +73,13 @@ def _median_ms(samples: list[float]) -> float:
     return 1000.0 * statistics.median(samples)
 
 
-def _timed(fn: Callable[[], object]) -> tuple[float, float]:
-    """(wall s, CPU s) of one call; CUDA work is waited for."""
+def _timed(fn: Callable[[], T]) -> tuple[float, float, T]:
+    """(wall s, CPU s, result) of one call; CUDA work is waited for."""
     w, c = time.perf_counter(), time.process_time()
-    fn()
+    out = fn()
     if torch.cuda.is_available():
         torch.cuda.synchronize()
-    return time.perf_counter() - w, time.process_time() - c
+    return time.perf_counter() - w, time.process_time() - c, out
 
 
 def _rates(wall: list[float], cpu: list[float], trunk: list[float], rest_ms: float) -> Row:
@@ -94,16 +99,15 @@ def _rates(wall: list[float], cpu: list[float], trunk: list[float], rest_ms: flo
 
 
 def bench_preset(
-    name: str, decisions: int, warmup: int, device: str, inference: Inference
+    net: GraspNet, version: str, decisions: int, warmup: int, device: str, inference: Inference
 ) -> dict[str, object]:
-    """The reference predictor and the ``inference`` one on the same untrained weights,
-    decision by decision in turn, so that the machine's load weighs on both alike."""
-    config = MODEL_PRESETS[name]
-    torch.manual_seed(0)
-    net = GraspNet(config)
+    """The reference predictor and the ``inference`` one on the same weights, decision by
+    decision in turn, so that the machine's load weighs on both alike; and how far apart
+    their scores are on the fast decisions' CEM candidates (at table height, as scored)."""
+    config = net.config
     predictors = {
-        "reference": GraspPredictor(net, f"untrained-{name}", device, "reference"),
-        "fast": GraspPredictor(net, f"untrained-{name}", device, inference),
+        "reference": GraspPredictor(net, version, device, "reference"),
+        "fast": GraspPredictor(net, version, device, inference),
     }
     size = config.image_size
     rng = np.random.default_rng(0)
@@ -113,8 +117,8 @@ def bench_preset(
     def new_it() -> NDArray[np.uint8]:
         return rng.integers(0, 256, (size, size, 3), dtype=np.uint8)
 
-    def decide(scorer: GraspScorer, it: NDArray[np.uint8]) -> None:
-        servo_step(scorer, i0, it, START_POSE, WORKSPACE, TABLE_HEIGHT, rng, servo)
+    def decide(scorer: GraspScorer, it: NDArray[np.uint8]) -> ServoStep:
+        return servo_step(scorer, i0, it, START_POSE, WORKSPACE, TABLE_HEIGHT, rng, servo)
 
     for _ in range(warmup):
         it = new_it()
@@ -125,14 +129,21 @@ def bench_preset(
     wall: dict[str, list[float]] = {k: [] for k in predictors}
     cpu: dict[str, list[float]] = {k: [] for k in predictors}
     trunk: dict[str, list[float]] = {k: [] for k in predictors}
-    rest = []
+    rest, diff = [], 0.0
     for _ in range(decisions):
         it, other = new_it(), new_it()
+        steps: dict[str, ServoStep] = {}
         for k, p in predictors.items():
-            w, c = _timed(partial(decide, p, it))
+            w, c, steps[k] = _timed(partial(decide, p, it))
             wall[k].append(w)
             cpu[k].append(c)
             trunk[k].append(_timed(partial(p.features, i0, other))[0])
+        cem = steps["fast"].cem
+        assert cem is not None
+        flat = to_table_height(cem.samples.reshape(-1, 4), START_POSE, TABLE_HEIGHT)
+        motions = np.concatenate([encode_motion(flat), CLOSE_NOW])
+        ref, fast = (p.score(i0, it, motions) for p in predictors.values())
+        diff = max(diff, float(np.abs(fast - ref).max()))
         rest.append(_timed(partial(decide, free, it))[0])
 
     rest_ms = _median_ms(rest)
@@ -144,6 +155,7 @@ def bench_preset(
         "inference": predictors["fast"].inference,
         **rows,
         "speedup": round(_median_ms(wall["reference"]) / _median_ms(wall["fast"]), 2),
+        "max_abs_diff_p": float(f"{diff:.3g}"),
     }
 
 
@@ -158,21 +170,38 @@ def main() -> None:
     ap.add_argument(
         "--inference", default="auto", choices=get_args(Inference), help="the fast predictor's path"
     )
+    ap.add_argument(
+        "--checkpoint",
+        default=None,
+        help="trained weights (file or run directory) instead of untrained ones; runs the "
+        "preset whose config the checkpoint has, whatever --presets says",
+    )
     a = ap.parse_args()
 
     presets = [p.strip() for p in a.presets.split(",") if p.strip()]
     unknown = [p for p in presets if p not in MODEL_PRESETS]
     if unknown:
         ap.error(f"--presets: unknown {unknown}; expected some of {sorted(MODEL_PRESETS)}")
+    nets: dict[str, tuple[GraspNet, str]] = {}
+    if a.checkpoint:
+        ckpt = load_checkpoint(resolve_checkpoint(a.checkpoint))
+        names = [n for n, c in MODEL_PRESETS.items() if c == ckpt.config]
+        if not names:
+            ap.error(f"--checkpoint {a.checkpoint}: its model config is no preset: {ckpt.config}")
+        nets[names[0]] = (ckpt.model, ckpt.version)
+    else:
+        for name in presets:
+            torch.manual_seed(0)
+            nets[name] = (GraspNet(MODEL_PRESETS[name]), f"untrained-{name}")
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     threads = a.threads or cores or 1
     torch.set_num_threads(threads)
 
     results: dict[str, object] = {}
-    for name in presets:
+    for name, (net, version) in nets.items():
         n = a.paper_decisions if name == "paper" else a.decisions
         warmup = min(a.warmup, 1) if name == "paper" else a.warmup
-        results[name] = bench_preset(name, n, warmup, a.device, a.inference)
+        results[name] = bench_preset(net, version, n, warmup, a.device, a.inference)
         print(f"{name}: {json.dumps(results[name])}", flush=True)
 
     cem = ServoConfig().cem
