@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 from rich.console import Console
 
 from handeye import __version__
@@ -52,6 +52,15 @@ class StudyConfig(Config):
     train: TrainConfig = TRAIN_PRESETS["cpu"]
     #: the paper's Table 2: the servo, without replacement (first 10, 20, 30 attempts)
     evaluation: EvaluationConfig = Field(default_factory=_servo_without)
+
+    @field_validator("evaluation", mode="before")
+    @classmethod
+    def _servo_by_default(cls, value: Any) -> Any:
+        """An evaluation given without methods or protocols is the paper's Table 2 (not
+        EvaluationConfig's defaults, every method and protocol)."""
+        if isinstance(value, dict):
+            value = {"methods": ["servo"], "protocols": ["without"], **value}
+        return value
 
     @model_validator(mode="after")
     def _check(self) -> StudyConfig:
