@@ -373,7 +373,7 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
-@command("data-study", "the paper's Table 2: the servo retrained on the first 12-100% of a dataset")
+@command("data-study", "Table 2: the servo retrained on the first 12, 25, 50, 100 pct of a dataset")
 def _data_study(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("data", help="dataset directory (of Parquet shards)")
     p.add_argument("--out", required=True, help="directory for models, evaluations, table, plot")
