@@ -11,7 +11,7 @@ import pytest
 from conftest import NO_ACTUATION_ERROR, small_config
 
 from handeye.collect.episode import Attempt, AttemptConfig, run_attempt
-from handeye.collect.success import close_lift_and_detect
+from handeye.collect.success import Detection, close_lift_and_detect
 from handeye.geometry import WorkspaceError, wrap_angle
 from handeye.servo.servo import RandomPolicy
 from handeye.sim.cell import SimCell
@@ -70,14 +70,14 @@ def grasp_pose(cell: SimCell, name: str) -> tuple[np.ndarray, float]:
     return cell.workspace.clip(np.array([*centre, cell.table_height, yaw])), width
 
 
-def scripted_grasp(cell: SimCell, target: np.ndarray) -> bool:
-    """Open, move 15 cm above ``target``, descend, close, lift, detect; the detector's label."""
+def scripted_grasp(cell: SimCell, target: np.ndarray) -> Detection:
+    """Open, move 15 cm above ``target``, descend, close, lift, detect."""
     cell.open_gripper()
     above = target.copy()
     above[2] += 0.15
     cell.move_to(cell.workspace.clip(above))
     cell.move_to(target)
-    return close_lift_and_detect(cell).success
+    return close_lift_and_detect(cell, held_object=cell.held_object)
 
 
 # ---------------------------------------------------------------- scene
@@ -162,15 +162,10 @@ def test_the_arm_leaves_the_view_for_i0_on_every_robot(make_cell: Any) -> None:
 # ---------------------------------------------------------------- grasps and the detector
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="known gap: about 6/10 today. The procedural objects scaled to 5-14 cm are mostly "
-    "flat (2.5-3 cm tall); the tapered finger tips pinch their edges and the object pivots "
-    "about the pinch axis and slides out while lifting (finger force, pad friction, lift "
-    "speed and torsional friction did not fix it)",
-)
 def test_a_scripted_top_down_grasp_succeeds_on_a_centred_object(make_cell: Any) -> None:
-    successes, widths = [], []
+    """The cell's physics: a centred grasp lifts the object (ground truth; how well the
+    detector reads it is the detector test's business)."""
+    successes, labels, widths = [], [], []
     for seed in range(10):
         cell = make_cell(seed, objects={"per_bin": 1}, variation=NO_ACTUATION_ERROR)
         rng = np.random.default_rng(seed)
@@ -180,8 +175,13 @@ def test_a_scripted_top_down_grasp_succeeds_on_a_centred_object(make_cell: Any) 
             if width < GRASPABLE_WIDTH:
                 break
         widths.append(width)
-        successes.append(scripted_grasp(cell, target))
-    print(f"scripted grasps: {sum(successes)}/10 succeeded (widths {np.round(widths, 3)})")
+        detection = scripted_grasp(cell, target)
+        successes.append(bool(detection.lifted_truth))
+        labels.append(detection.success)
+    print(
+        f"scripted grasps: {sum(successes)}/10 lifted, {sum(labels)}/10 by the detector "
+        f"(widths {np.round(widths, 3)})"
+    )
     assert sum(successes) >= 9
 
 
@@ -189,7 +189,8 @@ def test_a_grasp_over_the_empty_floor_fails(make_cell: Any) -> None:
     cell = make_cell(0, objects={"per_bin": 0})
     ws = cell.workspace
     centre = np.array([(ws.low[0] + ws.high[0]) / 2, (ws.low[1] + ws.high[1]) / 2])
-    assert not scripted_grasp(cell, np.array([*centre, cell.table_height, 0.3]))
+    detection = scripted_grasp(cell, np.array([*centre, cell.table_height, 0.3]))
+    assert not detection.success and not detection.lifted_truth
 
 
 @pytest.fixture(scope="module")
@@ -228,10 +229,6 @@ def test_the_success_detector_agrees_with_ground_truth(
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    reason="known gap: random attempts succeed about 5-9% (10,000-attempt run: 8.8%), below "
-    "the paper's 10-30%; most procedural objects are wider than the 8 cm opening or flat",
-)
 def test_random_top_down_attempts_succeed_sometimes(
     random_attempts: list[Attempt],
 ) -> None:

@@ -28,7 +28,7 @@ class DetectorConfig(Config):
     #: drop test: a pixel changed when any channel differs by more than this
     pixel_threshold: int = Field(30, ge=1, le=255)
     #: ...and an object was dropped when at least this fraction of pixels changed
-    changed_fraction: float = Field(0.001, gt=0.0, lt=1.0)
+    changed_fraction: float = Field(0.0005, gt=0.0, lt=1.0)
     #: how far to lift straight up after closing, before moving out of view (metres)
     lift_height: float = Field(0.2, gt=0.0)
     #: how long to let disturbed objects come to rest before the first drop-test image

@@ -92,11 +92,18 @@ class SimCell:
         self._arm = c.loadSDF("kuka_iiwa/kuka_with_gripper2.sdf")[0]
         c.resetBasePositionAndOrientation(self._arm, (0, 0, _ROBOT_BASE_Z), (0, 0, 0, 1))
         self._reset_arm()
-        for link in _FINGER_LINKS:
-            c.changeDynamics(self._arm, link, lateralFriction=v.finger_friction)
+        for link in _FINGER_LINKS:  # rubber pads: friction anchors keep a pinch from creeping
+            c.changeDynamics(
+                self._arm,
+                link,
+                lateralFriction=v.finger_friction,
+                spinningFriction=cfg.control.contact_spinning_friction,
+                frictionAnchor=1,
+            )
         self._ik_limits = self._null_space()
         self._measure_gripper()
         self._measure_bin()
+        self._box_bin_collision(bin_orn)
         self._objects = {}
 
     def _reset_arm(self) -> None:
@@ -190,6 +197,58 @@ class SimCell:
             high=(cx + half[0], cy + half[1], grasp_z + self.config.workspace_height),
         )
 
+    def _box_bin_collision(self, orientation: tuple[float, ...]) -> None:
+        """Replace the tray's triangle-mesh collision by boxes fitted to it by ray casts
+        (a floor and four sloped walls); the mesh stays as the visual. Objects dropped by
+        the drop test fall fast enough to sink through a thin triangle mesh and stick in
+        it; boxes stop them."""
+        c, t = self._client, 0.03  # box half thickness
+        yaw = p.getEulerFromQuaternion(orientation)[2]
+        rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+        top = c.getAABB(self._bin)[1][2] - self._floor
+
+        def distance(d: NDArray[np.float64], height: float) -> float:
+            z = self._floor + height
+            start = (*self._bin_center, z)
+            end = (*(self._bin_center + rot @ d), z)
+            return float(c.rayTest(start, end)[0][2])
+
+        half = [np.zeros(2)] * 2
+        for axis in (0, 1):
+            d = np.eye(2)[axis]
+            half[axis] = np.array([distance(d, 0.01), distance(-d, 0.01)])
+        boxes: list[tuple[list[float], list[float], tuple[float, ...]]] = [
+            ([float(half[0].max()) + t, float(half[1].max()) + t, t], [0.0, 0.0, -t], (0, 0, 0, 1))
+        ]
+        for axis in (0, 1):
+            for side, sign in enumerate((1.0, -1.0)):
+                d = sign * np.eye(2)[axis]
+                low, high = distance(d, 0.01), distance(d, 0.1)
+                slope = (high - low) / 0.09  # outwards per unit height
+                edge = low - 0.01 * slope
+                tilt = math.atan(slope)
+                length = top / math.cos(tilt)
+                span = float(half[1 - axis].max()) + slope * top + t
+                normal = np.array([math.cos(tilt), -math.sin(tilt)])  # outwards, in (d, z)
+                mid = np.array([edge + slope * top / 2, top / 2]) + t * normal
+                centre = [0.0, 0.0, float(mid[1])]
+                centre[axis] = sign * float(mid[0])
+                extents = [t, span, length / 2] if axis == 0 else [span, t, length / 2]
+                euler = (0.0, sign * tilt, 0.0) if axis == 0 else (-sign * tilt, 0.0, 0.0)
+                boxes.append((extents, centre, p.getQuaternionFromEuler(euler)))
+                del side
+        shape = c.createCollisionShapeArray(
+            [p.GEOM_BOX] * len(boxes),
+            halfExtents=[b[0] for b in boxes],
+            collisionFramePositions=[b[1] for b in boxes],
+            collisionFrameOrientations=[b[2] for b in boxes],
+        )
+        base = (*self._bin_center, self._floor)
+        self._bin_boxes = c.createMultiBody(
+            0, shape, -1, base, p.getQuaternionFromEuler((0, 0, yaw))
+        )
+        c.setCollisionFilterGroupMask(self._bin, -1, 0, 0)
+
     # ------------------------------------------------------------------ Robot protocol
 
     @property
@@ -231,17 +290,18 @@ class SimCell:
     def lift(self, height: float) -> FloatArray:
         goal = self.pose()
         goal[2] += float(height)
-        return self._drive(goal, noisy=False)
+        return self._drive(goal, noisy=False, spacing=self.config.control.lift_spacing)
 
     def move_out_of_view(self) -> None:
         here = self.pose()
         safe = self._floor + 0.18
+        closed = self._finger_target == 0.0  # a closed gripper may carry an object
+        spacing = self.config.control.lift_spacing if closed else None
         if here[2] < safe:
-            self._drive(np.array([here[0], here[1], safe, here[3]]), noisy=False)
+            self._drive(np.array([here[0], here[1], safe, here[3]]), noisy=False, spacing=spacing)
         cx, cy = self._bin_center
-        self._drive(
-            np.array([cx, cy, self._floor + self.config.out_of_view_height, 0.0]), noisy=False
-        )
+        goal = np.array([cx, cy, self._floor + self.config.out_of_view_height, 0.0])
+        self._drive(goal, noisy=False, spacing=spacing)
 
     def wait(self, seconds: float) -> None:
         """Let the world run for ``seconds``; once nothing moves any more the rest of the
@@ -263,12 +323,18 @@ class SimCell:
     def open_gripper(self) -> None:
         self._finger_target = _OPEN_ANGLE
         self._apply_motors()
-        self._step(self.config.control.close_steps // 2)
+        self._step(self.config.control.open_steps)
 
     def close_gripper(self) -> None:
+        """Close until the fingers stop (on an object or fully closed), at most
+        ``close_steps`` physics steps."""
         self._finger_target = 0.0
         self._apply_motors()
-        self._step(self.config.control.close_steps)
+        for _ in range(0, self.config.control.close_steps, 4):
+            self._step(4)
+            speeds = [s[1] for s in self._client.getJointStates(self._arm, list(_FINGERS))]
+            if max(map(abs, speeds)) < 0.05:
+                break
 
     def gripper_opening(self) -> float:
         return max(0.0, self._tip_distance() - self._closed_distance)
@@ -446,8 +512,9 @@ class SimCell:
         )
         return np.array(q[: len(_ARM_JOINTS)])
 
-    def _drive(self, goal: FloatArray, noisy: bool) -> FloatArray:
-        """Move the gripper physically along a straight task-space line to ``goal``."""
+    def _drive(self, goal: FloatArray, noisy: bool, spacing: float | None = None) -> FloatArray:
+        """Move the gripper physically along a straight task-space line to ``goal``, with
+        waypoints ``spacing`` apart (default: the config's)."""
         ctl, v = self.config.control, self.config.variation
         goal = goal.copy()
         if noisy:
@@ -464,7 +531,9 @@ class SimCell:
         yaw_per_waypoint = ctl.max_wrist_velocity * ctl.steps_per_waypoint * ctl.time_step
         n = max(
             1,
-            math.ceil(float(np.linalg.norm(goal[:3] - start[:3])) / ctl.waypoint_spacing),
+            math.ceil(
+                float(np.linalg.norm(goal[:3] - start[:3])) / (spacing or ctl.waypoint_spacing)
+            ),
             math.ceil(abs(dyaw) / yaw_per_waypoint),
         )
         for k in range(1, n + 1):
@@ -594,8 +663,10 @@ class SimCell:
             -1,
             mass=info.mass,
             lateralFriction=info.friction,
-            spinningFriction=0.001,
+            spinningFriction=self.config.control.contact_spinning_friction,
             rollingFriction=0.0005,
+            frictionAnchor=1,
+            ccdSweptSphereRadius=0.004,  # a dropped object must not tunnel through the floor
             activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING,  # resting objects cost nothing
         )
         return int(body)

@@ -36,7 +36,7 @@ class CameraConfig(Config):
     position: tuple[float, float, float] = (0.05, 0.55, 0.50)
     #: the point the camera looks at, relative to the bin centre
     target_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    fov_deg: float = Field(42.0, gt=5.0, lt=120.0)
+    fov_deg: float = Field(32.0, gt=5.0, lt=120.0)
     near: float = 0.05
     far: float = 3.0
 
@@ -58,7 +58,7 @@ class VariationConfig(Config):
     light_ambient: Range = (0.45, 0.75)
     shadow_probability: float = Field(0.7, ge=0.0, le=1.0)
     #: gripper wear: finger-pad friction and the finger-tip closing angle (radians)
-    finger_friction: Range = (0.6, 1.2)
+    finger_friction: Range = (1.2, 1.8)
     finger_tip_angle: Range = (-0.05, 0.05)
     #: actuation error: a fixed per-robot bias (m, rad) plus fresh noise on every move
     actuation_bias_xy: float = Field(0.004, ge=0.0)
@@ -104,6 +104,9 @@ class ControlConfig(Config):
     #: Cartesian waypoint spacing and the physics steps spent per waypoint
     waypoint_spacing: float = Field(0.04, gt=0.0)
     steps_per_waypoint: int = Field(3, ge=1)
+    #: moves with the gripper closed (lifting, carrying out of view) go slower, through
+    #: closer waypoints, so that a grasped object does not slip out
+    lift_spacing: float = Field(0.01, gt=0.0)
     #: after the last waypoint, step until the arm stops, at most this many steps
     settle_steps: int = Field(30, ge=0)
     position_gain: float = Field(0.6, gt=0.0, le=1.0)
@@ -111,8 +114,14 @@ class ControlConfig(Config):
     #: the gripper's own yaw joint (light, unlimited) turns faster than the arm joints
     max_wrist_velocity: float = Field(8.0, gt=0.0)
     arm_force: float = Field(300.0, gt=0.0)
-    finger_force: float = Field(30.0, gt=0.0)
-    close_steps: int = Field(20, ge=1)
+    #: finger motor torque (N m); stronger squeezes thin objects out of the pinch
+    finger_force: float = Field(10.0, gt=0.0)
+    #: torsional friction of finger pads and objects: a pinched object does not pivot
+    contact_spinning_friction: float = Field(0.01, ge=0.0)
+    #: the most physics steps closing may take (it ends when the fingers stop)
+    close_steps: int = Field(60, ge=1)
+    #: physics steps spent opening (the fingers go on opening after)
+    open_steps: int = Field(10, ge=1)
     #: reach tolerance reported by tests and used by :meth:`SimCell.move_to` warnings
     position_tolerance: float = Field(0.01, gt=0.0)
     #: objects faster than this (m/s) mean the simulation blew up
