@@ -119,11 +119,16 @@ def _tiny() -> ReproduceConfig:
 
 
 def _cpu() -> ReproduceConfig:
-    """A 2-core machine in about 1-2 hours: 1,000 attempts over the paper's 4 refits
-    (3 epochs each), the paper's evaluation sizes (100 with, 4 x 30 without replacement)."""
+    """A 2-core machine in about 1-2 hours: 2,000 attempts over the paper's 4 refits
+    (3 epochs each), the paper's evaluation sizes (100 with, 4 x 30 without replacement).
+
+    Measured on 2 shared cores at load 5-7 (40 attempts, 80 evaluated): collection about
+    1.6 random T = 2 attempts/s and 0.5-1 servo attempts/s, evaluation about 2 s per
+    attempt with 2 workers; so ~27 min collecting, ~12 training, ~30 for Table 1 and ~12
+    for Table 2 (about half of each on a quiet machine)."""
     return ReproduceConfig(
         name="cpu",
-        loop=LoopConfig(robots=4, rounds=schedule(1000), train=resolve_config("cpu", epochs=3)),
+        loop=LoopConfig(robots=4, rounds=schedule(2000), train=resolve_config("cpu", epochs=3)),
         evaluation=EvaluationConfig(workers=2),
     )
 
