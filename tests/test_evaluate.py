@@ -87,6 +87,9 @@ def test_wilson_interval_matches_statsmodels() -> None:
     assert wilson_interval(7, 10) == pytest.approx((0.3967781474611455, 0.8922087325936985))
     assert wilson_interval(0, 10) == pytest.approx((0.0, 0.2775327998628892), abs=1e-12)
     assert wilson_interval(35, 100) == pytest.approx((0.2636424824309753, 0.4474555670311203))
+    # the ends are exact, so whiskers (rate - low, high - rate) are never negative
+    for n in range(1, 50):
+        assert wilson_interval(0, n)[0] == 0.0 and wilson_interval(n, n)[1] == 1.0
     with pytest.raises(ValueError, match="0 <= k <= n"):
         wilson_interval(3, 2)
 

@@ -307,12 +307,13 @@ def fraction_plot(
     lines = list(dict.fromkeys((r.method, r.column) for p in points for r in p.rates))
     multi = len({m for m, _ in lines}) > 1
     fig, ax = plt.subplots(figsize=(6.5, 4.0))
-    for method, column in lines:
+    for i, (method, column) in enumerate(lines):
         got = [
             (xi, r) for xi, p in zip(x, points, strict=True) for r in p.rates
             if (r.method, r.column) == (method, column)
         ]  # fmt: skip
-        xs = [xi for xi, _ in got]
+        dodge = 1.0 + 0.02 * (i - (len(lines) - 1) / 2)  # the whiskers side by side
+        xs = [xi * dodge for xi, _ in got]
         ys = [100 * r.rate for _, r in got]
         lo = [y - 100 * r.interval[0] for y, (_, r) in zip(ys, got, strict=True)]
         hi = [100 * r.interval[1] - y for y, (_, r) in zip(ys, got, strict=True)]
