@@ -74,5 +74,5 @@ def test_tiny_reproduce_passes_every_stage_and_continues(
     assert capsys.readouterr().err.count("skipped") == 4
     assert json.loads((out / "stages.json").read_text()) == stages
     assert (out / "report.md").read_text() == report
-    with pytest.raises(ValueError, match="another config"):
+    with pytest.raises(ValueError, match="of another config"):
         run_reproduce(reproduce_config("tiny", gif_attempts=2), out)

@@ -108,7 +108,9 @@ def test_every_fraction_trains_on_its_first_attempts_and_is_tabled(
     rerun = data_study(config(), data, tmp_path, runner=again, progress=False)
     assert again.jobs == 0 and rerun.table_rates() == result.table_rates()
     assert (tmp_path / "models" / "25pct" / "best.pt").stat().st_mtime_ns == mtime
-    with pytest.raises(ValueError, match="another config"):
+    elsewhere = config(evaluation={**EVALUATION, "workers": 2})  # where it runs may change
+    assert data_study(elsewhere, data, tmp_path, runner=again, progress=False).points
+    with pytest.raises(ValueError, match="of another config"):
         data_study(config(fractions=(0.5, 1.0)), data, tmp_path, runner=again, progress=False)
 
 

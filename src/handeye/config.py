@@ -34,6 +34,23 @@ class ConfigError(ValueError):
     """A config file or override that does not fit its schema."""
 
 
+#: settings that change where work runs, never its results: a rerun may change them
+WHERE_IT_RUNS = {"workers", "ray_address"}
+
+
+def claim_directory(out: Path, what: str, record: Mapping[str, Any]) -> None:
+    """Write ``record`` (format version, resolved config, inputs) to ``out/config.json``,
+    or refuse when the file there records another run: a rerun into the same directory
+    continues the same ``what`` (its finished parts are reused, so they must match)."""
+    path = out / "config.json"
+    if path.is_file() and json.loads(path.read_text()) != json.loads(json.dumps(record)):
+        raise ConfigError(
+            f"{path}: {out} holds a {what} of another config or other inputs; use a new "
+            "output directory (or the same settings to continue it)"
+        )
+    path.write_text(json.dumps(record, indent=2))
+
+
 def merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
     """``top`` over ``base``: nested mappings merged key by key, anything else replaced."""
     out = dict(base)

@@ -30,7 +30,7 @@ from rich.console import Console
 
 from handeye import __version__
 from handeye.collect.loop import LOOP_PRESETS, LoopConfig, schedule
-from handeye.config import Config, config_over, merge
+from handeye.config import WHERE_IT_RUNS, Config, claim_directory, config_over, merge
 from handeye.evaluate.config import EvaluationConfig, Protocol
 from handeye.evaluate.study import PAPER_FRACTIONS, StudyConfig
 from handeye.model.config import ModelConfig
@@ -190,17 +190,6 @@ class _Stages:
         self.console.print(f"{head}: done in {self.seconds[name]:.1f} s")
 
 
-def _check_same_run(out: Path, config: ReproduceConfig) -> None:
-    record = {"format_version": REPRODUCE_FORMAT_VERSION, "config": config.model_dump(mode="json")}
-    path = out / "config.json"
-    if path.is_file() and json.loads(path.read_text()) != json.loads(json.dumps(record)):
-        raise ValueError(
-            f"{path}: {out} holds a reproduction with another config; use a new --out "
-            "(or the same preset and config to continue it)"
-        )
-    path.write_text(json.dumps(record, indent=2))
-
-
 @contextlib.contextmanager
 def _ray(needed: bool, address: str | None) -> Iterator[None]:
     """One Ray session for every stage that uses it (the fleet, parallel evaluations)."""
@@ -230,7 +219,14 @@ def run_reproduce(
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    _check_same_run(out, config)
+    claim_directory(
+        out,
+        "reproduction",
+        {
+            "format_version": REPRODUCE_FORMAT_VERSION,
+            "config": config.model_dump(mode="json", exclude={"evaluation": WHERE_IT_RUNS}),
+        },
+    )
     loop_dir, table1, study, servo = out / "loop", out / "table1", out / "study", out / "servo"
     final_run = loop_dir / "models" / "final" / "result.json"
     stages = _Stages(out, total=4)

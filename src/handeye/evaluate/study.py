@@ -22,7 +22,7 @@ from rich.console import Console
 
 from handeye import __version__
 from handeye.baselines.policies import NEEDS_NETWORK
-from handeye.config import Config, config_over
+from handeye.config import WHERE_IT_RUNS, Config, claim_directory, config_over
 from handeye.data.dataset import Source, split_by_order
 from handeye.data.shards import read_index
 from handeye.evaluate.config import EVALUATION_FORMAT_VERSION, EvaluationConfig
@@ -37,7 +37,7 @@ PAPER_FRACTIONS = (0.12, 0.25, 0.5, 1.0)
 #: evaluation settings that never change a result (where the work runs), and the ones a
 #: study may take from a wider evaluation of the same model (sessions are planned per
 #: protocol, the same for every method)
-_NOT_COMPARED = {"workers", "ray_address", "methods", "protocols"}
+_NOT_COMPARED = WHERE_IT_RUNS | {"methods", "protocols"}
 
 
 def _servo_without() -> EvaluationConfig:
@@ -189,24 +189,6 @@ def read_rates(path: Path, config: EvaluationConfig) -> tuple[Path | None, list[
     return (None if data["checkpoint"] is None else Path(data["checkpoint"])), rates
 
 
-def _check_same_study(out: Path, config: StudyConfig, data_dir: Source) -> None:
-    """Write ``config.json``, or refuse a directory that holds another study."""
-    record = {
-        "format_version": STUDY_FORMAT_VERSION,
-        "config": config.model_dump(mode="json"),
-        "data": str(data_dir),
-    }
-    path = out / "config.json"
-    if path.is_file():
-        old = json.loads(path.read_text())
-        if old != json.loads(json.dumps(record)):
-            raise ValueError(
-                f"{path}: {out} holds a study of other data or another config; "
-                "use a new output directory"
-            )
-    path.write_text(json.dumps(record, indent=2))
-
-
 def data_study(
     config: StudyConfig,
     data_dir: Source,
@@ -227,7 +209,15 @@ def data_study(
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    _check_same_study(out, config, data_dir)
+    claim_directory(
+        out,
+        "data study",
+        {
+            "format_version": STUDY_FORMAT_VERSION,
+            "config": config.model_dump(mode="json", exclude={"evaluation": WHERE_IT_RUNS}),
+            "data": str(data_dir),
+        },
+    )
     index = read_index(data_dir)
     console = Console(stderr=True)
     points: list[StudyPoint] = []
