@@ -29,11 +29,13 @@ from pydantic import Field, model_validator
 from rich.console import Console
 
 from handeye import __version__
-from handeye.collect.loop import LOOP_PRESETS, LoopConfig, schedule
+from handeye.collect.loop import LOOP_PRESETS, LoopConfig, run_loop, schedule
 from handeye.config import WHERE_IT_RUNS, Config, claim_directory, config_over, merge
 from handeye.evaluate.config import EvaluationConfig, Protocol
-from handeye.evaluate.study import PAPER_FRACTIONS, StudyConfig
+from handeye.evaluate.evaluation import evaluate
+from handeye.evaluate.study import PAPER_FRACTIONS, StudyConfig, data_study, fraction_name
 from handeye.model.config import ModelConfig
+from handeye.servo.run import run_servo
 from handeye.sim.config import CellConfig
 from handeye.train.config import TrainConfig, resolve_config
 
@@ -212,11 +214,6 @@ def run_reproduce(
     progress: bool = True,
 ) -> Path:
     """Run (or continue) every stage into ``out_dir``; returns ``report.md``."""
-    from handeye.collect.loop import run_loop
-    from handeye.evaluate import evaluate
-    from handeye.evaluate.study import data_study
-    from handeye.servo.run import run_servo
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     claim_directory(
@@ -249,7 +246,7 @@ def run_reproduce(
         )
         stages.run(
             "Table 2",
-            f"the servo trained on the first {', '.join(f'{100 * f:g}%' for f in config.fractions)}"
+            f"the servo trained on the first {', '.join(map(fraction_name, config.fractions))}"
             f" of the data -> {study}",
             study / "study.json",
             lambda: data_study(
