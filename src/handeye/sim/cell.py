@@ -199,9 +199,8 @@ class SimCell:
 
     def _box_bin_collision(self, orientation: tuple[float, ...]) -> None:
         """Replace the tray's triangle-mesh collision by boxes fitted to it by ray casts
-        (a floor and four sloped walls); the mesh stays as the visual. Objects dropped by
-        the drop test fall fast enough to sink through a thin triangle mesh and stick in
-        it; boxes stop them."""
+        (a floor and four sloped walls); the mesh stays as the visual. Box contacts are
+        convex and one-sided-safe, where a concave mesh's thin triangles are not."""
         c, t = self._client, 0.03  # box half thickness
         yaw = p.getEulerFromQuaternion(orientation)[2]
         rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
