@@ -51,3 +51,15 @@ def small_cell() -> Iterator[Any]:
     cell = SimCell(0, small_config())
     yield cell
     cell.close()
+
+
+@pytest.fixture
+def one_thread() -> Iterator[None]:
+    """Tiny ops gain nothing from threads, and a busy 2-core machine makes them stall;
+    modules opt in with ``pytestmark = pytest.mark.usefixtures("one_thread")``."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

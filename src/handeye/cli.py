@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any
 
 Handler = Callable[[argparse.Namespace], int | None]
 Builder = Callable[[argparse.ArgumentParser], Handler]
@@ -274,6 +275,12 @@ def _evaluation_flags(p: argparse.ArgumentParser, protocol: str) -> None:
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
 
 
+def _print_tables(result: Any) -> None:
+    """A result's markdown table(s), then the files it wrote (evaluate, data-study)."""
+    print(result.markdown())
+    print(f"wrote {', '.join(str(f) for f in result.files.values())}")
+
+
 def _evaluation_overrides(a: argparse.Namespace, prefix: str = "") -> dict[str, object]:
     """Dotted EvaluationConfig overrides (under ``prefix``) of the flags that were given."""
     given = {
@@ -339,8 +346,7 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
             files = {k: str(v) for k, v in result.files.items()}
             print(json.dumps({"rates": [r.to_dict() for r in result.rates], "files": files}))
         else:
-            print(result.markdown())
-            print(f"wrote {', '.join(str(f) for f in result.files.values())}")
+            _print_tables(result)
         return 0
 
     return run
@@ -392,8 +398,7 @@ def _data_study(p: argparse.ArgumentParser) -> Handler:
         if a.epochs is not None:
             overrides["train.epochs"] = a.epochs
         result = data_study(study_config(a.preset, a.config, **overrides), a.data, a.out)
-        print(result.markdown())
-        print(f"wrote {', '.join(str(f) for f in result.files.values())}")
+        _print_tables(result)
         return 0
 
     return run

@@ -41,7 +41,9 @@ WHERE_IT_RUNS = {"workers", "ray_address"}
 def claim_directory(out: Path, what: str, record: Mapping[str, Any]) -> None:
     """Write ``record`` (format version, resolved config, inputs) to ``out/config.json``,
     or refuse when the file there records another run: a rerun into the same directory
-    continues the same ``what`` (its finished parts are reused, so they must match)."""
+    continues the same ``what`` (its finished parts are reused, so they must match).
+    Creates ``out`` if needed."""
+    out.mkdir(parents=True, exist_ok=True)
     path = out / "config.json"
     if path.is_file() and json.loads(path.read_text()) != json.loads(json.dumps(record)):
         raise ConfigError(

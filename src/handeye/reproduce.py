@@ -215,7 +215,6 @@ def run_reproduce(
 ) -> Path:
     """Run (or continue) every stage into ``out_dir``; returns ``report.md``."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     claim_directory(
         out,
         "reproduction",

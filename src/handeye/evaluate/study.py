@@ -208,7 +208,6 @@ def data_study(
     from handeye.train.trainer import train_once
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     claim_directory(
         out,
         "data study",

@@ -200,7 +200,7 @@ class SimCell:
     def _box_bin_collision(self, orientation: tuple[float, ...]) -> None:
         """Replace the tray's triangle-mesh collision by boxes fitted to it by ray casts
         (a floor and four sloped walls); the mesh stays as the visual. Box contacts are
-        convex and one-sided-safe, where a concave mesh's thin triangles are not."""
+        convex; a concave mesh's are per thin triangle."""
         c, t = self._client, 0.03  # box half thickness
         yaw = p.getEulerFromQuaternion(orientation)[2]
         rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
@@ -212,30 +212,26 @@ class SimCell:
             end = (*(self._bin_center + rot @ d), z)
             return float(c.rayTest(start, end)[0][2])
 
-        half = [np.zeros(2)] * 2
-        for axis in (0, 1):
-            d = np.eye(2)[axis]
-            half[axis] = np.array([distance(d, 0.01), distance(-d, 0.01)])
+        # the floor's half extents along the bin's own axes, then one box per wall
+        half = [max(distance(d, 0.01), distance(-d, 0.01)) for d in np.eye(2)]
         boxes: list[tuple[list[float], list[float], tuple[float, ...]]] = [
-            ([float(half[0].max()) + t, float(half[1].max()) + t, t], [0.0, 0.0, -t], (0, 0, 0, 1))
+            ([half[0] + t, half[1] + t, t], [0.0, 0.0, -t], (0, 0, 0, 1))
         ]
         for axis in (0, 1):
-            for side, sign in enumerate((1.0, -1.0)):
+            for sign in (1.0, -1.0):
                 d = sign * np.eye(2)[axis]
                 low, high = distance(d, 0.01), distance(d, 0.1)
                 slope = (high - low) / 0.09  # outwards per unit height
-                edge = low - 0.01 * slope
                 tilt = math.atan(slope)
-                length = top / math.cos(tilt)
-                span = float(half[1 - axis].max()) + slope * top + t
+                span = half[1 - axis] + slope * top + t
                 normal = np.array([math.cos(tilt), -math.sin(tilt)])  # outwards, in (d, z)
-                mid = np.array([edge + slope * top / 2, top / 2]) + t * normal
+                mid = np.array([low - 0.01 * slope + slope * top / 2, top / 2]) + t * normal
                 centre = [0.0, 0.0, float(mid[1])]
                 centre[axis] = sign * float(mid[0])
-                extents = [t, span, length / 2] if axis == 0 else [span, t, length / 2]
+                length = top / math.cos(tilt) / 2
+                extents = [t, span, length] if axis == 0 else [span, t, length]
                 euler = (0.0, sign * tilt, 0.0) if axis == 0 else (-sign * tilt, 0.0, 0.0)
                 boxes.append((extents, centre, p.getQuaternionFromEuler(euler)))
-                del side
         shape = c.createCollisionShapeArray(
             [p.GEOM_BOX] * len(boxes),
             halfExtents=[b[0] for b in boxes],
@@ -665,7 +661,7 @@ class SimCell:
             spinningFriction=self.config.control.contact_spinning_friction,
             rollingFriction=0.0005,
             frictionAnchor=1,
-            ccdSweptSphereRadius=0.004,  # a dropped object must not tunnel through the floor
+            ccdSweptSphereRadius=0.004,  # continuous collision: fast drops do not tunnel
             activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING,  # resting objects cost nothing
         )
         return int(body)
