@@ -161,6 +161,9 @@ def test_length_is_sum_of_steps_and_cache_gives_the_same_items(dataset_dir: Path
     assert len(lazy._lru) <= 2
     with pytest.raises(IndexError):
         lazy[len(lazy)]
+    final = lazy.final_step()  # attempts of 2, 3 and 4 steps, four of each, in that order
+    want = [t == s for s in (2, 3, 4) for _ in range(4) for t in range(1, s + 1)]
+    assert final.tolist() == want
 
 
 def test_attempts_select_and_order(dataset_dir: Path) -> None:

@@ -71,6 +71,20 @@ def test_motor_path_is_live() -> None:
     assert abs(float(out[0] - out[1])) > 1e-4
 
 
+def test_motion_scale_divides_the_translation_only() -> None:
+    """A net with motion_scale 0.1 on v equals, weight for weight, one with scale 1 on
+    v with dx, dy, dz in decimetres."""
+    torch.manual_seed(2)
+    tenth = GraspNet(TINY).eval()
+    unit = GraspNet(TINY.model_copy(update={"motion_scale": 1.0})).eval()
+    unit.load_state_dict(tenth.state_dict())
+    images, v = torch.randn(2, 6, 16, 16), torch.randn(2, 5)
+    in_dm = v * torch.tensor([10.0, 10.0, 10.0, 1.0, 1.0])
+    with torch.no_grad():
+        torch.testing.assert_close(tenth(images, v), unit(images, in_dm))
+        assert not torch.allclose(tenth(images, v), unit(images, v))
+
+
 def test_trunk_head_equals_forward_per_candidate() -> None:
     torch.manual_seed(1)
     model = GraspNet(TINY).eval()
@@ -206,7 +220,7 @@ def test_fast_paths_score_the_cpu_preset_like_the_reference(inference: Inference
     """The full-size network on a CEM-sized batch: what the servo runs, same weights."""
     model = _trained_like(MODEL_PRESETS["cpu"])
     with torch.no_grad():  # logits spread over a unit or so, as a trained network's
-        model.joint_layers[-1].weight.mul_(10.0)
+        model.joint_layers[-1].weight.mul_(20.0)
     reference = GraspPredictor(model, "m", inference="reference")
     fast = GraspPredictor(model, "m", inference=inference)
     rng = np.random.default_rng(1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -56,7 +57,10 @@ def test_training_writes_the_run(data: Path, tmp_path: Path) -> None:
     config = TINY.model_copy(update={"epochs": 3})
     result = train(config, data, tmp_path / "run", progress=False)
     assert len(result.history) == 3
-    assert {"val/loss", "val/accuracy", "val/auc", "val/ece"} <= set(result.history[-1])
+    last = result.history[-1]
+    assert {"val/loss", "val/accuracy", "val/auc", "val/ece", "val/auc_final"} <= set(last)
+    r = last["val/positive_rate"]  # the base-rate predictor's log loss
+    assert last["val/base_loss"] == pytest.approx(-r * math.log(r) - (1 - r) * math.log1p(-r))
     assert result.best.is_file() and result.last.is_file() and result.epoch == 3
     run = json.loads((tmp_path / "run" / "config.json").read_text())
     assert run["format_version"] == 1 and run["config"]["model"]["crop_size"] == 16

@@ -124,6 +124,12 @@ class GraspSamples(Dataset[Sample]):
             torch.tensor(label, dtype=torch.float32),
         )
 
+    def final_step(self) -> NDArray[np.bool_]:
+        """Per sample, whether it is its attempt's last step (t = T): the one the gripper
+        closes from, scored by the image alone when v_T is "close now"."""
+        steps = self.index.column("steps").to_numpy().astype(np.int64)
+        return np.asarray(self._t == steps[self._attempt], dtype=np.bool_)
+
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         state["_files"], state["_lru"] = {}, OrderedDict()

@@ -25,8 +25,8 @@ from handeye.model.config import ModelConfig
 from handeye.model.network import GraspNet
 
 CHECKPOINT_FORMAT = "handeye.grasp-net"
-CHECKPOINT_FORMAT_VERSION = 1
-SUPPORTED_CHECKPOINT_VERSIONS = (1,)
+CHECKPOINT_FORMAT_VERSION = 2  # 2: the motor input is scaled (ModelConfig.motion_scale)
+SUPPORTED_CHECKPOINT_VERSIONS = (2,)
 
 
 class CheckpointError(ValueError):

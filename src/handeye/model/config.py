@@ -18,6 +18,13 @@ Two presets, one architecture (every layer of the paper's Fig. 3 is always there
     64 was chosen by measurement against 72 and 96 crops (forward+backward at batch 32
     on a 2-core CPU: 128, 86 and 52 images/s; ``benchmarks/train.py``): the cost grows
     with the pixel count while the simulated cell's 64-96 px renders add little detail.
+
+Both presets feed the motor FC dx, dy, dz divided by ``motion_scale`` (0.1 m), so that
+the translation, which decides where the gripper closes, enters at the same O(1) scale as
+sin/cos of the yaw and as the image features it is added to. The paper does not say how
+it scales v_t; in metres (``motion_scale=1``) a move of a few centimetres changes the
+motor FC's output by a few hundredths, and Adam's steps of about ``lr`` per weight take
+thousands of steps just to bring it to the features' scale.
 """
 
 from __future__ import annotations
@@ -51,6 +58,8 @@ class ModelConfig(Config):
     filters: int = Field(default=64, gt=0)  # conv channels and the motor FC's width
     fc_units: int = Field(default=64, gt=0)  # the two final fully connected layers
     pool_strides: tuple[int, int, int] = (3, 3, 2)
+    #: metres per unit of dx, dy, dz at the motor FC's input (sin/cos of the yaw unscaled)
+    motion_scale: float = Field(default=0.1, gt=0)
 
     @model_validator(mode="after")
     def _check_sizes(self) -> ModelConfig:

@@ -42,6 +42,10 @@ class GraspNet(nn.Module):
             nn.MaxPool2d(k2, s2, ceil_mode=True),  # pool2
         )
         self.motor = nn.Sequential(nn.Linear(MOTION_DIM, f), nn.ReLU(inplace=True))
+        gain = torch.ones(MOTION_DIM)
+        gain[:3] = 1.0 / config.motion_scale
+        self.motion_gain: Tensor
+        self.register_buffer("motion_gain", gain, persistent=False)  # from the config
         side = config.map_sizes()["pool3"]
         self.joint_layers = nn.Sequential(
             *[_conv(f, f, 3) for _ in range(6)],  # conv8..conv13
@@ -64,13 +68,14 @@ class GraspNet(nn.Module):
         return out
 
     def head(self, features: Tensor, motions: Tensor) -> Tensor:
-        """features: (B, C, h, w), motions: (B, N, 5) -> logits (B, N).
+        """features: (B, C, h, w), motions: (B, N, 5) (encoded, metres) -> logits (B, N).
 
-        The motor FC output is tiled over the map and added pointwise (Fig. 3).
+        The motor FC output (of the motions over ``config.motion_scale``) is tiled over
+        the map and added pointwise (Fig. 3).
         """
         b, c, h, w = features.shape
         n = motions.shape[1]
-        m = self.motor(motions)  # (B, N, C)
+        m = self.motor(motions * self.motion_gain)  # (B, N, C)
         joined = features.unsqueeze(1) + m[..., None, None]  # (B, N, C, h, w)
         logits: Tensor = self.joint_layers(joined.reshape(b * n, c, h, w))
         return logits.reshape(b, n)

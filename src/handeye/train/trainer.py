@@ -49,7 +49,7 @@ from handeye.data.shards import read_index
 from handeye.model.checkpoint import CHECKPOINT_FORMAT_VERSION, load_checkpoint, save_checkpoint
 from handeye.model.network import GraspNet, center_crop, normalize, pair, random_crop
 from handeye.train.config import TRAIN_FORMAT_VERSION, TrainConfig
-from handeye.train.metrics import classification_metrics
+from handeye.train.metrics import classification_metrics, log_loss, roc_auc
 
 # fields a resumed run may change: only how long it runs and how it reports
 RESUMABLE_CHANGES = frozenset({"epochs", "num_workers", "log_every", "checkpoint_every"})
@@ -161,7 +161,11 @@ def train_step(
 def evaluate(
     model: GraspNet, data: Dataset[Sample], batch_size: int, device: torch.device, bins: int = 10
 ) -> dict[str, float]:
-    """Validation metrics of ``model`` on ``data`` with centre crops (eval mode)."""
+    """Validation metrics of ``model`` on ``data`` with centre crops (eval mode):
+    :func:`classification_metrics`, ``base_loss`` (the log loss of always predicting the
+    set's own positive rate, the score to beat) and, for :class:`GraspSamples`, the AUC
+    of the last steps (``auc_final``) and of the others (``auc_moving``), where only
+    the motor command says where the gripper will close."""
     model.eval()
     probs, labels = [], []
     loader = DataLoader(data, batch_size=batch_size, shuffle=False)
@@ -172,7 +176,13 @@ def evaluate(
             labels.append(y.cpu().numpy())
     p = np.concatenate(probs) if probs else np.zeros(0)
     y_ = np.concatenate(labels) if labels else np.zeros(0)
-    return classification_metrics(p, y_, bins)
+    metrics = classification_metrics(p, y_, bins)
+    metrics["base_loss"] = log_loss(np.full_like(y_, y_.mean()), y_) if y_.size else math.nan
+    if isinstance(data, GraspSamples):  # the last step (image only) and the moves apart
+        final = data.final_step()
+        metrics["auc_final"] = roc_auc(p[final], y_[final])
+        metrics["auc_moving"] = roc_auc(p[~final], y_[~final])
+    return metrics
 
 
 def _progress(enabled: bool) -> Progress:
