@@ -59,6 +59,7 @@ def test_training_writes_the_run(data: Path, tmp_path: Path) -> None:
     assert len(result.history) == 3
     last = result.history[-1]
     assert {"val/loss", "val/accuracy", "val/auc", "val/ece", "val/auc_final"} <= set(last)
+    assert "val/held_out_robots/auc" in last  # no novel object here is on robots 0, 1
     r = last["val/positive_rate"]  # the base-rate predictor's log loss
     assert last["val/base_loss"] == pytest.approx(-r * math.log(r) - (1 - r) * math.log1p(-r))
     assert result.best.is_file() and result.last.is_file() and result.epoch == 3
@@ -68,6 +69,8 @@ def test_training_writes_the_run(data: Path, tmp_path: Path) -> None:
     assert TrainConfig.model_validate(run["config"]) == config
     splits = json.loads((tmp_path / "run" / "splits.json").read_text())
     assert run["val_attempts"] == len(splits["val"]) == 10  # robot 2 of 0..2
+    both = run["val_held_out_robots_attempts"] + run["val_novel_objects_attempts"]
+    assert both == run["val_attempts"]
     assert not set(splits["train"]) & set(splits["val"])
     assert list((tmp_path / "run" / "tb").glob("events.*"))
     # the predictor loads what the trainer wrote

@@ -124,6 +124,12 @@ class GraspSamples(Dataset[Sample]):
             torch.tensor(label, dtype=torch.float32),
         )
 
+    def samples_of(self, attempts: Collection[str]) -> NDArray[np.bool_]:
+        """Per sample, whether it belongs to one of the episode ids ``attempts``."""
+        wanted = set(attempts)
+        ids = self.index.column("episode_id").to_pylist()
+        return np.array([ids[a] in wanted for a in self._attempt], dtype=np.bool_)
+
     def final_step(self) -> NDArray[np.bool_]:
         """Per sample, whether it is its attempt's last step (t = T): the one the gripper
         closes from, scored by the image alone when v_T is "close now"."""

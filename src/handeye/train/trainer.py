@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 import torch.distributed as dist
+from numpy.typing import NDArray
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from torch import nn
@@ -159,13 +160,19 @@ def train_step(
 
 
 def evaluate(
-    model: GraspNet, data: Dataset[Sample], batch_size: int, device: torch.device, bins: int = 10
+    model: GraspNet,
+    data: Dataset[Sample],
+    batch_size: int,
+    device: torch.device,
+    bins: int = 10,
+    groups: Mapping[str, NDArray[np.bool_]] | None = None,
 ) -> dict[str, float]:
     """Validation metrics of ``model`` on ``data`` with centre crops (eval mode):
-    :func:`classification_metrics`, ``base_loss`` (the log loss of always predicting the
-    set's own positive rate, the score to beat) and, for :class:`GraspSamples`, the AUC
-    of the last steps (``auc_final``) and of the others (``auc_moving``), where only
-    the motor command says where the gripper will close."""
+    :func:`classification_metrics` and ``base_loss`` (the log loss of always predicting
+    the set's own positive rate, the score to beat); for :class:`GraspSamples` also the
+    AUC of the last steps (``auc_final``) and of the others (``auc_moving``, where only
+    the motor command says where the gripper will close). ``groups``: sample masks of
+    named subsets, each scored the same way under ``"<name>/"``."""
     model.eval()
     probs, labels = [], []
     loader = DataLoader(data, batch_size=batch_size, shuffle=False)
@@ -176,13 +183,29 @@ def evaluate(
             labels.append(y.cpu().numpy())
     p = np.concatenate(probs) if probs else np.zeros(0)
     y_ = np.concatenate(labels) if labels else np.zeros(0)
-    metrics = classification_metrics(p, y_, bins)
-    metrics["base_loss"] = log_loss(np.full_like(y_, y_.mean()), y_) if y_.size else math.nan
-    if isinstance(data, GraspSamples):  # the last step (image only) and the moves apart
-        final = data.final_step()
-        metrics["auc_final"] = roc_auc(p[final], y_[final])
-        metrics["auc_moving"] = roc_auc(p[~final], y_[~final])
+    final = data.final_step() if isinstance(data, GraspSamples) else None
+    metrics = _metrics(p, y_, final, bins)
+    for name, mask in (groups or {}).items():
+        sub = _metrics(p[mask], y_[mask], None if final is None else final[mask], bins)
+        metrics |= {f"{name}/{k}": v for k, v in sub.items()}
     return metrics
+
+
+def _metrics(
+    p: NDArray[np.float64], y: NDArray[np.float64], final: NDArray[np.bool_] | None, bins: int
+) -> dict[str, float]:
+    metrics = classification_metrics(p, y, bins)
+    metrics["base_loss"] = log_loss(np.full_like(y, y.mean()), y) if y.size else math.nan
+    if final is not None:
+        metrics["auc_final"] = roc_auc(p[final], y[final])
+        metrics["auc_moving"] = roc_auc(p[~final], y[~final])
+    return metrics
+
+
+def _shown(key: str) -> bool:
+    """Whether an epoch's console line shows ``key`` (all of it is in TensorBoard and the
+    history): everything but the counters, and of a validation group only its AUC."""
+    return key not in ("epoch", "step") and (key.count("/") < 2 or key.endswith("/auc"))
 
 
 def _progress(enabled: bool) -> Progress:
@@ -221,12 +244,14 @@ def fit(
     progress: bool = True,
     device: str | None = None,
     run_info: dict[str, Any] | None = None,
+    val_groups: Mapping[str, NDArray[np.bool_]] | None = None,
 ) -> TrainResult:
     """Train on any dataset of ``(i0, it, v, label)`` items (uint8 (3, H, W) images at
     ``config.model.image_size``) and write the run to ``out_dir``.
 
     ``max_steps`` stops after that many optimizer steps in total (saving ``last.pt``),
     e.g. for a time-boxed refit; ``resume`` continues the run in ``out_dir``.
+    ``val_groups``: named sample masks over ``val_set``, each also scored on its own.
     """
     out = Path(out_dir)
     d = _init_distributed()
@@ -363,7 +388,7 @@ def fit(
                 if seen:
                     row |= {"train/loss": loss_sum / seen, "train/accuracy": hits / seen}
                 val = (
-                    evaluate(net, val_set, config.batch_size, dev, config.ece_bins)
+                    evaluate(net, val_set, config.batch_size, dev, config.ece_bins, val_groups)
                     if val_set
                     else {}
                 )
@@ -376,7 +401,7 @@ def fit(
                 writer.flush()
                 console.print(
                     f"epoch {epoch}/{config.epochs} step {step}: "
-                    + " ".join(f"{k} {v:.4f}" for k, v in row.items() if k not in ("epoch", "step"))
+                    + " ".join(f"{k} {v:.4f}" for k, v in row.items() if _shown(k))
                 )
                 score = val.get("loss", row.get("train/loss", math.inf))
                 if best_loss is None or score < best_loss:
@@ -397,17 +422,19 @@ def fit(
 
 def _split(
     index: Any, config: TrainConfig, train_attempts: Sequence[str] | None
-) -> tuple[list[str], list[str]]:
-    """(train ids, val ids): validation = validation robots or validation objects."""
+) -> tuple[list[str], list[str], dict[str, list[str]]]:
+    """(train ids, val ids, val groups): validation = validation robots or validation
+    objects; the groups are ``held_out_robots`` (every attempt of a validation robot) and
+    ``novel_objects`` (validation objects on the training robots)."""
     robots = sorted(set(index.column("robot_id").to_pylist()))
     val_robots = config.val_robots
     if val_robots is None:
         val_robots = robots[-1:] if len(robots) >= 2 else []
-    val: set[str] = set()
-    if val_robots:
-        val |= set(split_by_robot(index, val_robots)[1])
+    by_robot: set[str] = set(split_by_robot(index, val_robots)[1]) if val_robots else set()
+    by_object: set[str] = set()
     if config.val_objects:
-        val |= set(split_by_object(index, config.val_objects, seed=config.seed)[1])
+        by_object = set(split_by_object(index, config.val_objects, seed=config.seed)[1])
+    val = by_robot | by_object
     ids = index.column("episode_id").to_pylist()
     pool = ids if train_attempts is None else list(train_attempts)
     known = set(ids)
@@ -416,7 +443,11 @@ def _split(
         raise TrainError(
             f"train_attempts: {len(missing)} ids not in the dataset, e.g. {missing[:3]}"
         )
-    return [a for a in pool if a not in val], [a for a in ids if a in val]
+    groups = {
+        "held_out_robots": [a for a in ids if a in by_robot],
+        "novel_objects": [a for a in ids if a in by_object and a not in by_robot],
+    }
+    return [a for a in pool if a not in val], [a for a in ids if a in val], groups
 
 
 def attempts_by_order(data_dir: Source, fraction: float) -> list[str]:
@@ -450,7 +481,7 @@ def train(
             f"(model.image_size, cropped to {config.model.crop_size}); collect at {s} px or "
             "choose a preset/config whose model.image_size matches"
         )
-    train_ids, val_ids = _split(index, config, train_attempts)
+    train_ids, val_ids, val_groups = _split(index, config, train_attempts)
     if not train_ids:
         raise TrainError(f"{data_dir}: no training attempts left after holding out validation")
     frames = np.asarray(index.column("steps").to_numpy(), dtype=np.int64) + 1
@@ -475,6 +506,7 @@ def train(
         "train_samples": len(train_set),
         "val_samples": len(val_set) if val_set else 0,
         "cached": cache,
+        **{f"val_{name}_attempts": len(ids) for name, ids in val_groups.items()},
     }
     return fit(
         config,
@@ -486,6 +518,9 @@ def train(
         progress=progress,
         device=device,
         run_info=info,
+        val_groups={name: val_set.samples_of(ids) for name, ids in val_groups.items() if ids}
+        if val_set
+        else None,
     )
 
 
