@@ -16,6 +16,7 @@ from handeye.model import (
     GraspPredictor,
     ModelConfig,
     center_crop,
+    export_checkpoint,
     load_checkpoint,
     random_crop,
     save_checkpoint,
@@ -144,6 +145,17 @@ def test_checkpoint_round_trip_is_bit_exact(tmp_path: Path) -> None:
         assert torch.equal(ref[k], got[k]), k
     assert ckpt.version.startswith("run/best@7:")
     assert not list(path.parent.glob(".*tmp*"))
+
+
+def test_export_keeps_the_weights_and_drops_the_training_state(tmp_path: Path) -> None:
+    model = GraspNet(TINY)
+    state = {"optimizer": {"big": torch.zeros(10_000)}}
+    src = save_checkpoint(tmp_path / "run" / "best.pt", model, step=7, train_state=state)
+    out = export_checkpoint(tmp_path / "run", tmp_path / "shipped.pt")
+    assert out.step == 7 and out.train_state == {} and out.config == TINY
+    for k, v in model.state_dict().items():
+        assert torch.equal(out.model.state_dict()[k], v)
+    assert out.path.stat().st_size < src.stat().st_size
 
 
 def test_bad_checkpoints_name_file_and_problem(tmp_path: Path) -> None:

@@ -193,6 +193,21 @@ def _train(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
+@command("export", "copy a trained network without its training state (for shipping)")
+def _export(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("checkpoint", help="checkpoint file, or a run directory (its best.pt)")
+    p.add_argument("--out", required=True, help="checkpoint file to write")
+
+    def run(a: argparse.Namespace) -> int:
+        from handeye.model.checkpoint import export_checkpoint
+
+        ckpt = export_checkpoint(a.checkpoint, a.out)
+        print(f"wrote {ckpt.path} ({ckpt.path.stat().st_size / 2**20:.1f} MiB): {ckpt.version}")
+        return 0
+
+    return run
+
+
 @command("servo", "closed-loop grasps with a trained network, drawn as in the paper's Fig. 3")
 def _servo(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--checkpoint", required=True, help="checkpoint file, or a run directory")

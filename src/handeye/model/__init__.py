@@ -5,6 +5,7 @@ from handeye.model.checkpoint import (
     CHECKPOINT_FORMAT_VERSION,
     Checkpoint,
     CheckpointError,
+    export_checkpoint,
     load_checkpoint,
     save_checkpoint,
 )
@@ -21,6 +22,7 @@ __all__ = [
     "GraspPredictor",
     "ModelConfig",
     "center_crop",
+    "export_checkpoint",
     "load_checkpoint",
     "normalize",
     "pair",

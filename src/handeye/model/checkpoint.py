@@ -76,6 +76,16 @@ def save_checkpoint(
     return p
 
 
+def export_checkpoint(source: str | Path, dest: str | Path) -> Checkpoint:
+    """Copy a checkpoint (file or run directory) to ``dest`` without its resumable
+    training state: the weights, the model config, the step and the train config, a
+    third of a training checkpoint's size (what the repository ships)."""
+    ckpt = load_checkpoint(resolve_checkpoint(source))
+    tc = json.dumps(ckpt.train_config) if ckpt.train_config is not None else None
+    save_checkpoint(dest, ckpt.model, step=ckpt.step, train_config=tc)
+    return load_checkpoint(dest)
+
+
 def _file_hash(path: Path) -> str:
     h = hashlib.sha256()
     with path.open("rb") as f:
