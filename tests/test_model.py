@@ -3,6 +3,8 @@ predictor."""
 
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import Path
 
 import numpy as np
@@ -151,8 +153,11 @@ def test_export_keeps_the_weights_and_drops_the_training_state(tmp_path: Path) -
     model = GraspNet(TINY)
     state = {"optimizer": {"big": torch.zeros(10_000)}}
     src = save_checkpoint(tmp_path / "run" / "best.pt", model, step=7, train_state=state)
-    out = export_checkpoint(tmp_path / "run", tmp_path / "shipped.pt")
+    out = export_checkpoint(tmp_path / "run", tmp_path / "shipped.pt", {"made_by": "test"})
     assert out.step == 7 and out.train_state == {} and out.config == TINY
+    record = json.loads((tmp_path / "shipped.json").read_text())
+    assert record["made_by"] == "test" and record["version"] == out.version
+    assert record["sha256"] == hashlib.sha256(out.path.read_bytes()).hexdigest()
     for k, v in model.state_dict().items():
         assert torch.equal(out.model.state_dict()[k], v)
     assert out.path.stat().st_size < src.stat().st_size

@@ -10,6 +10,7 @@ import pytest
 import torch
 from torch.utils.data import Subset
 
+from handeye.cli import main
 from handeye.config import ConfigError
 from handeye.data.dataset import GraspSamples
 from handeye.data.shards import ShardWriter
@@ -76,6 +77,11 @@ def test_training_writes_the_run(data: Path, tmp_path: Path) -> None:
     # the predictor loads what the trainer wrote
     pred = GraspPredictor.from_checkpoint(result.best)
     assert pred.version.startswith("run/best@")
+    # `handeye export` ships it with a record of its data and training
+    assert main(["export", str(tmp_path / "run"), "--out", str(tmp_path / "ship.pt")]) == 0
+    record = json.loads((tmp_path / "ship.json").read_text())
+    assert record["data"]["attempts"] == 30 and record["run"]["val_attempts"] == 10
+    assert record["history"] == [json.loads(json.dumps(h)) for h in result.history]
 
 
 def test_explicit_train_attempts_and_object_holdout(data: Path, tmp_path: Path) -> None:

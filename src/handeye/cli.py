@@ -196,12 +196,31 @@ def _train(p: argparse.ArgumentParser) -> Handler:
 @command("export", "copy a trained network without its training state (for shipping)")
 def _export(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("checkpoint", help="checkpoint file, or a run directory (its best.pt)")
-    p.add_argument("--out", required=True, help="checkpoint file to write")
+    p.add_argument("--out", required=True, help="checkpoint file to write (and OUT.json)")
 
     def run(a: argparse.Namespace) -> int:
-        from handeye.model.checkpoint import export_checkpoint
+        import datetime
+        import json
+        from pathlib import Path
 
-        ckpt = export_checkpoint(a.checkpoint, a.out)
+        from handeye import __version__
+        from handeye.data.inspect import dataset_info
+        from handeye.model.checkpoint import export_checkpoint, resolve_checkpoint
+
+        run_file = resolve_checkpoint(a.checkpoint).parent / "config.json"
+        record: dict[str, object] = {
+            "exported": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "handeye": __version__,
+        }
+        if run_file.is_file():  # a training run's record: its data, split and config
+            run_info = json.loads(run_file.read_text())
+            record["run"] = run_info
+            data = Path(str(run_info.get("data", "")))
+            if data.is_dir():
+                info = dataset_info(data)
+                keep = ("attempts", "successes", "success_rate", "bytes", "per_robot", "per_steps")
+                record["data"] = {k: info[k] for k in keep if k in info}
+        ckpt = export_checkpoint(a.checkpoint, a.out, record)
         print(f"wrote {ckpt.path} ({ckpt.path.stat().st_size / 2**20:.1f} MiB): {ckpt.version}")
         return 0
 

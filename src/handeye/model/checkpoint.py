@@ -76,14 +76,33 @@ def save_checkpoint(
     return p
 
 
-def export_checkpoint(source: str | Path, dest: str | Path) -> Checkpoint:
+def export_checkpoint(
+    source: str | Path, dest: str | Path, record: Mapping[str, Any] | None = None
+) -> Checkpoint:
     """Copy a checkpoint (file or run directory) to ``dest`` without its resumable
     training state: the weights, the model config, the step and the train config, a
-    third of a training checkpoint's size (what the repository ships)."""
-    ckpt = load_checkpoint(resolve_checkpoint(source))
+    third of a training checkpoint's size (what the repository ships).
+
+    Beside it, ``dest`` with the suffix ``.json``: ``record`` (e.g. how the model was
+    made) with the source, the training history the source checkpoint kept, the new
+    file's version string and SHA-256, so a shipped file can be checked against it."""
+    src = resolve_checkpoint(source)
+    ckpt = load_checkpoint(src)
     tc = json.dumps(ckpt.train_config) if ckpt.train_config is not None else None
-    save_checkpoint(dest, ckpt.model, step=ckpt.step, train_config=tc)
-    return load_checkpoint(dest)
+    out = load_checkpoint(save_checkpoint(dest, ckpt.model, step=ckpt.step, train_config=tc))
+    progress = json.loads(ckpt.train_state.get("progress", "{}"))
+    info = {
+        **dict(record or {}),
+        "source": str(src),
+        "source_version": ckpt.version,
+        "step": ckpt.step,
+        "best_metrics": progress.get("best_metrics"),
+        "history": progress.get("history"),
+        "version": out.version,
+        "sha256": _file_hash(out.path),
+    }
+    out.path.with_suffix(".json").write_text(json.dumps(info, indent=2) + "\n")
+    return out
 
 
 def _file_hash(path: Path) -> str:
