@@ -78,8 +78,10 @@ def test_training_writes_the_run(data: Path, tmp_path: Path) -> None:
     pred = GraspPredictor.from_checkpoint(result.best)
     assert pred.version.startswith("run/best@")
     # `handeye export` ships it with a record of its data and training
-    assert main(["export", str(tmp_path / "run"), "--out", str(tmp_path / "ship.pt")]) == 0
+    made = ["--command", "handeye train DATA --out run"]
+    assert main(["export", str(tmp_path / "run"), "--out", str(tmp_path / "ship.pt"), *made]) == 0
     record = json.loads((tmp_path / "ship.json").read_text())
+    assert record["commands"] == ["handeye train DATA --out run"]
     assert record["data"]["attempts"] == 30 and record["run"]["val_attempts"] == 10
     assert record["history"] == [json.loads(json.dumps(h)) for h in result.history]
 

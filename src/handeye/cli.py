@@ -197,6 +197,12 @@ def _train(p: argparse.ArgumentParser) -> Handler:
 def _export(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("checkpoint", help="checkpoint file, or a run directory (its best.pt)")
     p.add_argument("--out", required=True, help="checkpoint file to write (and OUT.json)")
+    p.add_argument(
+        "--command",
+        action="append",
+        default=[],
+        help="a command that made the model, kept in the record (repeat, in order)",
+    )
 
     def run(a: argparse.Namespace) -> int:
         import datetime
@@ -211,6 +217,7 @@ def _export(p: argparse.ArgumentParser) -> Handler:
         record: dict[str, object] = {
             "exported": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             "handeye": __version__,
+            "commands": a.command,
         }
         if run_file.is_file():  # a training run's record: its data, split and config
             run_info = json.loads(run_file.read_text())
