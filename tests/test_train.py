@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from torch.utils.data import Subset
@@ -17,7 +18,7 @@ from handeye.data.shards import ShardWriter
 from handeye.data.synthetic import make_records
 from handeye.model import GraspNet, GraspPredictor, ModelConfig, load_checkpoint, save_checkpoint
 from handeye.train import TRAIN_PRESETS, TrainConfig, TrainError, fit, resolve_config, train
-from handeye.train.trainer import ResumableSampler
+from handeye.train.trainer import ResumableSampler, positive_weight, train_step
 
 SIZE = 20
 TINY = TrainConfig(
@@ -175,3 +176,38 @@ def test_resolve_config_layers_preset_yaml_and_flags(tmp_path: Path) -> None:
         resolve_config("cpu", path)
     with pytest.raises(ConfigError, match="unknown 'big'"):
         resolve_config("big")
+
+
+class _Constant(torch.nn.Module):
+    """g = sigmoid(b) whatever the input: the loss's optimum is the base rate."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.b = torch.nn.Parameter(torch.zeros(()))
+
+    def forward(self, images: torch.Tensor, motions: torch.Tensor) -> torch.Tensor:
+        return self.b.expand(len(images))
+
+
+@pytest.mark.parametrize("weight", [1.0, 4.0])
+def test_weighted_successes_keep_the_logit_calibrated(weight: float) -> None:
+    model = _Constant()
+    opt = torch.optim.Adam(model.parameters(), lr=0.05)
+    y = (torch.arange(100) < 20).float()  # 20% successes
+    x, v = torch.zeros(100, 6, 2, 2), torch.zeros(100, 5)
+    for _ in range(400):
+        train_step(model, opt, x, v, y, positive_weight=weight)
+    assert torch.sigmoid(model.b).item() == pytest.approx(0.2, abs=0.01)
+
+
+def test_balanced_weight_is_failures_over_successes(data: Path) -> None:
+    samples = GraspSamples(data)
+    y = np.array([float(samples[i][3]) for i in range(len(samples))])
+    assert samples.labels().tolist() == y.tolist()
+    config = TINY.model_copy(update={"positive_weight": "balanced"})
+    assert positive_weight(config, samples) == pytest.approx((y == 0).sum() / y.sum())
+    pick = [i for i in range(len(y)) if y[i] == 1][:2] + [i for i in range(len(y)) if y[i] == 0]
+    assert positive_weight(config, Subset(samples, pick)) == pytest.approx((y == 0).sum() / 2)
+    assert positive_weight(TINY, samples) == 1.0
+    with pytest.raises(ConfigError, match="positive_weight"):
+        resolve_config("cpu", positive_weight=-1.0)

@@ -124,6 +124,10 @@ class GraspSamples(Dataset[Sample]):
             torch.tensor(label, dtype=torch.float32),
         )
 
+    def labels(self) -> NDArray[np.float64]:
+        """Every sample's label (its attempt's), from the index."""
+        return np.asarray(self.index.column("label").to_numpy(), np.float64)[self._attempt]
+
     def samples_of(self, attempts: Collection[str]) -> NDArray[np.bool_]:
         """Per sample, whether it belongs to one of the episode ids ``attempts``."""
         wanted = set(attempts)

@@ -14,7 +14,7 @@ either (the paper tests on novel objects; its robots differ in camera pose and w
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import Field, ValidationError
@@ -35,6 +35,9 @@ class TrainConfig(Config):
     lr: float = Field(default=1e-3, gt=0)
     lr_decay: float = Field(default=0.9, gt=0, le=1)  # multiplies lr after every epoch
     weight_decay: float = Field(default=0.0, ge=0)
+    #: the successes' weight in the loss (the logit stays calibrated, see ``train_step``);
+    #: "balanced" = failures / successes in the training set
+    positive_weight: Annotated[float, Field(gt=0)] | Literal["balanced"] = 1.0
     seed: int = 0
     # validation split: None = the highest robot id when there are >= 2 robots
     val_robots: list[int] | None = None

@@ -35,7 +35,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from torch import nn
 from torch.nn.functional import binary_cross_entropy_with_logits
-from torch.utils.data import DataLoader, Dataset, Sampler
+from torch.utils.data import DataLoader, Dataset, Sampler, Subset
 
 from handeye.data.dataset import (
     GraspSamples,
@@ -147,16 +147,47 @@ def train_step(
     motions: torch.Tensor,
     labels: torch.Tensor,
     amp: bool = False,
+    positive_weight: float = 1.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One optimizer step on a prepared batch: images (B, 6, crop, crop) float, motions
-    (B, 5), labels (B,) -> (loss, logits (B,)), both detached."""
+    (B, 5), labels (B,) -> (loss, logits (B,)), both detached.
+
+    ``positive_weight`` w weighs the successes' cross-entropy w times, on the logit
+    shifted by log w: the weighted loss is minimised by logit + log w = log(w p / (1 - p)),
+    so the network's own logit stays log(p / (1 - p)), calibrated for the servo's fixed
+    thresholds, while the rare successes pull w times harder."""
     with torch.autocast(images.device.type, dtype=torch.bfloat16, enabled=amp):
         logits = model(images, motions)
-    loss = binary_cross_entropy_with_logits(logits.float(), labels)
+    z = logits.float()
+    if positive_weight != 1.0:
+        w = torch.tensor(positive_weight, device=z.device)
+        loss = binary_cross_entropy_with_logits(z + w.log(), labels, pos_weight=w)
+    else:
+        loss = binary_cross_entropy_with_logits(z, labels)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()
     return loss.detach(), logits.detach()
+
+
+def sample_labels(data: Dataset[Sample]) -> NDArray[np.float64]:
+    """Every sample's label, without decoding images for :class:`GraspSamples` (and
+    subsets of one); other datasets are read item by item."""
+    if isinstance(data, GraspSamples):
+        return data.labels()
+    if isinstance(data, Subset) and isinstance(data.dataset, GraspSamples):
+        return data.dataset.labels()[np.asarray(data.indices, dtype=np.int64)]
+    return np.array([float(data[i][3]) for i in range(len(data))])  # type: ignore[arg-type]
+
+
+def positive_weight(config: TrainConfig, data: Dataset[Sample]) -> float:
+    """The config's ``positive_weight``; ``"balanced"``: failures / successes of ``data``
+    (1 when either is absent)."""
+    if config.positive_weight != "balanced":
+        return float(config.positive_weight)
+    y = sample_labels(data)
+    pos = float(y.sum())
+    return (len(y) - pos) / pos if 0 < pos < len(y) else 1.0
 
 
 def evaluate(
@@ -262,6 +293,7 @@ def fit(
         raise TrainError(f"{out}: the training set is empty")
     if last_path.exists() and not resume:
         raise TrainError(f"{out}: already holds a run (last.pt); pass --resume or a new --out")
+    weight = positive_weight(config, train_set)
 
     torch.manual_seed(config.seed)
     net = GraspNet(config.model)
@@ -305,6 +337,7 @@ def fit(
             "checkpoint_format_version": CHECKPOINT_FORMAT_VERSION,
             "config": config.model_dump(mode="json"),
             "world_size": d.world_size,
+            "positive_weight": weight,
             **(run_info or {}),
         }
         (out / "config.json").write_text(json.dumps(info, indent=2, sort_keys=True))
@@ -359,7 +392,7 @@ def fit(
             loss_sum, hits, seen = 0.0, 0.0, 0
             for batch in loader:
                 x, v, y = prepare_batch(batch, config.model.crop_size, dev, crop_rng)
-                loss, logits = train_step(model, optimizer, x, v, y, amp)
+                loss, logits = train_step(model, optimizer, x, v, y, amp, weight)
                 step += 1
                 step_in_epoch += 1
                 loss_sum += float(loss) * len(y)
