@@ -148,6 +148,16 @@ def _data_import_google(p: argparse.ArgumentParser) -> Handler:
 # ---------------------------------------------------------------- train (g(I_t, v_t))
 
 
+def _weight(text: str) -> float | str:
+    """``--positive-weight``: 'balanced' or a number."""
+    if text == "balanced":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'balanced', got {text!r}") from None
+
+
 @command("train", "fit the grasp success network g(I_t, v_t) to a dataset of attempts")
 def _train(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("data", help="dataset directory (of Parquet shards)")
@@ -157,6 +167,12 @@ def _train(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate")
+    p.add_argument(
+        "--positive-weight",
+        type=_weight,
+        default=None,
+        help="the successes' loss weight: a number, or 'balanced' (failures / successes)",
+    )
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--workers", type=int, default=None, help="DataLoader worker processes")
     p.add_argument("--fraction", type=float, default=None, help="train on the first F by order")
@@ -173,6 +189,7 @@ def _train(p: argparse.ArgumentParser) -> Handler:
             epochs=a.epochs,
             batch_size=a.batch_size,
             lr=a.lr,
+            positive_weight=a.positive_weight,
             seed=a.seed,
             num_workers=a.workers,
         )

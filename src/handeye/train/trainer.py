@@ -453,7 +453,7 @@ def fit(
     return TrainResult(out, best_path, last_path, step, epoch, best_metrics, history)
 
 
-def _split(
+def train_val_split(
     index: Any, config: TrainConfig, train_attempts: Sequence[str] | None
 ) -> tuple[list[str], list[str], dict[str, list[str]]]:
     """(train ids, val ids, val groups): validation = validation robots or validation
@@ -514,7 +514,7 @@ def train(
             f"(model.image_size, cropped to {config.model.crop_size}); collect at {s} px or "
             "choose a preset/config whose model.image_size matches"
         )
-    train_ids, val_ids, val_groups = _split(index, config, train_attempts)
+    train_ids, val_ids, val_groups = train_val_split(index, config, train_attempts)
     if not train_ids:
         raise TrainError(f"{data_dir}: no training attempts left after holding out validation")
     frames = np.asarray(index.column("steps").to_numpy(), dtype=np.int64) + 1

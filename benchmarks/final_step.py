@@ -1,0 +1,63 @@
+"""Diagnostic: can the network tell success from the last image pair alone?
+
+Trains the ``cpu`` preset on the last step of every attempt (t = T: the gripper on the
+table, v_T = "close now", so only I_0 and I_T carry the answer), with the trainer's own
+split (held-out robot and objects), and prints the validation AUC per epoch and one JSON
+line at the end. ``--positive-repeat K`` lists every success K times in the training set
+(oversampling); ``--positive-weight`` uses the trainer's weighted loss instead.
+
+    .venv/bin/python benchmarks/final_step.py DATA --out RUN [--epochs 8]
+        [--positive-repeat 1] [--positive-weight 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+from torch.utils.data import Subset
+
+from handeye.data.dataset import GraspSamples
+from handeye.data.shards import read_index
+from handeye.train.config import resolve_config
+from handeye.train.trainer import fit, train_val_split
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("data")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--epochs", type=int, default=8)
+    ap.add_argument("--positive-repeat", type=int, default=1)
+    ap.add_argument("--positive-weight", type=float, default=1.0)
+    a = ap.parse_args()
+    config = resolve_config("cpu", epochs=a.epochs, positive_weight=a.positive_weight)
+    train_ids, val_ids, _ = train_val_split(read_index(a.data), config, None)
+    train, val = (GraspSamples(a.data, attempts=ids, cache=True) for ids in (train_ids, val_ids))
+    last = np.flatnonzero(train.final_step())
+    success = train.labels()[last] == 1
+    picked = last[~success].tolist() + last[success].tolist() * a.positive_repeat
+    result = fit(
+        config,
+        Subset(train, picked),
+        Subset(val, np.flatnonzero(val.final_step()).tolist()),
+        a.out,
+        progress=False,
+    )
+    aucs = [round(h["val/auc"], 4) for h in result.history]
+    summary = {
+        "data": a.data,
+        "train_samples": len(picked),
+        "train_successes": int(success.sum()),
+        "positive_repeat": a.positive_repeat,
+        "positive_weight": a.positive_weight,
+        "val_auc_per_epoch": aucs,
+        "val_loss_per_epoch": [round(h["val/loss"], 4) for h in result.history],
+        "val_base_loss": round(result.history[-1]["val/base_loss"], 4),
+    }
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
