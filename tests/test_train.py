@@ -16,7 +16,14 @@ from handeye.config import ConfigError
 from handeye.data.dataset import GraspSamples
 from handeye.data.shards import ShardWriter
 from handeye.data.synthetic import make_records
-from handeye.model import GraspNet, GraspPredictor, ModelConfig, load_checkpoint, save_checkpoint
+from handeye.model import (
+    CheckpointError,
+    GraspNet,
+    GraspPredictor,
+    ModelConfig,
+    load_checkpoint,
+    save_checkpoint,
+)
 from handeye.train import TRAIN_PRESETS, TrainConfig, TrainError, fit, resolve_config, train
 from handeye.train.trainer import ResumableSampler, positive_weight, train_step
 
@@ -211,3 +218,19 @@ def test_balanced_weight_is_failures_over_successes(data: Path) -> None:
     assert positive_weight(TINY, samples) == 1.0
     with pytest.raises(ConfigError, match="positive_weight"):
         resolve_config("cpu", positive_weight=-1.0)
+
+
+def test_init_starts_a_new_run_from_a_checkpoints_weights(data: Path, tmp_path: Path) -> None:
+    first = train(TINY.model_copy(update={"epochs": 1}), data, tmp_path / "a", progress=False)
+    still = TINY.model_copy(update={"lr": 1e-12})  # one step that cannot move the weights
+    second = train(still, data, tmp_path / "b", init=tmp_path / "a", max_steps=1, progress=False)
+    fresh = train(still, data, tmp_path / "c", max_steps=1, progress=False)
+    start = load_checkpoint(first.best).model.state_dict()
+    for k, v in load_checkpoint(second.last).model.state_dict().items():
+        if v.is_floating_point() and "running" not in k:  # batch-norm statistics do move
+            torch.testing.assert_close(v, start[k], rtol=0, atol=1e-9)
+    moved = load_checkpoint(fresh.last).model.state_dict()
+    assert not torch.equal(moved["motor.0.weight"], start["motor.0.weight"])
+    other = TINY.model_copy(update={"model": TINY.model.model_copy(update={"filters": 4})})
+    with pytest.raises(CheckpointError, match="does not match"):
+        train(other, data, tmp_path / "d", init=tmp_path / "a", max_steps=1, progress=False)

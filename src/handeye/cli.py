@@ -178,6 +178,7 @@ def _train(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--fraction", type=float, default=None, help="train on the first F by order")
     p.add_argument("--max-steps", type=int, default=None, help="stop after N optimizer steps")
     p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
+    p.add_argument("--init", default=None, help="start from this checkpoint's weights (fine-tune)")
     p.add_argument("--device", default=None, help="e.g. cpu, cuda:0 (default: cuda if present)")
 
     def run(a: argparse.Namespace) -> int:
@@ -200,6 +201,7 @@ def _train(p: argparse.ArgumentParser) -> Handler:
             a.out,
             train_attempts=attempts,
             resume=a.resume,
+            init=a.init,
             max_steps=a.max_steps,
             device=a.device,
         )

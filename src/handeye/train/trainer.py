@@ -47,7 +47,12 @@ from handeye.data.dataset import (
     split_by_robot,
 )
 from handeye.data.shards import read_index
-from handeye.model.checkpoint import CHECKPOINT_FORMAT_VERSION, load_checkpoint, save_checkpoint
+from handeye.model.checkpoint import (
+    CHECKPOINT_FORMAT_VERSION,
+    load_checkpoint,
+    resolve_checkpoint,
+    save_checkpoint,
+)
 from handeye.model.network import GraspNet, center_crop, normalize, pair, random_crop
 from handeye.train.config import TRAIN_FORMAT_VERSION, TrainConfig
 from handeye.train.metrics import classification_metrics, log_loss, roc_auc
@@ -271,6 +276,7 @@ def fit(
     out_dir: str | Path,
     *,
     resume: bool = False,
+    init: str | Path | None = None,
     max_steps: int | None = None,
     progress: bool = True,
     device: str | None = None,
@@ -281,8 +287,10 @@ def fit(
     ``config.model.image_size``) and write the run to ``out_dir``.
 
     ``max_steps`` stops after that many optimizer steps in total (saving ``last.pt``),
-    e.g. for a time-boxed refit; ``resume`` continues the run in ``out_dir``.
-    ``val_groups``: named sample masks over ``val_set``, each also scored on its own.
+    e.g. for a time-boxed refit; ``resume`` continues the run in ``out_dir``. ``init``: a
+    checkpoint (file or run directory) of the same model config whose weights a new run
+    starts from, with a fresh optimizer (fine-tuning). ``val_groups``: named sample masks
+    over ``val_set``, each also scored on its own.
     """
     out = Path(out_dir)
     d = _init_distributed()
@@ -297,6 +305,10 @@ def fit(
 
     torch.manual_seed(config.seed)
     net = GraspNet(config.model)
+    if init is not None and not resume:
+        net.load_state_dict(
+            load_checkpoint(resolve_checkpoint(init), config.model).model.state_dict()
+        )
     crop_rng = torch.Generator().manual_seed(config.seed * 1_000 + d.rank)
     epoch, step, step_in_epoch = 0, 0, 0
     best_loss: float | None = None
@@ -495,6 +507,7 @@ def train(
     *,
     train_attempts: Sequence[str] | None = None,
     resume: bool = False,
+    init: str | Path | None = None,
     max_steps: int | None = None,
     progress: bool = True,
     device: str | None = None,
@@ -539,6 +552,7 @@ def train(
         "train_samples": len(train_set),
         "val_samples": len(val_set) if val_set else 0,
         "cached": cache,
+        "init": None if init is None else str(init),
         **{f"val_{name}_attempts": len(ids) for name, ids in val_groups.items()},
     }
     return fit(
@@ -547,6 +561,7 @@ def train(
         val_set,
         out,
         resume=resume,
+        init=init,
         max_steps=max_steps,
         progress=progress,
         device=device,
