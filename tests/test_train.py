@@ -234,3 +234,15 @@ def test_init_starts_a_new_run_from_a_checkpoints_weights(data: Path, tmp_path: 
     other = TINY.model_copy(update={"model": TINY.model.model_copy(update={"filters": 4})})
     with pytest.raises(CheckpointError, match="does not match"):
         train(other, data, tmp_path / "d", init=tmp_path / "a", max_steps=1, progress=False)
+
+
+def test_final_step_repeat_lists_the_last_steps_again(data: Path, tmp_path: Path) -> None:
+    config = TINY.model_copy(update={"epochs": 1, "final_step_repeat": 3})
+    train(config, data, tmp_path / "run", max_steps=1, progress=False)
+    run = json.loads((tmp_path / "run" / "config.json").read_text())
+    plain = len(
+        GraspSamples(
+            data, attempts=json.loads((tmp_path / "run" / "splits.json").read_text())["train"]
+        )
+    )
+    assert run["train_samples"] == plain + 2 * run["train_attempts"]  # one last step each

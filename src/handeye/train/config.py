@@ -38,6 +38,9 @@ class TrainConfig(Config):
     #: the successes' weight in the loss (the logit stays calibrated, see ``train_step``);
     #: "balanced" = failures / successes in the training set
     positive_weight: Annotated[float, Field(gt=0)] | Literal["balanced"] = 1.0
+    #: list each attempt's last step (t = T) this many times in the training set: the
+    #: step whose image decides the grasp, against T - 1 moving steps
+    final_step_repeat: int = Field(default=1, ge=1)
     seed: int = 0
     # validation split: None = the highest robot id when there are >= 2 robots
     val_robots: list[int] | None = None

@@ -532,7 +532,11 @@ def train(
         raise TrainError(f"{data_dir}: no training attempts left after holding out validation")
     frames = np.asarray(index.column("steps").to_numpy(), dtype=np.int64) + 1
     cache = int(frames.sum()) * h * w * 3 <= config.cache_mb * 2**20
-    train_set = GraspSamples(data_dir, attempts=train_ids, cache=cache)
+    samples = GraspSamples(data_dir, attempts=train_ids, cache=cache)
+    train_set: Dataset[Sample] = samples
+    if config.final_step_repeat > 1:  # each attempt's last step listed that many times
+        extra = np.flatnonzero(samples.final_step()).tolist() * (config.final_step_repeat - 1)
+        train_set = Subset(samples, list(range(len(samples))) + extra)
     val_set = GraspSamples(data_dir, attempts=val_ids, cache=cache) if val_ids else None
     out = Path(out_dir)
     splits = {"train": train_ids, "val": val_ids}
@@ -549,7 +553,7 @@ def train(
         "data": str(data_dir),
         "train_attempts": len(train_ids),
         "val_attempts": len(val_ids),
-        "train_samples": len(train_set),
+        "train_samples": len(train_set),  # type: ignore[arg-type]
         "val_samples": len(val_set) if val_set else 0,
         "cached": cache,
         "init": None if init is None else str(init),
