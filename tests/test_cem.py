@@ -61,6 +61,15 @@ def test_every_sample_is_feasible_and_scored_at_table_height() -> None:
     assert np.ptp(res.samples[..., 2]) > 0.01
 
 
+def test_from_outside_the_workspace_it_moves_into_it() -> None:
+    """An arm that did not reach its start pose: every command still ends inside."""
+    score, _ = bump(np.array([0.6, 0.0]))
+    far = np.array(WS.high) + np.array([0.4, -0.1, 0.3])  # beyond x and z, inside y
+    pose = np.array([*far, 0.0])
+    res = cem(score, pose, WS, TABLE, np.random.default_rng(2))
+    assert np.all(WS.contains(pose + res.samples.reshape(-1, 4)))
+
+
 def test_predicate_region() -> None:
     score, _ = bump(np.array([0.6, 0.0]))
 

@@ -168,14 +168,19 @@ def cem(
     """Maximise ``score_fn`` over motions from ``current_pose`` (4,) by the cross-entropy method.
 
     ``score_fn`` gets the feasible samples ``(N, 4)`` with their final height at
-    ``table_height`` and returns ``(N,)`` scores. Raises :class:`CemConstraintError` when the
-    constraints leave too few commands (e.g. a user region outside the workspace).
+    ``table_height`` and returns ``(N,)`` scores. The first iteration is zero-mean; from a
+    pose outside the workspace it is centred on the shortest move into the workspace.
+    Raises :class:`CemConstraintError` when the constraints leave too few commands (e.g. a
+    user region outside the workspace).
     """
     cfg = config or CemConfig()
     pose = as_pose(current_pose, "current_pose")
     extent = np.asarray(workspace.high) - np.asarray(workspace.low)
     std = np.concatenate([cfg.init_std_fraction * extent, [cfg.init_yaw_std]])
+    # zero-mean around the current pose; from outside the workspace (an arm that did not
+    # reach its start), around the shortest move into it, or no sample could be feasible
     mean = np.zeros(4)
+    mean[:3] = np.asarray(workspace.clip(pose))[:3] - pose[:3]
     cov = np.diag(std**2)
     all_samples = np.empty((cfg.iterations, cfg.num_samples, 4))
     all_scores = np.empty((cfg.iterations, cfg.num_samples))
