@@ -163,12 +163,8 @@ def train_step(
     thresholds, while the rare successes pull w times harder."""
     with torch.autocast(images.device.type, dtype=torch.bfloat16, enabled=amp):
         logits = model(images, motions)
-    z = logits.float()
-    if positive_weight != 1.0:
-        w = torch.tensor(positive_weight, device=z.device)
-        loss = binary_cross_entropy_with_logits(z + w.log(), labels, pos_weight=w)
-    else:
-        loss = binary_cross_entropy_with_logits(z, labels)
+    w = torch.tensor(positive_weight, device=logits.device)  # w = 1: the plain loss
+    loss = binary_cross_entropy_with_logits(logits.float() + w.log(), labels, pos_weight=w)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()
