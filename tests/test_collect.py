@@ -60,11 +60,14 @@ def test_ids_and_seeds_depend_only_on_round_robot_attempt() -> None:
     assert len(seeds) == 30
 
 
-def test_config_rejects_unknown_keys_and_epsilon_without_checkpoint() -> None:
+def test_config_rejects_unknown_keys_and_options_of_the_other_policy() -> None:
     with pytest.raises(ConfigError, match="bogus"):
         collect_config(4, **{"bogus": 1})
     with pytest.raises(ConfigError, match="checkpoint"):
         collect_config(4, epsilon=0.2)
+    with pytest.raises(ConfigError, match="random_approach"):
+        collect_config(4, random_approach=0.5, checkpoint="run")
+    assert collect_config(4, random_approach=0.5).random_approach == 0.5
     with pytest.raises(ConfigError, match="robots"):
         collect_config(4, robots=0)
 

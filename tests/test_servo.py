@@ -18,6 +18,7 @@ from handeye.servo import (
     CLOSE_NOW,
     Action,
     EpsilonGreedy,
+    RandomPolicy,
     RegionBox,
     ServoConfig,
     ServoPolicy,
@@ -124,6 +125,20 @@ def test_region_constrains_the_commands() -> None:
     region = {"low": (0.55, 0.1), "high": (0.65, 0.2)}
     _, step = decide(ConstScorer(close=0.6, move=0.9), region=region)
     assert RegionBox(**region)(step.target[None])[0]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_random_approach_closes_in_on_one_random_grasp_point(seed: int) -> None:
+    robot, policy = FakeRobot(), RandomPolicy(approach=0.5, jitter=0.0)
+    attempt = run_attempt(robot, policy, np.random.default_rng(seed), AttemptConfig(steps=6))
+    remaining = np.linalg.norm(attempt.poses[-1, :3] - attempt.poses[:, :3], axis=1)
+    # without jitter each move halves the way left to the grasp point (the last one is
+    # lowered to the table), so v_t = p_T - p_t shrinks step by step
+    assert np.all(np.diff(remaining) < 0) and remaining[-1] == 0.0
+    assert attempt.poses[-1][2] == pytest.approx(robot.table_height)
+    assert robot.workspace.contains(attempt.poses).all()
+    with pytest.raises(ValueError, match="approach"):
+        RandomPolicy(approach=1.5)
 
 
 class Still:

@@ -296,6 +296,12 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--cell-config", default=None, help="cell config YAML over the preset")
     p.add_argument("--records-per-shard", type=int, default=None, help="shard size (16)")
     p.add_argument("--cpus-per-robot", type=float, default=None, help="default: CPUs shared")
+    p.add_argument(
+        "--random-approach",
+        type=float,
+        default=None,
+        help="random policy: move this fraction of the way to a random grasp point (0)",
+    )
 
     def run(a: argparse.Namespace) -> int:
         from handeye.collect import collect, collect_config
@@ -311,6 +317,7 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
             cell_path=a.cell_config,
             records_per_shard=a.records_per_shard,
             cpus_per_robot=a.cpus_per_robot,
+            random_approach=a.random_approach,
         )
         print(collect(config, a.out, ray_address=a.ray_address).summary())
         return 0

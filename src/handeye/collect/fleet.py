@@ -75,6 +75,9 @@ class CollectConfig(Config):
     #: a checkpoint file (or a training run directory: its best.pt): ε-greedy servo policy
     #: with that network; None: random motor commands
     checkpoint: str | None = None
+    #: the random policy's approach fraction (:class:`handeye.servo.RandomPolicy`); 0:
+    #: every target uniform in the workspace
+    random_approach: float = Field(0.0, ge=0.0, le=1.0)
     #: ε of the ε-greedy servo policy (one decision in ten at random in the paper)
     epsilon: float = Field(0.1, ge=0.0, le=1.0)
     servo: ServoConfig = ServoConfig()
@@ -103,12 +106,15 @@ def collect_config(
     cell_path: str | Path | None = None,
     records_per_shard: int | None = None,
     cpus_per_robot: float | None = None,
+    random_approach: float | None = None,
     **overrides: Any,
 ) -> CollectConfig:
     """A :class:`CollectConfig` from the command line's options (None: the default) and
     dotted ``overrides`` (e.g. ``**{"attempt.detector.drop_wait": 0.5}``)."""
     if epsilon is not None and checkpoint is None:
         raise ConfigError("epsilon: only used by the servo policy; pass a checkpoint as well")
+    if random_approach is not None and checkpoint is not None:
+        raise ConfigError("random_approach: only used by the random policy; drop the checkpoint")
     given = {
         "attempts": attempts,
         "robots": robots,
@@ -118,6 +124,7 @@ def collect_config(
         "epsilon": epsilon,
         "records_per_shard": records_per_shard,
         "cpus_per_robot": cpus_per_robot,
+        "random_approach": random_approach,
     }
     values: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     values["cell"] = cell_config(cell_preset, cell_path).model_dump()
@@ -281,7 +288,7 @@ def _make_policy(config: CollectConfig) -> tuple[Any, str | None]:
     from handeye.servo.servo import EpsilonGreedy, RandomPolicy, ServoPolicy
 
     if config.checkpoint is None:
-        return RandomPolicy(), None
+        return RandomPolicy(approach=config.random_approach), None
     from handeye.model.predictor import GraspPredictor
 
     predictor = GraspPredictor.from_checkpoint(config.checkpoint)

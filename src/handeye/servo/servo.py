@@ -26,7 +26,14 @@ from numpy.typing import ArrayLike, NDArray
 from pydantic import Field, model_validator
 
 from handeye.config import Config
-from handeye.geometry import FloatArray, Workspace, apply_motion, as_pose, encode_motion
+from handeye.geometry import (
+    FloatArray,
+    Workspace,
+    apply_motion,
+    as_pose,
+    encode_motion,
+    wrap_angle,
+)
 from handeye.robot import Robot
 from handeye.servo.cem import CemConfig, CemResult, Region, RegionBox, cem
 
@@ -201,10 +208,27 @@ class ServoPolicy:
 
 @dataclass
 class RandomPolicy:
-    """Random motor commands: a target drawn uniformly in the workspace (position and yaw).
+    """Random motor commands. Never closes by itself; the attempt closes at its last step.
 
-    Never closes by itself; the attempt closes at its last step.
+    ``approach`` = 0 (the default): every target is drawn uniformly in the workspace
+    (position and yaw), so consecutive poses are unrelated.
+
+    ``approach`` = a in (0, 1]: the first decision draws a grasp point uniformly on the
+    table (position and yaw); every move then goes the fraction a of the way from the
+    current pose to it, plus a horizontal jitter uniform in +-``jitter`` metres. The
+    attempt still ends on a random point, but its later steps are short moves near it,
+    like a servo's.
     """
+
+    approach: float = 0.0
+    jitter: float = 0.02
+    _goal: FloatArray | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.approach <= 1.0:
+            raise ValueError(f"RandomPolicy.approach: expected [0, 1], got {self.approach}")
+        if self.jitter < 0.0:
+            raise ValueError(f"RandomPolicy.jitter: expected >= 0 metres, got {self.jitter}")
 
     def act(
         self,
@@ -214,8 +238,16 @@ class RandomPolicy:
         step: int,
         rng: np.random.Generator,
     ) -> Action:
-        pose = robot.pose()
-        target = robot.workspace.sample(rng)
+        pose, ws = robot.pose(), robot.workspace
+        if self.approach == 0.0:
+            target = ws.sample(rng)
+        else:
+            if step == 0 or self._goal is None:
+                self._goal = closing_pose(ws.sample(rng), ws, robot.table_height)
+            move = self._goal - pose
+            move[3] = wrap_angle(move[3])
+            move[:2] += rng.uniform(-self.jitter, self.jitter, size=2)
+            target = ws.clip(apply_motion(pose, self.approach * move))
         return Action(target, False, ServoStep(step, "random", pose, target))
 
 
