@@ -255,6 +255,33 @@ def test_evaluate_with_injected_jobs_writes_the_report(tmp_path: Path) -> None:
     ]
 
 
+def test_an_interrupted_evaluation_goes_on_where_it_stopped(tmp_path: Path) -> None:
+    cfg, ran, crash = small_config(), [], {"at": 4}
+
+    def runner(job: Job) -> list[AttemptResult]:
+        ran.append(job.key)
+        if len(ran) == crash["at"]:
+            raise RuntimeError("worker died")
+        n = len(job.session.attempt_seeds)
+        return [result(job.method, job.session.protocol, k, k == 0, job.session.index)
+                for k in range(n)]  # fmt: skip
+
+    with pytest.raises(RuntimeError, match="worker died"):
+        evaluate(cfg, None, tmp_path, runner=runner)
+    finished = ran[:3]
+    with (tmp_path / "jobs.jsonl").open("a") as f:
+        f.write('{"fingerprint": "cut short')  # what a crash mid-write leaves
+    crash["at"], ran[:] = 0, []
+    resumed = evaluate(cfg, None, tmp_path, runner=runner)
+    assert len(ran) == 10 - 3 and not set(ran) & set(finished)  # 5 sessions x 2 methods
+    fresh = evaluate(cfg, None, tmp_path / "fresh", runner=runner)
+    assert [r.to_dict() for r in resumed.rates] == [r.to_dict() for r in fresh.rates]
+    # another configuration does not reuse the journal
+    ran[:] = []
+    evaluate(small_config(seed=1), None, tmp_path, runner=runner)
+    assert len(ran) == 10
+
+
 def test_network_methods_need_a_checkpoint(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="need a trained network"):
         evaluate(small_config(methods=["servo"]), None, tmp_path)

@@ -4,6 +4,7 @@ and seeds, every attempt) in the output directory."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass, field
@@ -73,7 +74,9 @@ def evaluate(
 ) -> EvaluationResult:
     """Run ``config.methods`` under ``config.protocols`` and write the report into
     ``out_dir``. ``checkpoint`` (file or run directory) is needed by servo and open loop.
-    ``runner`` replaces the simulated jobs (tests)."""
+    ``runner`` replaces the simulated jobs (tests). Each finished session goes to
+    ``out_dir/jobs.jsonl`` at once; the same evaluation again into ``out_dir`` reads those
+    back and runs only the rest."""
     needs = [m for m in config.methods if m in NEEDS_NETWORK]
     ckpt: str | None = None
     version: str | None = None
@@ -96,7 +99,13 @@ def evaluate(
     catalogue = [object_name(p) for p in object_set(config.cell.objects.set)]
     sessions = plan_sessions(config, catalogue)
     started = time.time()
-    attempts = run_jobs(make_jobs(config.methods, sessions), config, ckpt, runner)
+    # finished sessions survive a crash: a rerun into the same directory reads them back
+    fingerprint = hashlib.sha256(
+        json.dumps([config.model_dump(mode="json"), version], sort_keys=True).encode()
+    ).hexdigest()
+    attempts = run_jobs(
+        make_jobs(config.methods, sessions), config, ckpt, runner, out / "jobs.jsonl", fingerprint
+    )
     result = EvaluationResult(
         config, failure_rates(attempts, config), attempts, sessions, ckpt, version
     )

@@ -16,9 +16,12 @@ itself as a callable, so tests can inject outcomes (:func:`run_session`).
 
 from __future__ import annotations
 
+import json
+import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -184,6 +187,11 @@ class Job:
     method: Method
     session: Session
 
+    @property
+    def key(self) -> str:
+        """What names the job in a journal: method, protocol and session index."""
+        return f"{self.method}/{self.session.protocol}/{self.session.index}"
+
 
 def run_job(job: Job, config: EvaluationConfig, checkpoint: str | None) -> list[AttemptResult]:
     """Run one job in a fresh simulated cell (what a worker does)."""
@@ -236,18 +244,45 @@ def run_jobs(
     config: EvaluationConfig,
     checkpoint: str | None,
     runner: JobRunner | None = None,
+    journal: Path | None = None,
+    fingerprint: str = "",
 ) -> list[AttemptResult]:
     """Run ``jobs`` in this process (``workers`` 0 or 1, or a custom ``runner``) or as Ray
-    tasks on ``workers`` CPUs (one cell per task); results in job order."""
-    results: list[list[AttemptResult]] = [[] for _ in jobs]
+    tasks on ``workers`` CPUs (one cell per task); results in job order.
+
+    ``journal``: a JSON-lines file that gets each job's attempts as soon as the job ends;
+    jobs already there under the same ``fingerprint`` (what makes the results what they
+    are: config and network) are read back instead of run, so an interrupted evaluation
+    goes on where it stopped."""
+    results: list[list[AttemptResult] | None] = [None] * len(jobs)
+    earlier = read_journal(journal, fingerprint) if journal is not None else {}
+    for i, job in enumerate(jobs):
+        results[i] = earlier.get(job.key)
+    todo = [i for i, r in enumerate(results) if r is None]
     with Progress(transient=True) as progress:
-        bar = progress.add_task("evaluation sessions", total=len(jobs))
+        bar = progress.add_task(
+            "evaluation sessions", total=len(jobs), completed=len(jobs) - len(todo)
+        )
+
+        def finish(i: int, attempts: list[AttemptResult]) -> None:
+            results[i] = attempts
+            if journal is not None:
+                line = {
+                    "fingerprint": fingerprint,
+                    "job": jobs[i].key,
+                    "attempts": [asdict(a) for a in attempts],
+                }
+                with journal.open("a") as f:
+                    f.write(json.dumps(line) + "\n")
+                    f.flush()
+                    os.fsync(f.fileno())
+            progress.advance(bar)
+
         if runner is not None or config.workers <= 1:
             run = runner or (lambda job: run_job(job, config, checkpoint))
-            for i, job in enumerate(jobs):
-                results[i] = run(job)
-                progress.advance(bar)
-        else:
+            for i in todo:
+                finish(i, run(jobs[i]))
+        elif todo:
             import ray
 
             started = not ray.is_initialized()
@@ -260,17 +295,31 @@ def run_jobs(
                 ray.init(**kwargs)
             try:
                 remote = ray.remote(num_cpus=1)(_ray_job)
-                refs = [remote.remote(job, config, checkpoint) for job in jobs]
-                index = {ref: i for i, ref in enumerate(refs)}
-                pending = list(refs)
+                index = {remote.remote(jobs[i], config, checkpoint): i for i in todo}
+                pending = list(index)
                 while pending:
                     done, pending = ray.wait(pending, num_returns=1)
-                    results[index[done[0]]] = ray.get(done[0])
-                    progress.advance(bar)
+                    finish(index[done[0]], ray.get(done[0]))
             finally:
                 if started:
                     ray.shutdown()
-    return [r for batch in results for r in batch]
+    return [r for batch in results if batch is not None for r in batch]
+
+
+def read_journal(journal: Path, fingerprint: str) -> dict[str, list[AttemptResult]]:
+    """The jobs a journal of :func:`run_jobs` holds under ``fingerprint``, by
+    :attr:`Job.key`; a line cut short by a crash is ignored (that job runs again)."""
+    out: dict[str, list[AttemptResult]] = {}
+    if not journal.is_file():
+        return out
+    for text in journal.read_text().splitlines():
+        try:
+            line = json.loads(text)
+        except json.JSONDecodeError:
+            continue
+        if line.get("fingerprint") == fingerprint:
+            out[line["job"]] = [AttemptResult(**a) for a in line["attempts"]]
+    return out
 
 
 def make_jobs(methods: Sequence[Method], sessions: Sequence[Session]) -> list[Job]:
