@@ -3,7 +3,9 @@
 k = 0 is the last step (t = T, "close now": the image alone carries the answer); k = 1
 the last move (t = T - 1); and so on. A network that reads where v_t leads scores well at
 every k; one that only recognises a good closing image scores at k = 0 alone. Also the
-AUC by the length of the remaining move |p_T - p_t| (horizontal), in quartiles.
+AUC by the length of the remaining move |p_T - p_t| (horizontal), in quartiles, and the
+same AUCs with v_t shuffled among the samples of each k: what the network gets from the
+images alone (if shuffling costs nothing, it does not read v_t).
 
     .venv/bin/python benchmarks/step_auc.py RUN [--checkpoint best|last]
 """
@@ -16,10 +18,25 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.data import Dataset
 
-from handeye.data.dataset import GraspSamples
+from handeye.data.dataset import GraspSamples, Sample
 from handeye.model.checkpoint import load_checkpoint
 from handeye.train.trainer import evaluate
+
+
+class MotionsFrom(Dataset[Sample]):
+    """``data``'s samples with the motor command of sample ``source[i]`` in sample i."""
+
+    def __init__(self, data: GraspSamples, source: np.ndarray) -> None:
+        self.data, self.source = data, source
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def __getitem__(self, i: int) -> Sample:
+        i0, it, _, label = self.data[i]
+        return i0, it, self.data[int(self.source[i])][2], label
 
 
 def main() -> None:
@@ -40,6 +57,11 @@ def main() -> None:
     groups = {f"k{k}": from_end == k for k in range(int(steps.max()))}
     groups |= {f"move_q{q}": moving & (quartile == q) for q in range(4)}
     m = evaluate(model, val, 256, torch.device("cpu"), groups=groups)
+    rng, source = np.random.default_rng(0), np.arange(len(val))
+    for k in range(int(steps.max())):
+        where = np.flatnonzero(from_end == k)
+        source[where] = rng.permutation(where)
+    shuffled = evaluate(model, MotionsFrom(val, source), 256, torch.device("cpu"), groups=groups)
     print(
         json.dumps(
             {
@@ -48,6 +70,9 @@ def main() -> None:
                 "val_samples": len(val),
                 "auc": round(m["auc"], 4),
                 "auc_per_k_from_end": {g: round(m[f"{g}/auc"], 4) for g in groups if g[0] == "k"},
+                "auc_per_k_v_shuffled": {
+                    g: round(shuffled[f"{g}/auc"], 4) for g in groups if g[0] == "k"
+                },
                 "move_xy_quartile_edges_m": [round(float(e), 3) for e in edges],
                 "auc_per_move_quartile": {
                     g: round(m[f"{g}/auc"], 4) for g in groups if g.startswith("move")
