@@ -11,8 +11,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e ".[dev]"
 	touch $(STAMP)
 
+# Table 1 with replacement on novel objects, with the network shipped in models/
 demo: $(STAMP)
-	$(VENV)/bin/handeye demo --out runs/demo
+	$(VENV)/bin/handeye evaluate --checkpoint models/handeye-cpu.pt --protocol with \
+		--workers 2 --out runs/demo
 
 test: $(STAMP)
 	$(VENV)/bin/pytest -q

@@ -1,0 +1,27 @@
+"""The model shipped in models/ is what its record says, and the servo can load it."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+from handeye.model import MODEL_PRESETS, GraspPredictor, load_checkpoint
+from handeye.reproduce import REPRODUCE_PRESETS
+
+SHIPPED = Path(__file__).resolve().parents[1] / "models" / "handeye-cpu.pt"
+
+
+def test_shipped_model_matches_its_record_and_loads() -> None:
+    record = json.loads(SHIPPED.with_suffix(".json").read_text())
+    assert record["sha256"] == hashlib.sha256(SHIPPED.read_bytes()).hexdigest()
+    ckpt = load_checkpoint(SHIPPED, expected=MODEL_PRESETS["cpu"])
+    assert ckpt.step == record["step"] and ckpt.train_state == {}
+    # it is the final model of `handeye reproduce --preset cpu`, trained on all its data
+    preset = REPRODUCE_PRESETS["cpu"]()
+    assert record["data"]["attempts"] == sum(r.attempts for r in preset.loop.rounds)
+    commands = [c.split()[:4] for c in record["commands"]]
+    assert commands[0] == ["handeye", "reproduce", "--preset", "cpu"]
+    assert commands[-1][:2] == ["handeye", "export"]
+    pred = GraspPredictor.from_checkpoint(SHIPPED)
+    assert pred.version == record["version"]
