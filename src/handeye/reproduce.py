@@ -2,8 +2,8 @@
 final model, Table 1 (every method, both protocols), Table 2 (the data study), a GIF of a
 servo attempt, and one ``report.md`` that puts them beside the paper's numbers.
 
-Stages and what marks them done (a rerun skips those, so a crash loses at most the stage
-that was running, and the loop and the data study also continue inside a stage):
+Stages and what marks them done (a rerun skips those; the loop, Table 1 and the data
+study also continue inside a stage, from their last finished shard, session or model):
 
 1. ``loop/``: :func:`handeye.collect.loop.run_loop`; done when ``models/final`` is
    trained. Its final model (all the data) is the model of Table 1 and the 100% point of

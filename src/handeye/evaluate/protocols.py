@@ -254,10 +254,8 @@ def run_jobs(
     jobs already there under the same ``fingerprint`` (what makes the results what they
     are: config and network) are read back instead of run, so an interrupted evaluation
     goes on where it stopped."""
-    results: list[list[AttemptResult] | None] = [None] * len(jobs)
     earlier = read_journal(journal, fingerprint) if journal is not None else {}
-    for i, job in enumerate(jobs):
-        results[i] = earlier.get(job.key)
+    results: list[list[AttemptResult] | None] = [earlier.get(job.key) for job in jobs]
     todo = [i for i, r in enumerate(results) if r is None]
     with Progress(transient=True) as progress:
         bar = progress.add_task(
