@@ -159,6 +159,23 @@ def test_the_arm_leaves_the_view_for_i0_on_every_robot(make_cell: Any) -> None:
         assert cell.arm_pixels() == 0, f"robot {robot}: arm visible in I_0"
 
 
+def test_leaving_the_parked_arm_out_of_the_render_changes_no_image(make_cell: Any) -> None:
+    """The renderer skips the parked arm once it has checked that this changes no pixel;
+    an identical cell that never skips it sees the same images, parked and after."""
+    fast, full = make_cell(1), make_cell(1)
+    full._hide_parked_arm = False
+    centre = np.mean([fast.workspace.low, fast.workspace.high], 0)[:2]
+    target = np.array([*centre, fast.table_height + 0.1, 0.5])
+    for cell in (fast, full):
+        cell.move_out_of_view()
+    np.testing.assert_array_equal(fast.observe().rgb, full.observe().rgb)
+    assert fast._hide_parked_arm is True
+    for cell in (fast, full):
+        cell.move_to(target)
+    assert fast.arm_pixels() > 20
+    np.testing.assert_array_equal(fast.observe().rgb, full.observe().rgb)
+
+
 # ---------------------------------------------------------------- grasps and the detector
 
 

@@ -105,6 +105,9 @@ class SimCell:
         self._measure_bin()
         self._box_bin_collision(bin_orn)
         self._objects = {}
+        self._arm_colors = [(d[1], d[7]) for d in c.getVisualShapeData(self._arm)]
+        self._parked = False  # the arm is where move_out_of_view left it
+        self._hide_parked_arm: bool | None = None  # decided on the first parked image
 
     def _reset_arm(self) -> None:
         c = self._client
@@ -243,6 +246,9 @@ class SimCell:
             0, shape, -1, base, p.getQuaternionFromEuler((0, 0, yaw))
         )
         c.setCollisionFilterGroupMask(self._bin, -1, 0, 0)
+        # a body without visual shapes is drawn from its collision shapes: keep the boxes
+        # out of the images, which show the tray's own mesh
+        c.changeVisualShape(self._bin_boxes, -1, rgbaColor=(1.0, 1.0, 1.0, 0.0))
 
     # ------------------------------------------------------------------ Robot protocol
 
@@ -297,6 +303,7 @@ class SimCell:
         cx, cy = self._bin_center
         goal = np.array([cx, cy, self._floor + self.config.out_of_view_height, 0.0])
         self._drive(goal, noisy=False, spacing=spacing)
+        self._parked = True
 
     def wait(self, seconds: float) -> None:
         """Let the world run for ``seconds``; once nothing moves any more the rest of the
@@ -489,7 +496,7 @@ class SimCell:
             self._client.stepSimulation()
         self.physics_steps += n
 
-    def _ik(self, goal: FloatArray) -> NDArray[np.float64]:
+    def _ik(self, goal: FloatArray, iterations: int) -> NDArray[np.float64]:
         orn = p.getQuaternionFromEuler((math.pi, 0.0, float(goal[3])))
         rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
         link_pos = goal[:3] - rot @ self._tcp_local
@@ -502,7 +509,7 @@ class SimCell:
             upperLimits=self._ik_limits[1],
             jointRanges=self._ik_limits[2],
             restPoses=self._ik_limits[3],
-            maxNumIterations=60,
+            maxNumIterations=iterations,
             residualThreshold=1e-5,
         )
         return np.array(q[: len(_ARM_JOINTS)])
@@ -511,6 +518,7 @@ class SimCell:
         """Move the gripper physically along a straight task-space line to ``goal``, with
         waypoints ``spacing`` apart (default: the config's)."""
         ctl, v = self.config.control, self.config.variation
+        self._parked = False
         goal = goal.copy()
         if noisy:
             goal[:2] += np.array(self.variation.actuation_bias_xy)
@@ -535,12 +543,12 @@ class SimCell:
             a = k / n
             wp = start + a * (goal - start)
             wp[3] = start[3] + a * dyaw
-            self._arm_targets = self._ik(wp)
+            self._arm_targets = self._ik(wp, ctl.ik_iterations_path)
             self._apply_motors()
             self._step(ctl.steps_per_waypoint)
         aim = goal
         for _ in range(3):  # IK from the current joints leaves a residual: correct it
-            self._arm_targets = self._ik(aim)
+            self._arm_targets = self._ik(aim, ctl.ik_iterations_goal)
             self._apply_motors()
             if not self._wait_for_arm():
                 break  # blocked (by an object or the bin): stay where the arm stopped
@@ -557,14 +565,17 @@ class SimCell:
         blocked (by an object or the bin); at most settle_steps."""
         c, ctl = self._client, self.config.control
         joints = list(_ARM_JOINTS)
+        errors: list[float] = []
         for k in range(0, ctl.settle_steps, 3):
             self._step(3)
             states = c.getJointStates(self._arm, joints)
-            error = np.abs(np.array([s[0] for s in states]) - self._arm_targets).max()
-            if error < 2e-3:
+            errors.append(float(np.abs(np.array([s[0] for s in states]) - self._arm_targets).max()))
+            if errors[-1] < 2e-3:
                 return True
             if k >= 6 and max(abs(s[1]) for s in states) < 1e-3:
-                return bool(error < 1e-2)
+                return errors[-1] < 1e-2
+            if len(errors) > 3 and errors[-1] >= errors[-4]:
+                return False  # no closer in 9 steps: pressing on something
         return True
 
     def _view_matrix(self) -> list[float]:
@@ -607,12 +618,32 @@ class SimCell:
         )
 
     def _render(self, depth: bool) -> tuple[NDArray[np.uint8], NDArray[np.float32] | None]:
-        rgb, zbuf, _ = self._camera_image(flags=p.ER_NO_SEGMENTATION_MASK)
+        flags = p.ER_NO_SEGMENTATION_MASK
+        if self._parked and self._hide_parked_arm is None:
+            # the renderer draws every triangle, seen or not: leave out the parked arm
+            # when, on this cell's first parked image, it shows in no pixel
+            shown = self._camera_image(flags)[0]
+            self._show_arm(False)
+            self._hide_parked_arm = bool(np.array_equal(shown, self._camera_image(flags)[0]))
+            self._show_arm(True)
+        hide = self._parked and bool(self._hide_parked_arm)
+        if hide:
+            self._show_arm(False)
+        try:
+            rgb, zbuf, _ = self._camera_image(flags)
+        finally:
+            if hide:
+                self._show_arm(True)
         if not depth:
             return rgb, None
         near, far = self.config.camera.near, self.config.camera.far
         metres = (far * near / (far - (far - near) * zbuf)).astype(np.float32)
         return rgb, metres
+
+    def _show_arm(self, shown: bool) -> None:
+        for link, rgba in self._arm_colors:
+            color = rgba if shown else (*rgba[:3], 0.0)
+            self._client.changeVisualShape(self._arm, link, rgbaColor=color)
 
     def _object_info(self, path: Path) -> ObjectInfo:
         """Scale, mass and friction of an object, drawn once from its name (stable)."""

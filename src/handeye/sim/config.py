@@ -104,6 +104,10 @@ class ControlConfig(Config):
     #: Cartesian waypoint spacing and the physics steps spent per waypoint
     waypoint_spacing: float = Field(0.04, gt=0.0)
     steps_per_waypoint: int = Field(3, ge=1)
+    #: IK iterations for a waypoint on the way (it need not be exact: the next one follows)
+    #: and for the goal, which is then corrected by the pose the arm reached
+    ik_iterations_path: int = Field(10, ge=1)
+    ik_iterations_goal: int = Field(60, ge=1)
     #: moves with the gripper closed (lifting, carrying out of view) go slower, through
     #: closer waypoints, so that a grasped object does not slip out
     lift_spacing: float = Field(0.01, gt=0.0)
