@@ -1,15 +1,17 @@
-"""``handeye data info`` and ``handeye data show``."""
+"""``handeye data info``, ``handeye data show`` and ``handeye data resize``."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from PIL import Image
 
 from handeye.cli import main
-from handeye.data.shards import write_records
+from handeye.data.resize import resize_dataset
+from handeye.data.shards import DatasetError, list_shards, read_records, shard_config, write_records
 from handeye.data.synthetic import make_records
 
 
@@ -52,3 +54,39 @@ def test_info_tables_and_show_grid(
     main(["data", "show", str(tiny), "--out", str(out), "--attempts", "6"])
     with Image.open(out) as im:
         assert im.size[1] > h and im.size[0] > w  # more rows; T = 4 adds columns
+
+
+def test_resize_writes_every_frame_at_the_new_size_and_keeps_the_rest(
+    tiny: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "small"
+    assert main(["data", "resize", str(tiny), "--size", "4", "--out", str(out)]) == 0
+    assert "wrote 3 shards at 4x4" in capsys.readouterr().out
+    before, after = list(read_records(tiny)), list(read_records(out))
+    assert [r.episode_id for r in after] == [r.episode_id for r in before]
+    for a, b in zip(before, after, strict=True):
+        assert {im.shape for im in b.images} == {(4, 4, 3)}
+        assert {d.shape for d in b.depths} == {(4, 4)}
+        # area averaging: each output pixel is the mean of its 2x2 block (rounded)
+        block = a.images[1][:2, :2].reshape(-1, 3).astype(float).mean(0)
+        np.testing.assert_allclose(b.images[1][0, 0], block, atol=1)
+        assert b.depths[1][0, 0] in a.depths[1][:2, :2]  # nearest pixel, never a mean
+        np.testing.assert_array_equal(b.poses, a.poses)
+        assert (b.label, b.objects, b.variation) == (a.label, a.objects, a.variation)
+    assert shard_config(list_shards(out)[0])["resized"]["size"] == 4
+    # a rerun (after a crash, say) writes only what is missing
+    list_shards(out)[1].unlink()
+    assert len(resize_dataset(tiny, out, 4)) == 1
+    assert len(list_shards(out)) == 3
+
+
+def test_resize_refuses_bad_input(tiny: Path, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="size"):
+        resize_dataset(tiny, tmp_path / "x", 0)
+    with pytest.raises(ValueError, match="source dataset"):
+        resize_dataset(tiny, tiny, 4)
+    with pytest.raises(DatasetError, match="not found"):
+        resize_dataset(tmp_path / "missing", tmp_path / "x", 4)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DatasetError, match="no shards"):
+        resize_dataset(tmp_path / "empty", tmp_path / "x", 4)

@@ -145,6 +145,22 @@ def _data_import_google(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
+@data_command("resize", "copy a dataset with its images at another size (for another preset)")
+def _data_resize(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("dir", help="dataset directory (of Parquet shards)")
+    p.add_argument("--size", type=int, required=True, help="square image side to write")
+    p.add_argument("--out", required=True, help="dataset directory to write; a rerun continues")
+
+    def run(a: argparse.Namespace) -> int:
+        from handeye.data.resize import resize_dataset
+
+        written = resize_dataset(a.dir, a.out, a.size, progress=True)
+        print(f"wrote {len(written)} shards at {a.size}x{a.size} px to {a.out}")
+        return 0
+
+    return run
+
+
 # ---------------------------------------------------------------- train (g(I_t, v_t))
 
 

@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
+from handeye.data.resize import centre_square, nearest_square
 from handeye.data.schema import EpisodeRecord
 from handeye.data.tfrecord import RawRecord, Skipped, TFRecordError, read_tfrecord
 from handeye.geometry import FloatArray, encode_motion, motion
@@ -251,19 +252,13 @@ def read_features_csv(path: str | Path) -> FeatureList:
 # ---------------------------------------------------------------- images, depth, poses
 
 
-def _square(h: int, w: int) -> tuple[int, int, int]:
-    """Top, left, side of the centred square crop of an ``h x w`` image."""
-    side = min(h, w)
-    return (h - side) // 2, (w - side) // 2, side
-
-
 def decode_image(data: bytes, size: int | None) -> NDArray[np.uint8]:
     """JPEG/PNG bytes -> ``(S, S, 3)`` uint8: centre square crop resized to ``size``
     (area-averaging), or ``(H, W, 3)`` at native size when ``size`` is None."""
     with Image.open(io.BytesIO(data)) as im:
         if size is not None:
             im.draft("RGB", (size * im.width // min(im.size), size * im.height // min(im.size)))
-            top, left, side = _square(im.height, im.width)
+            top, left, side = centre_square(im.height, im.width)
             out: Image.Image = im.convert("RGB").crop((left, top, left + side, top + side))
             if side != size:
                 out = out.resize((size, size), Image.Resampling.BOX)
@@ -282,9 +277,7 @@ def decode_depth(data: bytes, size: int | None) -> NDArray[np.float32]:
         rgb = np.asarray(im.convert("RGB"), dtype=np.uint32)
     units = (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]
     if size is not None:
-        top, left, side = _square(*units.shape)
-        idx = ((np.arange(size) + 0.5) * side / size).astype(np.int64)
-        units = units[top + idx[:, None], left + idx[None, :]]
+        units = nearest_square(units, size)
     return (units / DEPTH_UNITS_PER_METRE).astype(np.float32)
 
 
