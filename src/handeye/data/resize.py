@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,6 +31,8 @@ from handeye.data.shards import (
     write_records,
 )
 
+Scalar = TypeVar("Scalar", bound=np.generic)
+
 
 def centre_square(h: int, w: int) -> tuple[int, int, int]:
     """Top, left, side of the centred square crop of an ``h x w`` image."""
@@ -37,7 +40,7 @@ def centre_square(h: int, w: int) -> tuple[int, int, int]:
     return (h - side) // 2, (w - side) // 2, side
 
 
-def nearest_square(a: NDArray[np.generic], size: int) -> NDArray[np.generic]:
+def nearest_square(a: NDArray[Scalar], size: int) -> NDArray[Scalar]:
     """The centred square of ``a`` (H, W, ...) resampled to ``size`` by nearest pixel."""
     top, left, side = centre_square(a.shape[0], a.shape[1])
     idx = ((np.arange(size) + 0.5) * side / size).astype(np.int64)
