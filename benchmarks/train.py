@@ -40,7 +40,7 @@ from handeye.model import MODEL_PRESETS, GraspNet, GraspPredictor, ModelConfig, 
 from handeye.train.trainer import ResumableSampler, prepare_batch, train_step
 
 
-def _raw_rate(config: ModelConfig, batch: int, steps: int) -> float:
+def raw_rate(config: ModelConfig, batch: int, steps: int) -> float:
     """Images/s of forward+backward+Adam on random inputs (no data pipeline)."""
     torch.manual_seed(0)
     model = GraspNet(config).train()
@@ -107,7 +107,7 @@ def _paper(iters: int, batch: int) -> dict[str, float]:
     with FlopCounterMode(display=False) as fc:
         model(x, v).sum().backward()
     both = fc.get_total_flops()
-    rate = _raw_rate(config, batch, iters)
+    rate = raw_rate(config, batch, iters)
     model.eval()
     xb, vb = torch.randn(batch, 6, c, c), torch.randn(batch, 5)
     with torch.inference_mode():
@@ -157,7 +157,7 @@ def main() -> None:
         # a case down, so the maximum is the least disturbed measurement
         rates: dict[str, list[float]] = {"raw": [], "streamed": [], "cached": []}
         for _ in range(a.rounds):
-            rates["raw"].append(_raw_rate(config, a.batch, a.steps))
+            rates["raw"].append(raw_rate(config, a.batch, a.steps))
             for name, cache in (("streamed", False), ("cached", True)):
                 rates[name].append(
                     _pipeline_rate(config, tmp / "data", a.batch, a.steps, a.workers, cache)
@@ -179,7 +179,7 @@ def main() -> None:
         sizes = {}
         for crop in (72, 96):
             c = ModelConfig(image_size=crop + 8, crop_size=crop, pool_strides=(2, 2, 2))
-            sizes[str(crop)] = _raw_rate(c, a.batch, max(4, a.steps // 2))
+            sizes[str(crop)] = raw_rate(c, a.batch, max(4, a.steps // 2))
         sizes[str(config.crop_size)] = raw
         out["crop_sizes_raw_images_per_s"] = sizes
         out["score_ms_64_candidates"] = _score_ms(config, tmp)
