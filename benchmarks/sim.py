@@ -1,17 +1,17 @@
 """Speed of the simulated cell: random grasp attempts per second on one core; prints one
 JSON line at the end.
 
-One process, one cell (robot 0, five training objects, the CPU preset's camera), random
-motor commands with T time steps (rendering I_0..I_T, the drop test's two images and
-depth included), the cell's upkeep between attempts. Reports attempts/s by CPU time
-(``time.process_time``, i.e. per core) and by wall time, physics steps per attempt
-(``SimCell.physics_steps``), and how the time splits between physics, rendering and the
-rest (IK, Python), measured by timing the cell's step and render calls.
+One process, one cell (robot 0 unless ``--robot``, five training objects, the CPU
+preset's camera), random motor commands with T time steps (rendering I_0..I_T, the drop
+test's two images and depth included), the cell's upkeep between attempts. Reports
+attempts/s by CPU time (``time.process_time``, i.e. per core) and by wall time, physics
+steps per attempt (``SimCell.physics_steps``), and how the time splits between physics,
+rendering and the rest (IK, Python), measured by timing the cell's step and render calls.
 
 Reference: PyBullet's ``KukaDiverseObjectEnv`` takes about 1.08 s per random 8-step
 episode at 48x48 on one core.
 
-    .venv/bin/python benchmarks/sim.py [--attempts 50] [--warmup 5] [--steps 5]
+    .venv/bin/python benchmarks/sim.py [--attempts 50] [--warmup 5] [--steps 5] [--robot 0]
 """
 
 from __future__ import annotations
@@ -48,6 +48,7 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=5)
     ap.add_argument("--steps", type=int, default=5, help="T, time steps per attempt")
     ap.add_argument("--size", type=int, default=None, help="camera side (default: preset)")
+    ap.add_argument("--robot", type=int, default=0, help="robot id (its camera, lights, ...)")
     a = ap.parse_args()
 
     config = CellConfig()
@@ -58,7 +59,7 @@ def main() -> None:
                 "camera": {**config.camera.model_dump(), "width": a.size, "height": a.size},
             }
         )
-    cell = SimCell(0, config)
+    cell = SimCell(a.robot, config)
     physics, render = [0.0], [0.0]
     cell._step = _timed(cell._step, physics)  # type: ignore[method-assign]
     cell._camera_image = _timed(cell._camera_image, render)  # type: ignore[method-assign]
@@ -83,6 +84,8 @@ def main() -> None:
         "benchmark": "sim",
         "attempts": a.attempts,
         "T": a.steps,
+        "robot": a.robot,
+        "shadows": cell.variation.shadow,
         "image": [config.camera.width, config.camera.height],
         "attempts_per_s_cpu": round(a.attempts / cpu, 3),
         "attempts_per_s_wall": round(a.attempts / wall, 3),
