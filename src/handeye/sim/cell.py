@@ -562,7 +562,8 @@ class SimCell:
     def _wait_for_arm(self) -> bool:
         """Step until the joints reach their targets (True) or stop short of them: True
         for a small steady-state offset (the caller corrects the residual), False when
-        blocked (by an object or the bin); at most settle_steps."""
+        blocked by an object or the bin (stopped far off, or no closer in 9 steps); at
+        most settle_steps."""
         c, ctl = self._client, self.config.control
         joints = list(_ARM_JOINTS)
         errors: list[float] = []
