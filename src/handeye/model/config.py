@@ -15,9 +15,11 @@ Two presets, one architecture (every layer of the paper's Fig. 3 is always there
     map, too coarse to localise the gripper against the objects. Stride 2 keeps the
     map where v_t joins at 8x8 (64 -> conv1 32 -> pool1 16 -> pool2 8 -> pool3 4), one
     cell per 8 input pixels, finer than the paper's one per 17.5 (27 cells over 472).
-    64 was chosen by measurement against 72 and 96 crops (forward+backward at batch 32
-    on a 2-core CPU: 128, 86 and 52 images/s; ``benchmarks/train.py``): the cost grows
-    with the pixel count while the simulated cell's 64-96 px renders add little detail.
+    64 was chosen by measurement against 48 and 96 crops of the same 4,000 attempts
+    (``benchmarks/resolution.py``, BENCHMARKS.md): 48 lost validation quality (best
+    val loss 0.343 against the base rate's 0.347, AUC 0.59); 96 gained a little over 64
+    (0.321 against 0.325, AUC 0.69 against 0.66, within one run's epoch-to-epoch swing)
+    at 2.8x the training cost per image (67 against 187 images/s on 2 CPU cores).
 
 Both presets feed the motor FC dx, dy, dz divided by ``motion_scale`` (0.1 m), so that
 the translation, which decides where the gripper closes, enters at the same O(1) scale as
