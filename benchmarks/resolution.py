@@ -70,20 +70,20 @@ def main() -> None:
     for image, crop in a.sizes:
         if (image, crop) in done:
             continue
-        data = a.data if image == native else a.out / f"data{image}"
+        data = a.data
         if image != native:
+            data = a.out / f"data{image}"
             resize_dataset(a.data, data, image, progress=True)
         overrides = {"model.image_size": image, "model.crop_size": crop, "epochs": a.epochs}
         config = resolve_config("cpu", **overrides)
-        model = config.model
         t = time.perf_counter()
         result = train(config, data, a.out / f"train{image}-{crop}")
         seconds = time.perf_counter() - t
         row = {
             "image_size": image,
             "crop_size": crop,
-            "map_sizes": model.map_sizes(),
-            "raw_train_images_per_s": raw_rate(model, a.batch, 8),
+            "map_sizes": config.model.map_sizes(),
+            "raw_train_images_per_s": raw_rate(config.model, a.batch, 8),
             "run_seconds": seconds,
             "epochs": [{k: h.get(k) for k in ("epoch", *KEYS)} for h in result.history],
         }

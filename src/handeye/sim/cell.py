@@ -620,14 +620,7 @@ class SimCell:
 
     def _render(self, depth: bool) -> tuple[NDArray[np.uint8], NDArray[np.float32] | None]:
         flags = p.ER_NO_SEGMENTATION_MASK
-        if self._parked and self._hide_parked_arm is None:
-            # the renderer draws every triangle, seen or not: leave out the parked arm
-            # when, on this cell's first parked image, it shows in no pixel
-            shown = self._camera_image(flags)[0]
-            self._show_arm(False)
-            self._hide_parked_arm = bool(np.array_equal(shown, self._camera_image(flags)[0]))
-            self._show_arm(True)
-        hide = self._parked and bool(self._hide_parked_arm)
+        hide = self._parked and self._hide_parked_arm is not False
         if hide:
             self._show_arm(False)
         try:
@@ -635,6 +628,12 @@ class SimCell:
         finally:
             if hide:
                 self._show_arm(True)
+        if hide and self._hide_parked_arm is None:
+            # the renderer draws every triangle, seen or not: it leaves out the parked arm
+            # once this cell's first parked image shows that doing so changes no pixel
+            shown, zbuf, _ = self._camera_image(flags)
+            self._hide_parked_arm = bool(np.array_equal(shown, rgb))
+            rgb = shown
         if not depth:
             return rgb, None
         near, far = self.config.camera.near, self.config.camera.far
