@@ -26,6 +26,26 @@ def test_schedule_is_half_random_and_t_grows_to_ten() -> None:
         schedule(5)
 
 
+def test_interleaved_schedule_stays_half_random_with_later_random_rounds_closing_in() -> None:
+    rounds = schedule(1000, interleave=0.5, random_approach=0.5)
+    assert sum(r.attempts for r in rounds) == 1000
+    assert sum(r.attempts for r in rounds if r.policy == "random") == 500
+    assert rounds[0].attempts == 250 and rounds[0].steps == 2 and rounds[0].random_approach == 0
+    later = rounds[1:]
+    assert [r.policy for r in later] == ["servo", "random"] * 4
+    assert [r.steps for r in later] == [4, 4, 6, 6, 8, 8, 10, 10]
+    assert all(r.random_approach == 0.5 for r in later if r.policy == "random")
+    with pytest.raises(ValueError, match="random_approach"):
+        LoopConfig.model_validate(
+            {
+                "rounds": [
+                    {"attempts": 2, "steps": 2, "policy": "random"},
+                    {"attempts": 2, "steps": 2, "policy": "servo", "random_approach": 0.5},
+                ]
+            }
+        )
+
+
 def test_first_round_must_be_random() -> None:
     with pytest.raises(ValueError, match="first round"):
         LoopConfig.model_validate({"rounds": [{"attempts": 2, "steps": 2, "policy": "servo"}]})
@@ -39,19 +59,28 @@ def test_tiny_loop_keeps_every_round_and_summarises(tmp_path: Path) -> None:
         update={"model": model}
     )
     cell = cell_config(**{"camera.width": 32, "camera.height": 32, "objects.per_bin": 2})
-    config = loop_config("cpu", robots=2, rounds=schedule(12), cell=cell, train=train)
+    rounds = schedule(16, refits=2, interleave=0.5)  # random, servo, random, servo, random
+    config = loop_config("cpu", robots=2, rounds=rounds, cell=cell, train=train)
+    assert config.warm_start
     rows = run_loop(config, tmp_path, progress=False)
     index = read_index(tmp_path / "data")
     rounds = index.column("round").to_pylist()
-    assert sorted(set(rounds)) == [0, 1, 2, 3, 4] and len(rounds) == 12
+    assert sorted(set(rounds)) == [0, 1, 2, 3, 4] and len(rounds) == 16
     policies = dict(zip(rounds, index.column("policy").to_pylist(), strict=True))
-    assert policies[0] == "random" and all(policies[r] != "random" for r in (1, 2, 3, 4))
-    for r in (1, 2, 3, 4):
-        assert (tmp_path / "models" / f"round{r}" / "best.pt").is_file()
+    assert [policies[r] for r in range(5)] == ["random", "servo", "random", "servo", "random"]
+    models = tmp_path / "models"
+    assert sorted(p.name for p in models.iterdir()) == ["final", "round1", "round3"]
+    # every refit starts from the one before it
+    inits = [
+        json.loads((models / run / "config.json").read_text())["init"]
+        for run in ("round1", "round3", "final")
+    ]
+    assert inits == [None, str(models / "round1" / "best.pt"), str(models / "round3" / "best.pt")]
     assert [row["round"] for row in rows] == [0, 1, 2, 3, 4, "final"]
-    assert [row.get("T") for row in rows[:5]] == [2, 4, 6, 8, 10]
+    assert [row.get("T") for row in rows[:5]] == [2, 6, 6, 10, 10]
+    assert rows[2]["policy"] == "random (approach 0.5)"
     assert json.loads((tmp_path / "summary.json").read_text()) == json.loads(json.dumps(rows))
     assert "| round |" in (tmp_path / "summary.md").read_text()
     # continuing a finished loop adds nothing
     again = run_loop(config, tmp_path, progress=False)
-    assert len(read_index(tmp_path / "data")) == 12 and again == rows
+    assert len(read_index(tmp_path / "data")) == 16 and again == rows

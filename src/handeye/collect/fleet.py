@@ -53,7 +53,16 @@ COLLECT_FORMAT_VERSION = 1
 NEW_CELL = "new cell"  # an upkeep entry: the robot's cell was replaced
 
 #: settings that must match the shards a round already has for a rerun to continue it
-_SAME_ROUND = ("robots", "seed", "attempt", "cell", "checkpoint", "epsilon", "servo")
+_SAME_ROUND = (
+    "robots",
+    "seed",
+    "attempt",
+    "cell",
+    "checkpoint",
+    "random_approach",
+    "epsilon",
+    "servo",
+)
 
 
 class CollectError(RuntimeError):

@@ -37,6 +37,14 @@ class RoundSpec(Config):
     attempts: int = Field(ge=1)
     steps: int = Field(ge=2, le=50)
     policy: Literal["random", "servo"]
+    #: random rounds only: moves that close in on one grasp point (``--random-approach``)
+    random_approach: float = Field(0.0, ge=0.0, le=1.0)
+
+    @model_validator(mode="after")
+    def _approach(self) -> RoundSpec:
+        if self.random_approach and self.policy != "random":
+            raise ValueError("random_approach: only for a round with policy 'random'")
+        return self
 
 
 class LoopConfig(Config):
@@ -45,6 +53,9 @@ class LoopConfig(Config):
     robots: int = Field(14, ge=1)
     rounds: list[RoundSpec]
     epsilon: float = Field(0.1, ge=0.0, le=1.0)
+    #: each refit starts from the previous refit's network instead of from scratch (it is
+    #: still fitted to all data so far); the paper does not say which it did
+    warm_start: bool = False
     cell: CellConfig = CellConfig()
     train: TrainConfig = resolve_config("cpu")
     records_per_shard: int = Field(16, ge=1)
@@ -57,24 +68,64 @@ class LoopConfig(Config):
 
 
 def schedule(
-    total: int, refits: int = 4, first_steps: int = 2, last_steps: int = 10
+    total: int,
+    refits: int = 4,
+    first_steps: int = 2,
+    last_steps: int = 10,
+    interleave: float = 0.0,
+    random_approach: float = 0.5,
 ) -> list[RoundSpec]:
     """The paper's shape: half of ``total`` random with T = ``first_steps``, the other half
-    split over ``refits`` servo rounds whose T grows evenly to ``last_steps``."""
+    split over ``refits`` servo rounds whose T grows evenly to ``last_steps``.
+
+    ``interleave`` = f > 0 moves the fraction f of the random half out of the first round:
+    after each servo round comes a random round with the same T whose moves close in on
+    one point (``random_approach``), so the data stays about half random and every refit
+    also sees random attempts with T > 2."""
     if total < 2 * refits:
         raise ValueError(f"schedule: total attempts {total} too few for {refits} refits")
-    rounds = [RoundSpec(attempts=total // 2, steps=first_steps, policy="random")]
-    rest = total - total // 2
+    if not 0.0 <= interleave < 1.0:
+        raise ValueError(f"schedule: interleave expected in [0, 1), got {interleave}")
+    random_half = total // 2
+    later = round(random_half * interleave)
+    rounds = [RoundSpec(attempts=random_half - later, steps=first_steps, policy="random")]
     for r in range(1, refits + 1):
         steps = round(first_steps + (last_steps - first_steps) * r / refits)
-        share = rest // refits + (1 if r <= rest % refits else 0)
-        rounds.append(RoundSpec(attempts=share, steps=steps, policy="servo"))
+        rounds.append(
+            RoundSpec(attempts=_share(total - random_half, refits, r), steps=steps, policy="servo")
+        )
+        if later:
+            rounds.append(
+                RoundSpec(
+                    attempts=_share(later, refits, r),
+                    steps=steps,
+                    policy="random",
+                    random_approach=random_approach,
+                )
+            )
     return rounds
 
 
+def _share(n: int, parts: int, r: int) -> int:
+    """Part r (1-based) of n split into ``parts`` near-equal whole parts."""
+    return n // parts + (1 if r <= n % parts else 0)
+
+
+#: the cpu presets' deviation from the paper's shape (all random attempts first, T = 2):
+#: a few thousand attempts teach little from T = 2 jumps alone, so half of the random
+#: attempts come later, with T > 2 and moves that close in on one point
+CPU_SCHEDULE: dict[str, Any] = {"interleave": 0.5, "random_approach": 0.5}
+
 LOOP_PRESETS: dict[str, dict[str, Any]] = {
-    # minutes on a 2-core CPU: 4 refits of 2 epochs over a few hundred attempts
-    "cpu": {"robots": 4, "rounds": schedule(400), "train": resolve_config("cpu", epochs=2)},
+    # minutes on a 2-core CPU: 4 refits of 2 epochs over a few hundred attempts; half the
+    # random attempts come between the servo rounds, closing in with T > 2, and each refit
+    # starts from the last (both deviations: CPU_SCHEDULE)
+    "cpu": {
+        "robots": 4,
+        "rounds": schedule(400, **CPU_SCHEDULE),
+        "warm_start": True,
+        "train": resolve_config("cpu", epochs=2),
+    },
     # the paper's order of magnitude: 800,000 attempts on a cluster, 512x512 images
     "paper": {
         "robots": 14,
@@ -123,7 +174,9 @@ def _rounds(config: LoopConfig, out: Path, progress: bool) -> list[dict[str, Any
     for r, spec in enumerate(config.rounds):
         if spec.policy == "servo":
             run = out / "models" / f"round{r}"
-            checkpoint, metrics = train_once(config.train, data, run, progress=progress)
+            checkpoint, metrics = train_once(
+                config.train, data, run, init=_init(config, checkpoint), progress=progress
+            )
         collect(
             CollectConfig(
                 robots=config.robots,
@@ -133,6 +186,7 @@ def _rounds(config: LoopConfig, out: Path, progress: bool) -> list[dict[str, Any
                 cell=config.cell,
                 checkpoint=str(checkpoint) if spec.policy == "servo" else None,
                 epsilon=config.epsilon,
+                random_approach=spec.random_approach,
                 records_per_shard=config.records_per_shard,
             ),
             data,
@@ -140,10 +194,20 @@ def _rounds(config: LoopConfig, out: Path, progress: bool) -> list[dict[str, Any
         )
         rows.append(_row(data, r, spec, metrics if spec.policy == "servo" else {}))
         _write_summary(out, rows)
-    final, metrics = train_once(config.train, data, out / "models" / "final", progress=progress)
+    final, metrics = train_once(
+        config.train,
+        data,
+        out / "models" / "final",
+        init=_init(config, checkpoint),
+        progress=progress,
+    )
     rows.append({"round": "final", "model": str(final), **_metric_cols(metrics)})
     _write_summary(out, rows)
     return rows
+
+
+def _init(config: LoopConfig, previous: Path | None) -> Path | None:
+    return previous if config.warm_start else None
 
 
 def _metric_cols(metrics: dict[str, float]) -> dict[str, Any]:
@@ -166,7 +230,8 @@ def _row(data: Path, r: int, spec: RoundSpec, metrics: dict[str, float]) -> dict
         "round": r,
         "attempts": len(labels),
         "T": spec.steps,
-        "policy": spec.policy,
+        "policy": spec.policy
+        + (f" (approach {spec.random_approach})" if spec.random_approach else ""),
         "success_rate": sum(labels) / len(labels) if labels else None,
         **_metric_cols(metrics),
     }

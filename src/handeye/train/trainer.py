@@ -578,6 +578,7 @@ def train_once(
     out_dir: str | Path,
     *,
     train_attempts: Sequence[str] | None = None,
+    init: str | Path | None = None,
     progress: bool = True,
 ) -> tuple[Path, dict[str, float]]:
     """(best checkpoint, its validation metrics) of the finished run in ``out_dir``, or of a
@@ -594,6 +595,7 @@ def train_once(
         out,
         train_attempts=train_attempts,
         resume=(out / "last.pt").is_file(),
+        init=init,
         progress=progress,
     )
     done.write_text(json.dumps({"best": str(fitted.best), "metrics": fitted.metrics}))
