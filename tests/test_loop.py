@@ -60,8 +60,7 @@ def test_tiny_loop_keeps_every_round_and_summarises(tmp_path: Path) -> None:
     )
     cell = cell_config(**{"camera.width": 32, "camera.height": 32, "objects.per_bin": 2})
     rounds = schedule(16, refits=2, interleave=0.5)  # random, servo, random, servo, random
-    config = loop_config("cpu", robots=2, rounds=rounds, cell=cell, train=train)
-    assert config.warm_start
+    config = loop_config("cpu", robots=2, rounds=rounds, warm_start=True, cell=cell, train=train)
     rows = run_loop(config, tmp_path, progress=False)
     index = read_index(tmp_path / "data")
     rounds = index.column("round").to_pylist()

@@ -445,17 +445,11 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster")
 
     def run(a: argparse.Namespace) -> int:
-        from handeye.collect.loop import (
-            CPU_SCHEDULE,
-            LOOP_PRESETS,
-            loop_config,
-            run_loop,
-            schedule,
-        )
+        from handeye.collect.loop import LOOP_PRESETS, loop_config, run_loop, schedule
 
         over: dict[str, object] = {}
         if a.attempts is not None:
-            over["rounds"] = schedule(a.attempts, **(CPU_SCHEDULE if a.preset == "cpu" else {}))
+            over["rounds"] = schedule(a.attempts)
         if a.robots is not None:
             over["robots"] = a.robots
         if a.epochs is not None:

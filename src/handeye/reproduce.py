@@ -29,7 +29,7 @@ from pydantic import Field, model_validator
 from rich.console import Console
 
 from handeye import __version__
-from handeye.collect.loop import CPU_SCHEDULE, LOOP_PRESETS, LoopConfig, run_loop, schedule
+from handeye.collect.loop import LOOP_PRESETS, LoopConfig, run_loop, schedule
 from handeye.config import WHERE_IT_RUNS, Config, claim_directory, config_over, merge
 from handeye.evaluate.config import EvaluationConfig, Protocol
 from handeye.evaluate.evaluation import evaluate
@@ -121,10 +121,8 @@ def _tiny() -> ReproduceConfig:
 
 
 def _cpu() -> ReproduceConfig:
-    """A 2-core machine in about 1-2 hours: 3,200 attempts over the paper's 4 refits
-    (10 epochs each, each from the last: ``warm_start``), half of the random attempts between
-    the servo rounds (:data:`~handeye.collect.loop.CPU_SCHEDULE`), the paper's evaluation
-    sizes (100 with, 4 x 30 without replacement).
+    """A 2-core machine in about 1-2 hours: 2,000 attempts over the paper's 4 refits
+    (3 epochs each), the paper's evaluation sizes (100 with, 4 x 30 without replacement).
 
     Measured on 2 shared cores at load 5-7 (40 attempts, 80 evaluated): collection about
     1.6 random T = 2 attempts/s and 0.5-1 servo attempts/s, evaluation about 2 s per
@@ -132,12 +130,7 @@ def _cpu() -> ReproduceConfig:
     for Table 2 (about half of each on a quiet machine)."""
     return ReproduceConfig(
         name="cpu",
-        loop=LoopConfig(
-            robots=4,
-            rounds=schedule(3200, **CPU_SCHEDULE),
-            warm_start=True,
-            train=resolve_config("cpu"),
-        ),
+        loop=LoopConfig(robots=4, rounds=schedule(2000), train=resolve_config("cpu", epochs=3)),
         evaluation=EvaluationConfig(workers=2),
     )
 

@@ -111,21 +111,9 @@ def _share(n: int, parts: int, r: int) -> int:
     return n // parts + (1 if r <= n % parts else 0)
 
 
-#: the cpu presets' deviation from the paper's shape (all random attempts first, T = 2):
-#: a few thousand attempts teach little from T = 2 jumps alone, so half of the random
-#: attempts come later, with T > 2 and moves that close in on one point
-CPU_SCHEDULE: dict[str, Any] = {"interleave": 0.5, "random_approach": 0.5}
-
 LOOP_PRESETS: dict[str, dict[str, Any]] = {
-    # minutes on a 2-core CPU: 4 refits of 2 epochs over a few hundred attempts; half the
-    # random attempts come between the servo rounds, closing in with T > 2, and each refit
-    # starts from the last (both deviations: CPU_SCHEDULE)
-    "cpu": {
-        "robots": 4,
-        "rounds": schedule(400, **CPU_SCHEDULE),
-        "warm_start": True,
-        "train": resolve_config("cpu", epochs=2),
-    },
+    # minutes on a 2-core CPU: 4 refits of 2 epochs over a few hundred attempts
+    "cpu": {"robots": 4, "rounds": schedule(400), "train": resolve_config("cpu", epochs=2)},
     # the paper's order of magnitude: 800,000 attempts on a cluster, 512x512 images
     "paper": {
         "robots": 14,
