@@ -442,14 +442,27 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--attempts", type=int, default=None, help="total attempts over all rounds")
     p.add_argument("--robots", type=int, default=None)
     p.add_argument("--epochs", type=int, default=None, help="epochs per refit")
+    p.add_argument(
+        "--interleave",
+        type=float,
+        default=0.0,
+        help="fraction of the random attempts moved after each servo round, closing in with "
+        "that round's T (default 0: all random attempts first, as in the paper)",
+    )
+    p.add_argument(
+        "--warm-start", action="store_true", help="start each refit from the previous network"
+    )
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster")
 
     def run(a: argparse.Namespace) -> int:
         from handeye.collect.loop import LOOP_PRESETS, loop_config, run_loop, schedule
 
         over: dict[str, object] = {}
-        if a.attempts is not None:
-            over["rounds"] = schedule(a.attempts)
+        if a.attempts is not None or a.interleave:
+            total = a.attempts or sum(r.attempts for r in LOOP_PRESETS[a.preset]["rounds"])
+            over["rounds"] = schedule(total, interleave=a.interleave)
+        if a.warm_start:
+            over["warm_start"] = True
         if a.robots is not None:
             over["robots"] = a.robots
         if a.epochs is not None:
