@@ -83,3 +83,36 @@ def test_tiny_loop_keeps_every_round_and_summarises(tmp_path: Path) -> None:
     # continuing a finished loop adds nothing
     again = run_loop(config, tmp_path, progress=False)
     assert len(read_index(tmp_path / "data")) == 16 and again == rows
+
+
+def test_rounds_pass_seed_approach_and_the_previous_network_to_collection_and_refits(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The wiring alone, without Ray or a cell: what each round's collection and refit get."""
+    import handeye.collect.loop as loop
+
+    collected: list[object] = []
+    inits: list[object] = []
+
+    def fake_train(config: object, data: object, run: Path, **kw: object) -> tuple[Path, dict]:
+        inits.append(kw.get("init"))
+        return run / "best.pt", {}
+
+    monkeypatch.setattr(loop, "collect", lambda config, data, progress: collected.append(config))
+    monkeypatch.setattr(loop, "train_once", fake_train)
+    monkeypatch.setattr(loop, "_row", lambda data, r, spec, metrics: {"round": r})
+    config = loop_config(
+        "cpu", rounds=schedule(16, refits=2, interleave=0.5), seed=7, warm_start=True
+    )
+    loop._rounds(config, tmp_path, progress=False)
+    assert [c.seed for c in collected] == [7] * 5  # type: ignore[attr-defined]
+    assert [c.random_approach for c in collected] == [0.0, 0.0, 0.5, 0.0, 0.5]  # type: ignore[attr-defined]
+    models = tmp_path / "models"
+    assert [c.checkpoint for c in collected] == [  # type: ignore[attr-defined]
+        None,
+        str(models / "round1" / "best.pt"),
+        None,
+        str(models / "round3" / "best.pt"),
+        None,
+    ]
+    assert inits == [None, models / "round1" / "best.pt", models / "round3" / "best.pt"]

@@ -452,6 +452,9 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
     p.add_argument(
         "--warm-start", action="store_true", help="start each refit from the previous network"
     )
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the attempts and of every refit (0)"
+    )
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster")
 
     def run(a: argparse.Namespace) -> int:
@@ -465,9 +468,13 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
             over["warm_start"] = True
         if a.robots is not None:
             over["robots"] = a.robots
+        train = LOOP_PRESETS[a.preset]["train"]
         if a.epochs is not None:
-            train = LOOP_PRESETS[a.preset]["train"]
-            over["train"] = train.model_copy(update={"epochs": a.epochs})
+            train = train.model_copy(update={"epochs": a.epochs})
+        if a.seed:
+            over["seed"] = a.seed
+            train = train.model_copy(update={"seed": a.seed})
+        over["train"] = train
         run_loop(loop_config(a.preset, **over), a.out, ray_address=a.ray_address)
         print(f"summary: {a.out}/summary.md")
         return 0

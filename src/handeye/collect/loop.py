@@ -56,6 +56,8 @@ class LoopConfig(Config):
     #: each refit starts from the previous refit's network instead of from scratch (it is
     #: still fitted to all data so far); the paper does not say which it did
     warm_start: bool = False
+    #: mixed into every round's attempt seeds (each refit's seed is ``train.seed``)
+    seed: int = Field(0, ge=0)
     cell: CellConfig = CellConfig()
     train: TrainConfig = resolve_config("cpu")
     records_per_shard: int = Field(16, ge=1)
@@ -170,6 +172,7 @@ def _rounds(config: LoopConfig, out: Path, progress: bool) -> list[dict[str, Any
                 robots=config.robots,
                 attempts=spec.attempts,
                 round=r,
+                seed=config.seed,
                 attempt=AttemptConfig(steps=spec.steps),
                 cell=config.cell,
                 checkpoint=str(checkpoint) if spec.policy == "servo" else None,
