@@ -80,6 +80,7 @@ def test_tiny_loop_keeps_every_round_and_summarises(tmp_path: Path) -> None:
     assert rows[2]["policy"] == "random (approach 0.5)"
     assert json.loads((tmp_path / "summary.json").read_text()) == json.loads(json.dumps(rows))
     assert "| round |" in (tmp_path / "summary.md").read_text()
+    assert (tmp_path / "summary.png").stat().st_size > 0
     # continuing a finished loop adds nothing
     again = run_loop(config, tmp_path, progress=False)
     assert len(read_index(tmp_path / "data")) == 16 and again == rows

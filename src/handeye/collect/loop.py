@@ -6,7 +6,7 @@ network is refit to all data so far, and the fleet collects with the latest netw
 random. After the last round the network is fitted once more to everything: that is the
 loop's final model. Every round's data (one dataset directory, rounds told apart by the
 record's ``round``), model and metrics are kept; ``summary.md``/``summary.json`` put them
-in one table. Running the same command again continues where it stopped.
+in one table, and ``summary.png`` plots the success rate by round and policy. Running the same command again continues where it stopped.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from handeye.collect.episode import AttemptConfig
 from handeye.collect.fleet import CollectConfig, collect
 from handeye.config import Config
 from handeye.data.shards import read_index
+from handeye.evaluate.stats import wilson_interval
 from handeye.sim.config import CellConfig
 from handeye.train.config import TrainConfig, resolve_config
 from handeye.train.trainer import train_once
@@ -243,9 +244,51 @@ def _write_summary(out: Path, rows: list[dict[str, Any]]) -> None:
         "Collection success rate per round; validation AUC/accuracy of the model that "
         "collected it (held-out robots and objects).\n\n" + "\n".join(lines) + "\n"
     )
+    success_plot(rows, out / "summary.png", title=f"loop {out}")
     table = Table(title=f"loop {out}")
     for c in cols:
         table.add_column(c)
     for row in rows:
         table.add_row(*(_fmt(row.get(c)) for c in cols))
     Console(stderr=True).print(table)
+
+
+def success_plot(rows: list[dict[str, Any]], path: Path, title: str = "") -> Path:
+    """Collection success rate (%) by round, one marker per policy, with 95% Wilson
+    interval whiskers: the servo's rounds against the random rounds beside them."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    done = [r for r in rows if isinstance(r["round"], int) and r["success_rate"] is not None]
+    for policy in dict.fromkeys(r["policy"] for r in done):
+        got = [r for r in done if r["policy"] == policy]
+        k = [round(r["success_rate"] * r["attempts"]) for r in got]
+        ys = [100 * r["success_rate"] for r in got]
+        bounds = [wilson_interval(ki, r["attempts"]) for ki, r in zip(k, got, strict=True)]
+        err = [
+            [y - 100 * lo for y, (lo, _) in zip(ys, bounds, strict=True)],
+            [100 * hi - y for y, (_, hi) in zip(ys, bounds, strict=True)],
+        ]
+        label = policy + (" (T = 2)" if got[0]["round"] == 0 else "")
+        ax.errorbar(
+            [r["round"] for r in got],
+            ys,
+            yerr=err,
+            marker="o",
+            capsize=3,
+            linestyle="-" if policy == "servo" else ":",
+            label=label,
+        )
+    ax.set_xticks([r["round"] for r in done], [f"{r['round']}\nT={r['T']}" for r in done])
+    ax.set_xlabel("round")
+    ax.set_ylabel("collection success (%)")
+    ax.set_ylim(bottom=0)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
