@@ -102,6 +102,7 @@ def test_rounds_pass_seed_approach_and_the_previous_network_to_collection_and_re
     monkeypatch.setattr(loop, "collect", lambda config, data, progress: collected.append(config))
     monkeypatch.setattr(loop, "train_once", fake_train)
     monkeypatch.setattr(loop, "_row", lambda data, r, spec, metrics: {"round": r})
+    monkeypatch.setattr(loop, "_write_summary", lambda out, rows: None)
     config = loop_config(
         "cpu", rounds=schedule(16, refits=2, interleave=0.5), seed=7, warm_start=True
     )
