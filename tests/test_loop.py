@@ -118,3 +118,21 @@ def test_rounds_pass_seed_approach_and_the_previous_network_to_collection_and_re
         None,
     ]
     assert inits == [None, models / "round1" / "best.pt", models / "round3" / "best.pt"]
+
+
+def test_loop_command_builds_the_schedule_its_flags_ask_for(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import handeye.collect.loop as loop
+    from handeye.cli import main
+
+    got: list[LoopConfig] = []
+    monkeypatch.setattr(loop, "run_loop", lambda config, out, ray_address: got.append(config))
+    args = ["loop", "--out", str(tmp_path), "--attempts", "16", "--robots", "2", "--epochs", "1"]
+    assert main([*args, "--interleave", "0.5", "--warm-start", "--seed", "3"]) == 0
+    config = got[-1]
+    assert config.rounds == schedule(16, interleave=0.5)
+    assert config.warm_start and config.seed == 3 and config.train.seed == 3
+    assert config.robots == 2 and config.train.epochs == 1
+    assert main(args) == 0  # the paper's shape by default
+    assert got[-1].rounds == schedule(16) and not got[-1].warm_start and got[-1].seed == 0
