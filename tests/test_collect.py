@@ -133,6 +133,21 @@ def test_tiny_collection_then_resume_adds_no_duplicates(local_ray: None, tmp_pat
     assert other_round.new == 2 and len(ids(out)) == 9
 
 
+def test_a_round_collected_before_a_setting_existed_continues_at_its_default(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import handeye.collect.fleet as fleet
+
+    config = fleet.CollectConfig(attempts=4)
+    old = config.model_dump(mode="json")
+    del old["random_approach"]  # metadata written before the field was added
+    monkeypatch.setattr(fleet, "_round_shards", lambda out, round: [tmp_path / "r0.parquet"])
+    monkeypatch.setattr(fleet, "shard_config", lambda path: {"collect": old})
+    fleet._check_same_round(tmp_path, config)  # the default: the same round
+    with pytest.raises(CollectError, match="random_approach"):
+        fleet._check_same_round(tmp_path, config.model_copy(update={"random_approach": 0.5}))
+
+
 @pytest.mark.ray
 @pytest.mark.sim
 def test_killed_worker_is_restarted_and_nothing_is_lost_or_doubled(

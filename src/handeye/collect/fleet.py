@@ -361,7 +361,9 @@ def _check_same_round(out: Path, config: CollectConfig) -> None:
     if not isinstance(stored, dict):
         raise CollectError(f"{shards[0]}: no 'collect' settings in its metadata")
     new = config.model_dump(mode="json")
-    differ = [k for k in _SAME_ROUND if stored.get(k) != new[k]]
+    # a setting newer than the shard is missing from it: the shard ran as at its default
+    defaults = CollectConfig(attempts=0).model_dump(mode="json")
+    differ = [k for k in _SAME_ROUND if stored.get(k, defaults[k]) != new[k]]
     if differ:
         raise CollectError(
             f"{out}: round {config.round} was collected with other settings of {differ} "
