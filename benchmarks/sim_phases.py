@@ -1,0 +1,71 @@
+"""Where a random attempt's physics steps go: steps and CPU ms per attempt, by the Robot
+call that made them (move_to, lift, move_out_of_view, close/open_gripper, wait, upkeep).
+
+One cell (robot 0 unless ``--robot``), random commands with T time steps, the cell's
+upkeep between attempts; each ``SimCell._step`` is attributed to the nearest such call
+on the stack.
+
+    .venv/bin/python benchmarks/sim_phases.py [--attempts 20] [--steps 5] [--robot 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import inspect
+import json
+import time
+
+import numpy as np
+
+from handeye.collect.episode import AttemptConfig, run_attempt
+from handeye.servo.servo import RandomPolicy
+from handeye.sim.cell import SimCell
+from handeye.sim.config import CellConfig
+
+CALLS = ("move_to", "lift", "move_out_of_view", "close_gripper", "open_gripper", "wait",
+         "_settle", "fill", "maintain", "repair")  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--attempts", type=int, default=20)
+    ap.add_argument("--steps", type=int, default=5, help="T, time steps per attempt")
+    ap.add_argument("--robot", type=int, default=0)
+    a = ap.parse_args()
+
+    cell = SimCell(a.robot, CellConfig())
+    steps: collections.Counter[str] = collections.Counter()
+    cpu: collections.Counter[str] = collections.Counter()
+    step = cell._step
+
+    def counted(n: int) -> None:
+        names = [f.function for f in inspect.stack()[1:12]]
+        call = next((x for x in names if x in CALLS), "other")
+        if call == "move_out_of_view":
+            call += " (after the close)" if "close_lift_and_detect" in names else " (for I_0)"
+        t = time.process_time()
+        step(n)
+        cpu[call] += time.process_time() - t
+        steps[call] += n
+
+    cell._step = counted  # type: ignore[method-assign]
+    rng = np.random.default_rng(0)
+    for _ in range(a.attempts):
+        run_attempt(cell, RandomPolicy(), rng, AttemptConfig(steps=a.steps), cell.held_object)
+        cell.maintain()
+    for call, n in steps.most_common():
+        print(f"{call:36s} {n / a.attempts:7.1f} steps  {1000 * cpu[call] / a.attempts:6.1f} ms")
+    result = {
+        "benchmark": "sim_phases",
+        "attempts": a.attempts,
+        "T": a.steps,
+        "robot": a.robot,
+        "steps_per_attempt": {k: round(v / a.attempts, 1) for k, v in steps.most_common()},
+        "total_steps_per_attempt": round(sum(steps.values()) / a.attempts, 1),
+    }
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
