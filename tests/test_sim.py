@@ -123,6 +123,48 @@ def test_gripper_reaches_random_targets_with_default_actuation_error(make_cell: 
     assert errors[:, 1].max() < NOISY_REACH_YAW
 
 
+def test_out_of_view_resets_the_arm_posture_and_unwinds_the_gripper_joint(make_cell: Any) -> None:
+    """IK's redundancy lets the arm's posture drift over moves and the gripper joint wind
+    (each move turns the shortest way); with the gripper open, move_out_of_view ends in
+    one fixed joint configuration, with the gripper joint within a turn of its own."""
+    cell = make_cell(3, objects={"per_bin": 0})
+    arm = list(range(8))
+    cell.move_out_of_view()
+    park = np.array([s[0] for s in cell.client.getJointStates(cell._arm, arm)])
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        for yaw in (3.0, -0.2, 2.8, -0.4, 2.6, -0.6, 2.4):  # winds the gripper joint
+            target = cell.workspace.sample(rng)
+            target[3] = yaw
+            cell.move_to(target)
+        cell.close_gripper()
+        cell.move_out_of_view()  # carrying: in task space, so the posture drifts
+        cell.open_gripper()
+        q = np.array([s[0] for s in cell.client.getJointStates(cell._arm, arm)])
+        assert np.abs(q - park)[:7].max() > 0.02 or abs(q[7] - park[7]) > 2 * np.pi
+        cell.move_out_of_view()
+        q = np.array([s[0] for s in cell.client.getJointStates(cell._arm, arm)])
+        np.testing.assert_allclose(q[:7], park[:7], atol=0.02)
+        assert abs(q[7]) <= 2 * np.pi + 0.1
+        assert abs(((q[7] - park[7]) + np.pi) % (2 * np.pi) - np.pi) < 0.02
+
+
+def test_an_image_of_an_unchanged_scene_is_reused_and_identical(make_cell: Any) -> None:
+    """No physics step since the last image: observe() returns that image (the drop
+    test's last image is the next attempt's I_0), the same as a fresh render."""
+    cell = make_cell(1)
+    cell.move_out_of_view()
+    first = cell.observe(depth=True)
+    again = cell.observe(depth=True)
+    fresh, _ = cell._draw()
+    np.testing.assert_array_equal(again.rgb, fresh)
+    np.testing.assert_array_equal(again.rgb, first.rgb)
+    assert again.depth is not None and first.depth is not None
+    np.testing.assert_array_equal(again.depth, first.depth)
+    again.rgb[:] = 0  # a caller's copy, not the cache
+    np.testing.assert_array_equal(cell.observe().rgb, fresh)
+
+
 def test_a_target_outside_the_workspace_raises(small_cell: SimCell) -> None:
     outside = np.array([small_cell.workspace.high[0] + 0.1, 0.0, small_cell.table_height, 0.0])
     with pytest.raises(WorkspaceError, match="outside the workspace"):

@@ -103,11 +103,15 @@ class SimCell:
         self._ik_limits = self._null_space()
         self._measure_gripper()
         self._measure_bin()
+        cx, cy = self._bin_center
+        self._park_pose = np.array([cx, cy, self._floor + cfg.out_of_view_height, 0.0])
+        self._park = self._ik(self._park_pose, 4 * cfg.control.ik_iterations_goal)
         self._box_bin_collision(bin_orn)
         self._objects = {}
         self._arm_colors = [(d[1], d[7]) for d in c.getVisualShapeData(self._arm)]
         self._parked = False  # the arm is where move_out_of_view left it
         self._hide_parked_arm: bool | None = None  # decided on the first parked image
+        self._last_image: tuple[object, NDArray[np.uint8], NDArray[np.float32]] | None = None
 
     def _reset_arm(self) -> None:
         c = self._client
@@ -131,8 +135,8 @@ class SimCell:
             if info[2] == p.JOINT_FIXED:
                 continue
             lo, hi = info[8], info[9]
-            if hi <= lo:  # unlimited
-                lo, hi = -4 * math.pi, 4 * math.pi
+            if hi <= lo:  # unlimited: the gripper joint may wind any number of turns
+                lo, hi = -1e3, 1e3
             low.append(lo)
             high.append(hi)
             ranges.append(hi - lo)
@@ -294,16 +298,31 @@ class SimCell:
         return self._drive(goal, noisy=False, spacing=self.config.control.lift_spacing)
 
     def move_out_of_view(self) -> None:
+        """Raise the gripper clear of the bin and take it above the bin, out of the
+        camera's view. With the gripper open the arm ends in its park posture, a fixed
+        joint configuration, as a real arm's "out of view" is: IK's redundancy lets the
+        posture drift from move to move (and the gripper joint wind), and a drifted
+        posture reaches worse. A closed gripper, which may hold an object, goes in task
+        space, kept vertical, slowly; the next call resets the posture."""
+        closed = self._finger_target == 0.0
+        if self._parked and (closed or self._in_park_posture()):
+            return
         here = self.pose()
         safe = self._floor + 0.18
-        closed = self._finger_target == 0.0  # a closed gripper may carry an object
         spacing = self.config.control.lift_spacing if closed else None
         if here[2] < safe:
             self._drive(np.array([here[0], here[1], safe, here[3]]), noisy=False, spacing=spacing)
-        cx, cy = self._bin_center
-        goal = np.array([cx, cy, self._floor + self.config.out_of_view_height, 0.0])
-        self._drive(goal, noisy=False, spacing=spacing)
+        if closed:
+            self._drive(self._park_pose, noisy=False, spacing=spacing)
+        else:
+            self._drive_joints(self._park, self._park_pose)
         self._parked = True
+
+    def _in_park_posture(self) -> bool:
+        q = np.array([s[0] for s in self._client.getJointStates(self._arm, list(_ARM_JOINTS))])
+        d = q - self._park
+        d[-1] = wrap_angle(d[-1])
+        return bool(np.abs(d).max() < 0.02)
 
     def wait(self, seconds: float) -> None:
         """Let the world run for ``seconds``; once nothing moves any more the rest of the
@@ -323,6 +342,8 @@ class SimCell:
         return True
 
     def open_gripper(self) -> None:
+        if self._finger_target == _OPEN_ANGLE:  # already opening: the fingers go on
+            return
         self._finger_target = _OPEN_ANGLE
         self._apply_motors()
         self._step(self.config.control.open_steps)
@@ -559,6 +580,35 @@ class SimCell:
             aim[:3] += error
         return self.pose()
 
+    def _drive_joints(self, goal: NDArray[np.float64], goal_pose: FloatArray) -> None:
+        """Move the arm physically to the joint configuration ``goal`` (gripper pose
+        ``goal_pose``) along a straight line in joint space, no faster than
+        :meth:`_drive` moves the gripper and no joint faster than its limit."""
+        c, ctl = self._client, self.config.control
+        self._parked = False
+        start = np.array([s[0] for s in c.getJointStates(self._arm, list(_ARM_JOINTS))])
+        goal = goal.copy()
+        # the unlimited gripper joint: the nearest turn, unless the joint has wound more
+        # than a turn either way (a wound joint makes IK reach worse): then unwind it
+        nearest = start[-1] + wrap_angle(goal[-1] - start[-1])
+        if abs(nearest) <= 2 * math.pi:
+            goal[-1] = nearest
+        distance = float(np.linalg.norm(goal_pose[:3] - self.pose()[:3]))
+        per_waypoint = ctl.steps_per_waypoint * ctl.time_step
+        n = max(
+            1,
+            math.ceil(distance / ctl.waypoint_spacing),
+            math.ceil(
+                float(np.abs(goal - start)[:-1].max()) / (ctl.max_joint_velocity * per_waypoint)
+            ),
+            math.ceil(abs(float(goal[-1] - start[-1])) / (ctl.max_wrist_velocity * per_waypoint)),
+        )
+        for k in range(1, n + 1):
+            self._arm_targets = start + (k / n) * (goal - start)
+            self._apply_motors()
+            self._step(ctl.steps_per_waypoint)
+        self._wait_for_arm()
+
     def _wait_for_arm(self) -> bool:
         """Step until the joints reach their targets (True) or stop short of them: True
         for a small steady-state offset (the caller corrects the residual), False when
@@ -619,6 +669,21 @@ class SimCell:
         )
 
     def _render(self, depth: bool) -> tuple[NDArray[np.uint8], NDArray[np.float32] | None]:
+        # nothing moved since the last image (the drop test's last one, then the next
+        # attempt's I_0, with the arm parked in between): the same image again
+        key = (self.physics_steps, self._parked, tuple(self._objects.values()))
+        if self._last_image is not None and self._last_image[0] == key:
+            rgb, zbuf = self._last_image[1].copy(), self._last_image[2]
+        else:
+            rgb, zbuf = self._draw()
+            self._last_image = (key, rgb.copy(), zbuf)
+        if not depth:
+            return rgb, None
+        near, far = self.config.camera.near, self.config.camera.far
+        metres = (far * near / (far - (far - near) * zbuf)).astype(np.float32)
+        return rgb, metres
+
+    def _draw(self) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
         flags = p.ER_NO_SEGMENTATION_MASK
         hide = self._parked and self._hide_parked_arm is not False
         if hide:
@@ -634,11 +699,7 @@ class SimCell:
             shown, zbuf, _ = self._camera_image(flags)
             self._hide_parked_arm = bool(np.array_equal(shown, rgb))
             rgb = shown
-        if not depth:
-            return rgb, None
-        near, far = self.config.camera.near, self.config.camera.far
-        metres = (far * near / (far - (far - near) * zbuf)).astype(np.float32)
-        return rgb, metres
+        return rgb, zbuf
 
     def _show_arm(self, shown: bool) -> None:
         for link, rgba in self._arm_colors:

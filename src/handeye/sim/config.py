@@ -144,7 +144,7 @@ class CellConfig(Config):
     workspace_margin: float = Field(0.02, ge=0.0)
     workspace_height: float = Field(0.30, gt=0.05)
     #: where the gripper waits out of the camera's view: height above the bin floor (m)
-    out_of_view_height: float = Field(0.55, gt=0.2)
+    out_of_view_height: float = Field(0.45, gt=0.2)
 
 
 PRESETS = {
