@@ -12,6 +12,7 @@ Reference: PyBullet's ``KukaDiverseObjectEnv`` takes about 1.08 s per random 8-s
 episode at 48x48 on one core.
 
     .venv/bin/python benchmarks/sim.py [--attempts 50] [--warmup 5] [--steps 5] [--robot 0]
+        [--set control.solver_iterations=10 ...]
 """
 
 from __future__ import annotations
@@ -24,11 +25,12 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import yaml
 
 from handeye.collect.episode import AttemptConfig, run_attempt
 from handeye.servo.servo import RandomPolicy
 from handeye.sim.cell import SimCell
-from handeye.sim.config import CellConfig
+from handeye.sim.config import cell_config
 
 
 def _timed(fn: Callable[..., Any], total: list[float]) -> Callable[..., Any]:
@@ -49,16 +51,24 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=5, help="T, time steps per attempt")
     ap.add_argument("--size", type=int, default=None, help="camera side (default: preset)")
     ap.add_argument("--robot", type=int, default=0, help="robot id (its camera, lights, ...)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a cell config override, e.g. control.solver_iterations=10 (repeatable)",
+    )
     a = ap.parse_args()
 
-    config = CellConfig()
+    overrides: dict[str, Any] = {}
+    for item in a.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--set {item!r}: expected KEY=VALUE, e.g. control.solver_iterations=10")
+        overrides[key] = yaml.safe_load(value)
     if a.size is not None:
-        config = CellConfig.model_validate(
-            {
-                **config.model_dump(),
-                "camera": {**config.camera.model_dump(), "width": a.size, "height": a.size},
-            }
-        )
+        overrides["camera.width"] = overrides["camera.height"] = a.size
+    config = cell_config("cpu", **overrides)
     cell = SimCell(a.robot, config)
     physics, render = [0.0], [0.0]
     cell._step = _timed(cell._step, physics)  # type: ignore[method-assign]
@@ -85,6 +95,7 @@ def main() -> None:
         "attempts": a.attempts,
         "T": a.steps,
         "robot": a.robot,
+        "overrides": overrides,
         "shadows": cell.variation.shadow,
         "image": [config.camera.width, config.camera.height],
         "attempts_per_s_cpu": round(a.attempts / cpu, 3),

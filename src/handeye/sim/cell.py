@@ -80,7 +80,9 @@ class SimCell:
         c.setAdditionalSearchPath(pybullet_data.getDataPath())
         c.setGravity(0, 0, -9.81)
         c.setPhysicsEngineParameter(
-            fixedTimeStep=cfg.control.time_step, numSolverIterations=cfg.control.solver_iterations
+            fixedTimeStep=cfg.control.time_step,
+            numSolverIterations=cfg.control.solver_iterations,
+            enableConeFriction=int(cfg.control.cone_friction),
         )
         c.loadURDF("plane.urdf", (0, 0, _TABLE_POS[2] - 0.0))
         c.loadURDF("table/table.urdf", _TABLE_POS)

@@ -101,6 +101,8 @@ class ControlConfig(Config):
 
     time_step: float = Field(1.0 / 120.0, gt=0.0, le=0.02)
     solver_iterations: int = Field(20, ge=1)
+    #: friction as a cone (exact); False: Bullet's cheaper pyramid approximation
+    cone_friction: bool = True
     #: Cartesian waypoint spacing and the physics steps spent per waypoint
     waypoint_spacing: float = Field(0.04, gt=0.0)
     steps_per_waypoint: int = Field(3, ge=1)
