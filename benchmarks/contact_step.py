@@ -18,20 +18,10 @@ import time
 from typing import Any
 
 import numpy as np
-import yaml
 
+from handeye.config import parse_overrides
 from handeye.sim.cell import SimCell
 from handeye.sim.config import cell_config
-
-
-def _overrides(group: str) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in filter(None, group.split(",")):
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--set {item!r}: expected KEY=VALUE, e.g. control.arm_force=100")
-        out[key] = yaml.safe_load(value)
-    return out
 
 
 def measure(overrides: dict[str, Any], steps: int) -> dict[str, Any]:
@@ -59,7 +49,7 @@ def main() -> None:
     settings = ["", *a.set]  # the cell as configured first
     for _ in range(a.repeats):
         for group in settings:
-            result = measure(_overrides(group), a.steps)
+            result = measure(parse_overrides(filter(None, group.split(","))), a.steps)
             print(json.dumps({"benchmark": "contact_step", "set": group or "-", **result}))
 
 

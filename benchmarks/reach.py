@@ -7,7 +7,7 @@ recorded pose is the reached one, so a miss does not mislabel data, but a comman
 arm cannot follow is one the network learns nothing from), and the attempts that
 lifted an object (the simulator's ground truth).
 
-    .venv/bin/python benchmarks/reach.py [--attempts 200] [--block 50] [--robot 3]
+    .venv/bin/python benchmarks/reach.py [--attempts 200] [--block 50] [--robot 3] [--set K=V]
 """
 
 from __future__ import annotations
@@ -18,8 +18,10 @@ import json
 import numpy as np
 
 from handeye.collect.episode import AttemptConfig, run_attempt
+from handeye.config import parse_overrides
 from handeye.servo.servo import RandomPolicy
 from handeye.sim.cell import SimCell
+from handeye.sim.config import cell_config
 
 
 def main() -> None:
@@ -30,11 +32,15 @@ def main() -> None:
     ap.add_argument("--robot", type=int, default=3)
     ap.add_argument("--miss", type=float, default=0.03, help="x-y miss threshold (m)")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="cell config override"
+    )
     a = ap.parse_args()
     if a.attempts % a.block:
         ap.error(f"--attempts ({a.attempts}) must be a multiple of --block ({a.block})")
 
-    cell = SimCell(a.robot)
+    overrides = parse_overrides(a.set)
+    cell = SimCell(a.robot, cell_config("cpu", **overrides))
     rng = np.random.default_rng(a.seed)
     config = AttemptConfig(steps=a.steps)
     misses, lifted, worst = [], [], 0.0
@@ -53,6 +59,7 @@ def main() -> None:
             {
                 "benchmark": "reach",
                 "robot": a.robot,
+                "overrides": overrides,
                 "attempts": a.attempts,
                 "moves_per_attempt": a.steps - 1,
                 "misses_per_block": [

@@ -25,9 +25,9 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import yaml
 
 from handeye.collect.episode import AttemptConfig, run_attempt
+from handeye.config import parse_overrides
 from handeye.servo.servo import RandomPolicy
 from handeye.sim.cell import SimCell
 from handeye.sim.config import cell_config
@@ -60,12 +60,7 @@ def main() -> None:
     )
     a = ap.parse_args()
 
-    overrides: dict[str, Any] = {}
-    for item in a.set:
-        key, sep, value = item.partition("=")
-        if not sep:
-            ap.error(f"--set {item!r}: expected KEY=VALUE, e.g. control.solver_iterations=10")
-        overrides[key] = yaml.safe_load(value)
+    overrides = parse_overrides(a.set)
     if a.size is not None:
         overrides["camera.width"] = overrides["camera.height"] = a.size
     config = cell_config("cpu", **overrides)

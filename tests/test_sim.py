@@ -378,3 +378,16 @@ def test_the_gym_env_passes_the_checker_and_grasps() -> None:
         assert reward == float(info["success"])
     finally:
         env.close()
+
+
+def test_cell_overrides_parse_from_key_value_strings() -> None:
+    """The benchmarks' ``--set KEY=VALUE``: dotted keys, YAML values, a clear error."""
+    from handeye.config import ConfigError, parse_overrides
+    from handeye.sim.config import cell_config
+
+    overrides = parse_overrides(["control.solver_iterations=10", "control.cone_friction=false"])
+    assert overrides == {"control.solver_iterations": 10, "control.cone_friction": False}
+    config = cell_config("cpu", **overrides)
+    assert config.control.solver_iterations == 10 and config.control.cone_friction is False
+    with pytest.raises(ConfigError, match="KEY=VALUE"):
+        parse_overrides(["control.solver_iterations"])

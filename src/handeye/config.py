@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import copy
 import json
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -51,6 +51,18 @@ def claim_directory(out: Path, what: str, record: Mapping[str, Any]) -> None:
             "output directory (or the same settings to continue it)"
         )
     path.write_text(json.dumps(record, indent=2))
+
+
+def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` strings (dotted keys, YAML values) -> overrides for :func:`load_config`,
+    e.g. ``["control.solver_iterations=10"]`` -> ``{"control.solver_iterations": 10}``."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"override {item!r}: expected KEY=VALUE, e.g. camera.width=128")
+        out[key] = yaml.safe_load(value)
+    return out
 
 
 def merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
