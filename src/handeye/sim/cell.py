@@ -321,8 +321,7 @@ class SimCell:
         self._parked = True
 
     def _in_park_posture(self) -> bool:
-        q = np.array([s[0] for s in self._client.getJointStates(self._arm, list(_ARM_JOINTS))])
-        d = q - self._park
+        d = self._arm_joints() - self._park
         d[-1] = wrap_angle(d[-1])
         return bool(np.abs(d).max() < 0.02)
 
@@ -582,13 +581,18 @@ class SimCell:
             aim[:3] += error
         return self.pose()
 
+    def _arm_joints(self) -> NDArray[np.float64]:
+        """The angles of the arm's joints and the gripper's yaw joint (radians)."""
+        states = self._client.getJointStates(self._arm, list(_ARM_JOINTS))
+        return np.array([s[0] for s in states])
+
     def _drive_joints(self, goal: NDArray[np.float64], goal_pose: FloatArray) -> None:
         """Move the arm physically to the joint configuration ``goal`` (gripper pose
         ``goal_pose``) along a straight line in joint space, no faster than
         :meth:`_drive` moves the gripper and no joint faster than its limit."""
-        c, ctl = self._client, self.config.control
+        ctl = self.config.control
         self._parked = False
-        start = np.array([s[0] for s in c.getJointStates(self._arm, list(_ARM_JOINTS))])
+        start = self._arm_joints()
         goal = goal.copy()
         # the unlimited gripper joint: the nearest turn, unless the joint has wound more
         # than a turn either way (a wound joint makes IK reach worse): then unwind it
@@ -782,5 +786,4 @@ class SimCell:
             values = np.array([*pos, *lin, *ang])
             if not np.all(np.isfinite(values)) or np.linalg.norm(lin) > max_speed:
                 return False
-        joints = np.array([s[0] for s in c.getJointStates(self._arm, list(_ARM_JOINTS))])
-        return bool(np.all(np.isfinite(joints)))
+        return bool(np.all(np.isfinite(self._arm_joints())))
