@@ -125,24 +125,26 @@ def test_gripper_reaches_random_targets_with_default_actuation_error(make_cell: 
 
 def test_out_of_view_resets_the_arm_posture_and_unwinds_the_gripper_joint(make_cell: Any) -> None:
     """IK's redundancy lets the arm's posture drift over moves and the gripper joint wind
-    (each move turns the shortest way); with the gripper open, move_out_of_view ends in
-    one fixed joint configuration, with the gripper joint within a turn of its own."""
+    (each move turns the shortest way); with a gripper that holds nothing, open or closed,
+    move_out_of_view ends in one fixed joint configuration, with the gripper joint within
+    a turn of its own."""
     cell = make_cell(3, objects={"per_bin": 0})
     arm = list(range(8))
     cell.move_out_of_view()
     park = np.array([s[0] for s in cell.client.getJointStates(cell._arm, arm)])
     rng = np.random.default_rng(4)
-    for _ in range(3):
+    for round in range(4):
         for yaw in (3.0, -0.2, 2.8, -0.4, 2.6, -0.6, 2.4):  # winds the gripper joint
             target = cell.workspace.sample(rng)
             target[3] = yaw
             cell.move_to(target)
-        cell.close_gripper()
-        cell.move_out_of_view()  # carrying: in task space, so the posture drifts
-        cell.open_gripper()
+        cell._drive(cell._park_pose, noisy=False)  # there in task space: the posture drifted
         q = np.array([s[0] for s in cell.client.getJointStates(cell._arm, arm)])
         assert np.abs(q - park)[:7].max() > 0.02 or abs(q[7] - park[7]) > 2 * np.pi
+        if round % 2:
+            cell.close_gripper()  # on nothing: nothing to carry slowly
         cell.move_out_of_view()
+        cell.open_gripper()
         q = np.array([s[0] for s in cell.client.getJointStates(cell._arm, arm)])
         np.testing.assert_allclose(q[:7], park[:7], atol=0.02)
         assert abs(q[7]) <= 2 * np.pi + 0.1

@@ -297,28 +297,41 @@ class SimCell:
     def lift(self, height: float) -> FloatArray:
         goal = self.pose()
         goal[2] += float(height)
-        return self._drive(goal, noisy=False, spacing=self.config.control.lift_spacing)
+        return self._drive(goal, noisy=False, spacing=self._carry_spacing())
 
     def move_out_of_view(self) -> None:
         """Raise the gripper clear of the bin and take it above the bin, out of the
-        camera's view. With the gripper open the arm ends in its park posture, a fixed
-        joint configuration, as a real arm's "out of view" is: IK's redundancy lets the
-        posture drift from move to move (and the gripper joint wind), and a drifted
-        posture reaches worse. A closed gripper, which may hold an object, goes in task
-        space, kept vertical, slowly; the next call resets the posture."""
-        closed = self._finger_target == 0.0
-        if self._parked and (closed or self._in_park_posture()):
+        camera's view, ending in the arm's park posture, a fixed joint configuration, as
+        a real arm's "out of view" is: IK's redundancy lets the posture drift from move
+        to move (and the gripper joint wind), and a drifted posture reaches worse. A
+        gripper that holds something goes in task space instead, kept vertical, slowly;
+        the next call resets the posture."""
+        carrying = self._carry_spacing() is not None
+        if self._parked and (carrying or self._in_park_posture()):
             return
         here = self.pose()
         safe = self._floor + 0.18
-        spacing = self.config.control.lift_spacing if closed else None
+        spacing = self._carry_spacing()
         if here[2] < safe:
             self._drive(np.array([here[0], here[1], safe, here[3]]), noisy=False, spacing=spacing)
-        if closed:
+        if carrying:
             self._drive(self._park_pose, noisy=False, spacing=spacing)
         else:
             self._drive_joints(self._park, self._park_pose)
         self._parked = True
+
+    def _carry_spacing(self) -> float | None:
+        """The waypoint spacing for a move of the gripper as it is now: close waypoints
+        (slow) when it is closed on an object, which must not slip out; the default when
+        it is open or touches no object, so that it has nothing to drop. (A simulation
+        shortcut: a real arm would not know, and would always go slowly; here the slow
+        move would end the same.)"""
+        if self._finger_target != 0.0 or not self._touching_object():
+            return None
+        return self.config.control.lift_spacing
+
+    def _touching_object(self) -> bool:
+        return any(self._client.getContactPoints(self._arm, b) for b in self._objects.values())
 
     def _in_park_posture(self) -> bool:
         d = self._arm_joints() - self._park
@@ -327,11 +340,18 @@ class SimCell:
 
     def wait(self, seconds: float) -> None:
         """Let the world run for ``seconds``; once nothing moves any more the rest of the
-        wait would change nothing, so it is skipped."""
+        wait would change nothing, so it is skipped, and the objects that the gripper does
+        not touch are put to sleep (Bullet would, after 2 s below a looser threshold): a
+        sleeping object costs less to simulate, and is woken by the next contact."""
         n = max(1, round(seconds / self.config.control.time_step))
         for _ in range(0, n, 6):
             self._step(6)
             if self._at_rest():
+                for body in self._objects.values():
+                    if not self._client.getContactPoints(self._arm, body):
+                        self._client.changeDynamics(
+                            body, -1, activationState=p.ACTIVATION_STATE_SLEEP
+                        )
                 break
 
     def _at_rest(self) -> bool:
@@ -675,9 +695,9 @@ class SimCell:
         )
 
     def _render(self, depth: bool) -> tuple[NDArray[np.uint8], NDArray[np.float32] | None]:
-        # nothing moved since the last image (the drop test's last one, then the next
-        # attempt's I_0, with the arm parked in between): the same image again
-        key = (self.physics_steps, self._parked, tuple(self._objects.values()))
+        # nothing drawn moved since the last image (e.g. the drop test's images of a
+        # bin its gripper left alone, and the next attempt's I_0): the same image again
+        key = self._scene_key()
         if self._last_image is not None and self._last_image[0] == key:
             rgb, zbuf = self._last_image[1].copy(), self._last_image[2]
         else:
@@ -688,6 +708,17 @@ class SimCell:
         near, far = self.config.camera.near, self.config.camera.far
         metres = (far * near / (far - (far - near) * zbuf)).astype(np.float32)
         return rgb, metres
+
+    def _scene_key(self) -> tuple[object, ...]:
+        """What an image shows, exactly: every object's pose, and the arm's joints unless
+        the render leaves the parked arm out (asleep, a resting object does not move at
+        all, so its pose compares equal)."""
+        c = self._client
+        poses = tuple((n, c.getBasePositionAndOrientation(b)) for n, b in self._objects.items())
+        if self._parked and self._hide_parked_arm:
+            return (True, poses)
+        joints = c.getJointStates(self._arm, list(range(c.getNumJoints(self._arm))))
+        return (False, poses, tuple(j[0] for j in joints))
 
     def _draw(self) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
         flags = p.ER_NO_SEGMENTATION_MASK
