@@ -8,13 +8,14 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import NO_ACTUATION_ERROR, small_config
+from conftest import NO_ACTUATION_ERROR
 
 from handeye.collect.episode import Attempt, AttemptConfig, run_attempt
 from handeye.collect.success import Detection, close_lift_and_detect
 from handeye.geometry import WorkspaceError, wrap_angle
 from handeye.servo.servo import RandomPolicy
 from handeye.sim.cell import SimCell
+from handeye.sim.config import CellConfig
 
 pytestmark = pytest.mark.sim
 
@@ -256,11 +257,12 @@ def test_a_grasp_over_the_empty_floor_fails(make_cell: Any) -> None:
 
 @pytest.fixture(scope="module")
 def random_attempts() -> list[Attempt]:
-    """200 random attempts (T = 2) in bins of 5 training objects on 4 robots."""
+    """200 random attempts (T = 2) in bins of 5 training objects on 4 robots, with the
+    CPU preset's camera (72x72): the drop test's resolution as collected."""
     out: list[Attempt] = []
     started = time.perf_counter()
     for robot in range(4):
-        cell = SimCell(robot, small_config(camera={"width": 32, "height": 32}))
+        cell = SimCell(robot, CellConfig())
         rng = np.random.default_rng(robot)
         for _ in range(50):
             out.append(

@@ -788,7 +788,6 @@ class SimCell:
             mass=info.mass,
             lateralFriction=info.friction,
             spinningFriction=self.config.control.contact_spinning_friction,
-            rollingFriction=0.0005,
             frictionAnchor=1,
             ccdSweptSphereRadius=0.004,  # continuous collision: fast drops do not tunnel
             activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING,  # resting objects cost nothing
