@@ -327,6 +327,29 @@ def test_an_object_thrown_out_of_the_bin_is_returned(make_cell: Any) -> None:
     assert cell.repair() == []
 
 
+def test_an_object_at_rest_sleeps_and_the_gripper_still_pushes_it(make_cell: Any) -> None:
+    """A wait that finds the bin at rest puts the objects to sleep: stepping the world
+    moves them not at all. A sleeping object is woken by the gripper and pushed."""
+    cell = make_cell(3, objects={"per_bin": 1}, variation=NO_ACTUATION_ERROR)
+    name = cell.object_names()[0]
+    x, y, _ = cell.object_position(name)
+    ws = cell.workspace
+    low = ws.low[2] + 0.01
+    start = np.array([max(x - 0.12, ws.low[0]), y, low, 0.0])
+    cell.move_to(start + np.array([0.0, 0.0, 0.15, 0.0]))  # clear of the object
+    for _ in range(20):  # until a wait finds it at rest (it may rock for a while)
+        cell.wait(0.5)
+        if cell._at_rest():
+            break
+    cell._step(1)  # the first step after falling asleep still applies the last velocity
+    rest = cell.object_position(name)
+    cell._step(30)
+    np.testing.assert_array_equal(cell.object_position(name), rest)  # asleep
+    cell.move_to(start)
+    cell.move_to(np.array([min(x + 0.12, ws.high[0]), y, low, 0.0]))
+    assert np.linalg.norm(cell.object_position(name)[:2] - rest[:2]) > 0.01
+
+
 def test_several_cells_in_one_process_are_independent(make_cell: Any) -> None:
     a, b = make_cell(0, variation=NO_ACTUATION_ERROR), make_cell(0, variation=NO_ACTUATION_ERROR)
     before = b.pose()
