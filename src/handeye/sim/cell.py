@@ -306,12 +306,12 @@ class SimCell:
         to move (and the gripper joint wind), and a drifted posture reaches worse. A
         gripper that holds something goes in task space instead, kept vertical, slowly;
         the next call resets the posture."""
-        carrying = self._carry_spacing() is not None
+        spacing = self._carry_spacing()
+        carrying = spacing is not None
         if self._parked and (carrying or self._in_park_posture()):
             return
         here = self.pose()
         safe = self._floor + 0.18
-        spacing = self._carry_spacing()
         if here[2] < safe:
             self._drive(np.array([here[0], here[1], safe, here[3]]), noisy=False, spacing=spacing)
         if carrying:
@@ -326,12 +326,13 @@ class SimCell:
         it is open or touches no object, so that it has nothing to drop. (A simulation
         shortcut: a real arm would not know, and would always go slowly; here the slow
         move would end the same.)"""
-        if self._finger_target != 0.0 or not self._touching_object():
+        if self._finger_target != 0.0 or not any(map(self._touches, self._objects.values())):
             return None
         return self.config.control.lift_spacing
 
-    def _touching_object(self) -> bool:
-        return any(self._client.getContactPoints(self._arm, b) for b in self._objects.values())
+    def _touches(self, body: int) -> bool:
+        """Whether the arm (the gripper, in practice) is in contact with ``body``."""
+        return bool(self._client.getContactPoints(self._arm, body))
 
     def _in_park_posture(self) -> bool:
         d = self._arm_joints() - self._park
@@ -348,7 +349,7 @@ class SimCell:
             self._step(6)
             if self._at_rest():
                 for body in self._objects.values():
-                    if not self._client.getContactPoints(self._arm, body):
+                    if not self._touches(body):
                         self._client.changeDynamics(
                             body, -1, activationState=p.ACTIVATION_STATE_SLEEP
                         )
@@ -404,7 +405,7 @@ class SimCell:
         """Ground truth: an object touching the gripper and clear of the bin floor."""
         c = self._client
         for name, body in self._objects.items():
-            if c.getAABB(body)[0][2] > self._floor + 0.05 and c.getContactPoints(self._arm, body):
+            if c.getAABB(body)[0][2] > self._floor + 0.05 and self._touches(body):
                 return name
         return None
 
