@@ -110,8 +110,8 @@ class ControlConfig(Config):
     #: and for the goal, which is then corrected by the pose the arm reached
     ik_iterations_path: int = Field(10, ge=1)
     ik_iterations_goal: int = Field(60, ge=1)
-    #: moves with the gripper closed (lifting, carrying out of view) go slower, through
-    #: closer waypoints, so that a grasped object does not slip out
+    #: moves with the gripper closed on an object (lifting, carrying out of view) go
+    #: slower, through closer waypoints, so that the object does not slip out
     lift_spacing: float = Field(0.01, gt=0.0)
     #: after the last waypoint, step until the arm stops, at most this many steps
     settle_steps: int = Field(30, ge=0)
