@@ -45,7 +45,7 @@ import torch
 from numpy.typing import NDArray
 
 from handeye.geometry import Workspace, encode_motion
-from handeye.model import MODEL_PRESETS, GraspNet, GraspPredictor, load_checkpoint
+from handeye.model import MODEL_PRESETS, GraspModel, GraspPredictor, build_model, load_checkpoint
 from handeye.model.checkpoint import resolve_checkpoint
 from handeye.model.predictor import Inference
 from handeye.servo.cem import to_table_height
@@ -99,7 +99,7 @@ def _rates(wall: list[float], cpu: list[float], trunk: list[float], rest_ms: flo
 
 
 def bench_preset(
-    net: GraspNet, version: str, decisions: int, warmup: int, device: str, inference: Inference
+    net: GraspModel, version: str, decisions: int, warmup: int, device: str, inference: Inference
 ) -> dict[str, object]:
     """The reference predictor and the ``inference`` one on the same weights, decision by
     decision in turn, so that the machine's load weighs on both alike; and how far apart
@@ -182,7 +182,7 @@ def main() -> None:
     unknown = [p for p in presets if p not in MODEL_PRESETS]
     if unknown:
         ap.error(f"--presets: unknown {unknown}; expected some of {sorted(MODEL_PRESETS)}")
-    nets: dict[str, tuple[GraspNet, str]] = {}
+    nets: dict[str, tuple[GraspModel, str]] = {}
     if a.checkpoint:
         ckpt = load_checkpoint(resolve_checkpoint(a.checkpoint))
         names = [n for n, c in MODEL_PRESETS.items() if c == ckpt.config]
@@ -192,7 +192,7 @@ def main() -> None:
     else:
         for name in presets:
             torch.manual_seed(0)
-            nets[name] = (GraspNet(MODEL_PRESETS[name]), f"untrained-{name}")
+            nets[name] = (build_model(MODEL_PRESETS[name]), f"untrained-{name}")
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     threads = a.threads or cores or 1
     torch.set_num_threads(threads)

@@ -36,22 +36,34 @@ from torch.utils.flop_counter import FlopCounterMode
 from handeye.data.dataset import GraspSamples
 from handeye.data.shards import ShardWriter
 from handeye.data.synthetic import make_records
-from handeye.model import MODEL_PRESETS, GraspNet, GraspPredictor, ModelConfig, save_checkpoint
-from handeye.train.trainer import ResumableSampler, prepare_batch, train_step
+from handeye.model import (
+    MODEL_PRESETS,
+    GraspNet,
+    GraspPredictor,
+    ModelConfig,
+    build_model,
+    save_checkpoint,
+)
+from handeye.train.trainer import Batch, ResumableSampler, prepare_batch, train_step
 
 
 def raw_rate(config: ModelConfig, batch: int, steps: int) -> float:
     """Images/s of forward+backward+Adam on random inputs (no data pipeline)."""
     torch.manual_seed(0)
-    model = GraspNet(config).train()
+    model = build_model(config).train()
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     c = config.crop_size
-    x, v = torch.randn(batch, 6, c, c), torch.randn(batch, 5)
-    y = torch.randint(0, 2, (batch,)).float()
-    train_step(model, opt, x, v, y)  # warm-up
+    pixels = torch.rand(batch, 2) * 2 - 1 if config.architecture == "pointer" else None
+    b = Batch(
+        torch.randn(batch, 6, c, c),
+        torch.randn(batch, 5),
+        torch.randint(0, 2, (batch,)).float(),
+        pixels,
+    )
+    train_step(model, opt, b)  # warm-up
     t = time.perf_counter()
     for _ in range(steps):
-        train_step(model, opt, x, v, y)
+        train_step(model, opt, b)
     return batch * steps / (time.perf_counter() - t)
 
 
@@ -60,9 +72,9 @@ def _pipeline_rate(
 ) -> float:
     """Images/s of the trainer's step fed by GraspSamples + DataLoader + random crops."""
     torch.manual_seed(0)
-    model = GraspNet(config).train()
+    model = build_model(config).train()
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-    samples = GraspSamples(data, cache=cache)
+    samples = GraspSamples(data, cache=cache, pixels=config.architecture == "pointer")
     sampler = ResumableSampler(len(samples), seed=0)
     loader = DataLoader(samples, batch_size=batch, sampler=sampler, num_workers=workers)
     rng = torch.Generator().manual_seed(0)
@@ -72,8 +84,7 @@ def _pipeline_rate(
         for b in loader:
             if done == 0:
                 t = time.perf_counter()  # after one warm-up step (and worker start-up)
-            x, v, y = prepare_batch(b, config.crop_size, dev, rng)
-            train_step(model, opt, x, v, y)
+            train_step(model, opt, prepare_batch(b, config.crop_size, dev, rng))
             done += 1
             if done == steps:
                 break
@@ -81,7 +92,7 @@ def _pipeline_rate(
 
 
 def _score_ms(config: ModelConfig, tmp: Path, candidates: int = 64, reps: int = 20) -> float:
-    path = save_checkpoint(tmp / "bench" / "score.pt", GraspNet(config).eval())
+    path = save_checkpoint(tmp / "bench" / "score.pt", build_model(config).eval())
     pred = GraspPredictor.from_checkpoint(path)
     rng = np.random.default_rng(0)
     s = config.image_size

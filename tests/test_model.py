@@ -40,7 +40,7 @@ def expected_params(filters: int, fc: int, pool3_side: int) -> int:
 
 @pytest.mark.parametrize(
     ("name", "pool3_side"),
-    [("cpu", 4), ("paper", 14)],  # 64->32->16->8->4; 472->236->79->27->14 (ceil pools)
+    [("cpu-fig3", 4), ("paper", 14)],  # 64->32->16->8->4; 472->236->79->27->14 (ceil pools)
 )
 def test_presets_output_shape_and_parameter_count(name: str, pool3_side: int) -> None:
     config = MODEL_PRESETS[name]
@@ -48,7 +48,7 @@ def test_presets_output_shape_and_parameter_count(name: str, pool3_side: int) ->
     assert sum(p.numel() for p in model.parameters()) == expected_params(64, 64, pool3_side)
     assert sum(1 for m in model.modules() if isinstance(m, torch.nn.Conv2d)) == 16
     assert sum(1 for m in model.modules() if isinstance(m, torch.nn.BatchNorm2d)) == 16
-    if name == "cpu":  # a full forward at paper size is too slow for a unit test
+    if name == "cpu-fig3":  # a full forward at paper size is too slow for a unit test
         out = model(torch.randn(2, 6, config.crop_size, config.crop_size), torch.randn(2, 5))
         assert out.shape == (2,)
 
@@ -59,9 +59,9 @@ def test_preset_sizes() -> None:
 
 
 def test_trunk_output_matches_declared_feature_shape() -> None:
-    model = GraspNet(MODEL_PRESETS["cpu"])
+    model = GraspNet(MODEL_PRESETS["cpu-fig3"])
     feats = model.trunk(torch.randn(1, 6, 64, 64))
-    assert feats.shape[1:] == MODEL_PRESETS["cpu"].feature_shape == (64, 8, 8)
+    assert feats.shape[1:] == MODEL_PRESETS["cpu-fig3"].feature_shape == (64, 8, 8)
 
 
 def test_motor_path_is_live() -> None:
@@ -233,9 +233,9 @@ def test_predictor_scores_like_the_network(tmp_path: Path, inference: Inference)
 
 
 @pytest.mark.parametrize("inference", ["fp32", "bf16"])
-def test_fast_paths_score_the_cpu_preset_like_the_reference(inference: Inference) -> None:
+def test_fast_paths_score_fig3_like_the_reference(inference: Inference) -> None:
     """The full-size network on a CEM-sized batch: what the servo runs, same weights."""
-    model = _trained_like(MODEL_PRESETS["cpu"])
+    model = _trained_like(MODEL_PRESETS["cpu-fig3"])
     with torch.no_grad():  # logits spread over a unit or so, as a trained network's
         model.joint_layers[-1].weight.mul_(20.0)
     reference = GraspPredictor(model, "m", inference="reference")

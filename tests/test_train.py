@@ -25,7 +25,7 @@ from handeye.model import (
     save_checkpoint,
 )
 from handeye.train import TRAIN_PRESETS, TrainConfig, TrainError, fit, resolve_config, train
-from handeye.train.trainer import ResumableSampler, positive_weight, train_step
+from handeye.train.trainer import Batch, ResumableSampler, positive_weight, train_step
 
 SIZE = 20
 TINY = TrainConfig(
@@ -173,7 +173,7 @@ def test_training_on_gpu_with_amp(data: Path, tmp_path: Path) -> None:
 def test_resolve_config_layers_preset_yaml_and_flags(tmp_path: Path) -> None:
     path = tmp_path / "t.yaml"
     path.write_text("model:\n  image_size: 96\n  crop_size: 88\nbatch_size: 8\n")
-    config = resolve_config("cpu", path, epochs=3, lr=None)
+    config = resolve_config("cpu-fig3", path, epochs=3, lr=None)
     assert (config.model.image_size, config.model.crop_size) == (96, 88)
     assert config.model.pool_strides == (2, 2, 2)  # the rest of the preset's model block
     assert (config.batch_size, config.epochs, config.lr) == (8, 3, 1e-3)
@@ -201,9 +201,9 @@ def test_weighted_successes_keep_the_logit_calibrated(weight: float) -> None:
     model = _Constant()
     opt = torch.optim.Adam(model.parameters(), lr=0.05)
     y = (torch.arange(100) < 20).float()  # 20% successes
-    x, v = torch.zeros(100, 6, 2, 2), torch.zeros(100, 5)
+    batch = Batch(torch.zeros(100, 6, 2, 2), torch.zeros(100, 5), y)
     for _ in range(400):
-        train_step(model, opt, x, v, y, positive_weight=weight)
+        train_step(model, opt, batch, positive_weight=weight)
     assert torch.sigmoid(model.b).item() == pytest.approx(0.2, abs=0.01)
 
 

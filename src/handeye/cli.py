@@ -178,7 +178,9 @@ def _weight(text: str) -> float | str:
 def _train(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("data", help="dataset directory (of Parquet shards)")
     p.add_argument("--out", required=True, help="run directory (checkpoints, config, TensorBoard)")
-    p.add_argument("--preset", default="cpu", choices=["cpu", "paper"], help="model + training")
+    p.add_argument(
+        "--preset", default="cpu", choices=["cpu", "cpu-fig3", "paper"], help="model + training"
+    )
     p.add_argument("--config", default=None, help="YAML with TrainConfig keys over the preset")
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--batch-size", type=int, default=None)
@@ -223,6 +225,29 @@ def _train(p: argparse.ArgumentParser) -> Handler:
         )
         summary = " ".join(f"{k} {v:.4f}" for k, v in result.metrics.items())
         print(f"step {result.step}, epoch {result.epoch}: best {result.best} {summary}")
+        return 0
+
+    return run
+
+
+@command("score", "a network's AUC on a dataset: every step, moving steps, last step, v shuffled")
+def _score(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("data", help="dataset directory (shards)")
+    p.add_argument("--checkpoint", required=True, help="checkpoint file, or a run directory")
+    p.add_argument("--seed", type=int, default=0, help="the v_t shuffle's seed (0)")
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+
+    def run(a: argparse.Namespace) -> int:
+        import json
+
+        from handeye.train.score import score
+
+        result = score(a.checkpoint, a.data, seed=a.seed)
+        if a.json:
+            print(json.dumps(result, indent=2))
+        else:
+            for k, v in result.items():
+                print(f"{k:>24}  {v:.4f}" if isinstance(v, float) else f"{k:>24}  {v}")
         return 0
 
     return run
@@ -318,6 +343,8 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
         default=None,
         help="random policy: move this fraction of the way to a random grasp point (0)",
     )
+    p.add_argument("--objects", default=None, choices=["train", "novel"], help="object set (train)")
+    p.add_argument("--seed", type=int, default=None, help="mixed into every attempt's seed (0)")
 
     def run(a: argparse.Namespace) -> int:
         from handeye.collect import collect, collect_config
@@ -334,6 +361,8 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
             records_per_shard=a.records_per_shard,
             cpus_per_robot=a.cpus_per_robot,
             random_approach=a.random_approach,
+            objects=a.objects,
+            seed=a.seed,
         )
         print(collect(config, a.out, ray_address=a.ray_address).summary())
         return 0
@@ -486,7 +515,9 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
 def _data_study(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("data", help="dataset directory (of Parquet shards)")
     p.add_argument("--out", required=True, help="directory for models, evaluations, table, plot")
-    p.add_argument("--preset", default="cpu", choices=["cpu", "paper"], help="model + training")
+    p.add_argument(
+        "--preset", default="cpu", choices=["cpu", "cpu-fig3", "paper"], help="model + training"
+    )
     p.add_argument("--config", default=None, help="YAML with StudyConfig keys over the preset")
     p.add_argument("--fractions", default=None, help="comma list (0.12,0.25,0.5,1)")
     p.add_argument("--epochs", type=int, default=None, help="epochs of every training run")

@@ -54,6 +54,7 @@ def run_demo(
                     policy="random",
                     objects=objects,
                     variation=cell.variation.to_dict(),
+                    extra=cell.calibration().to_extra(),
                 )
             )
             cell.maintain()

@@ -38,6 +38,15 @@ class Calibration:
     width: int
     height: int
 
+    def to_extra(self) -> dict[str, object]:
+        """The calibration as record ``extra`` keys, named as the Google importer names
+        them: a training aid (the pixel where a motion ends), never a network input."""
+        return {
+            "camera_T_base": np.asarray(self.view).tolist(),
+            "intrinsics": np.asarray(self.intrinsics).tolist(),
+            "image_size": [self.width, self.height],
+        }
+
 
 @runtime_checkable
 class Robot(Protocol):

@@ -87,6 +87,7 @@ class Attempt:
         variation: dict[str, object],
         model_version: str | None = None,
         epsilon: float = 0.0,
+        extra: dict[str, object] | None = None,
     ) -> EpisodeRecord:
         """The attempt as a dataset record, with its bookkeeping attached."""
         d = self.detection
@@ -112,6 +113,7 @@ class Attempt:
             epsilon=epsilon,
             started_at=self.started_at,
             finished_at=self.finished_at,
+            extra=dict(extra or {}),
         )
 
 

@@ -116,6 +116,8 @@ def collect_config(
     records_per_shard: int | None = None,
     cpus_per_robot: float | None = None,
     random_approach: float | None = None,
+    objects: str | None = None,
+    seed: int | None = None,
     **overrides: Any,
 ) -> CollectConfig:
     """A :class:`CollectConfig` from the command line's options (None: the default) and
@@ -134,9 +136,11 @@ def collect_config(
         "records_per_shard": records_per_shard,
         "cpus_per_robot": cpus_per_robot,
         "random_approach": random_approach,
+        "seed": seed,
     }
     values: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
-    values["cell"] = cell_config(cell_preset, cell_path).model_dump()
+    cell_over = {} if objects is None else {"objects.set": objects}
+    values["cell"] = cell_config(cell_preset, cell_path, **cell_over).model_dump()
     return load_config(CollectConfig, None, **values, **overrides)
 
 
@@ -262,6 +266,7 @@ class RobotWorker:
             variation=cell.variation.to_dict(),
             model_version=self.model_version,
             epsilon=cfg.epsilon if cfg.checkpoint is not None else 0.0,
+            extra=cell.calibration().to_extra(),
         )
         before = len(self.writer.paths)
         self.writer.write(record)

@@ -7,12 +7,18 @@ pose at image I_t (``poses[t-1]``), p_T the pose where the gripper closed
 ``poses[-1]``). Without a closing pose the last sample (t = T) has v_T = "close now" =
 (0, 0, 0, 0, 1); with one (real data, no image at p_T) it is the last move.
 
+``GraspSamples(..., pixels=True)`` adds a fifth item: the pixel where p_T appears in
+the image, from the camera calibration a simulated record keeps in ``extra``
+(``camera_T_base``, ``intrinsics``, ``image_size``; the Google data has the first two).
+It is a training label for the ``pointer`` network's forward model only, never an input.
+
 Splits take the index from :func:`handeye.data.shards.read_index` and return disjoint
 ``(train, val)`` lists of episode ids, in index order.
 """
 
 from __future__ import annotations
 
+import json
 import os
 from collections import OrderedDict
 from collections.abc import Collection, Sequence
@@ -35,11 +41,13 @@ from handeye.data.shards import (
     present_columns,
     read_index,
 )
-from handeye.geometry import encode_motion, motion
+from handeye.geometry import encode_motion, motion, project
 
 Sample = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
 Source = str | Path | Sequence[str | Path]
-_Row = tuple[list[Any], NDArray[np.float32], float]  # frames (PNG bytes or arrays), v, label
+# frames (PNG bytes or arrays), v, label, p_T's pixel as a fraction of the image (u, v)
+_Row = tuple[list[Any], NDArray[np.float32], float, NDArray[np.float32]]
+_NO_PIXEL = np.full(2, np.nan, np.float32)
 
 
 def motions(
@@ -52,12 +60,29 @@ def motions(
     return encode_motion(motion(p, final))
 
 
+def final_pixel(final_pose: NDArray[np.float64], extra: dict[str, Any]) -> NDArray[np.float32]:
+    """Where ``final_pose`` (4,) appears in the image, as a fraction of its width and
+    height ``(u, v)`` (x right, y down), from the calibration in a record's ``extra``;
+    NaN without one or behind the camera."""
+    if "camera_T_base" not in extra or "intrinsics" not in extra:
+        return _NO_PIXEL
+    k = np.asarray(extra["intrinsics"], np.float64)
+    uv, front = project(final_pose[:3], extra["camera_T_base"], k)
+    if not front[0]:
+        return _NO_PIXEL
+    w, h = extra.get("image_size") or (2 * k[0, 2], 2 * k[1, 2])  # principal point: centre
+    return (uv[0] / np.array([w, h])).astype(np.float32)
+
+
 class GraspSamples(Dataset[Sample]):
     """Every (attempt, t) of a dataset as ``(i0, it, v, label)``.
 
     Items: ``i0``, ``it``: uint8 ``(3, H, W)``; ``v``: float32 ``(5,)``; ``label``:
-    float32 scalar. Only the index stays in memory; an item reads its attempt's row
-    group on demand and keeps the last ``lru_rows`` attempts (still PNG-encoded) in a
+    float32 scalar. With ``pixels=True`` a fifth, ``pixel``: float32 ``(2,)``, the pixel
+    ``(u, v)`` of p_T in the stored image (:func:`final_pixel`), NaN where unknown.
+
+    Only the index stays in memory; an item reads its attempt's row group on demand and
+    keeps the last ``lru_rows`` attempts (still PNG-encoded) in a
     small LRU, decoding just the two frames it needs. ``cache=True`` decodes everything
     up front instead (small datasets). Open files belong to one process: after a fork
     (DataLoader workers) each worker reopens its own, so ``num_workers > 0`` is safe.
@@ -72,7 +97,9 @@ class GraspSamples(Dataset[Sample]):
         cache: bool = False,
         lru_rows: int = 8,
         on_error: OnError = "raise",
+        pixels: bool = False,
     ) -> None:
+        self.pixels = pixels
         index = read_index(root_or_shards, on_error)
         ids = index.column("episode_id").to_pylist()
         shards = index.column("shard").to_pylist()
@@ -106,8 +133,8 @@ class GraspSamples(Dataset[Sample]):
         if cache:
             self._cache = []
             for a in range(len(steps)):
-                frames, v, label = self._read(a)
-                self._cache.append(([decode_rgb(b) for b in frames], v, label))
+                frames, v, label, pixel = self._read(a)
+                self._cache.append(([decode_rgb(b) for b in frames], v, label, pixel))
 
     def __len__(self) -> int:
         return len(self._attempt)
@@ -116,13 +143,18 @@ class GraspSamples(Dataset[Sample]):
         if not -len(self) <= i < len(self):
             raise IndexError(f"GraspSamples: index {i} out of range for {len(self)} samples")
         a, t = int(self._attempt[i]), int(self._t[i])
-        frames, v, label = self._row(a)
-        return (
-            _chw(frames[0]),
+        frames, v, label, pixel = self._row(a)
+        i0 = _chw(frames[0])
+        item = (
+            i0,
             _chw(frames[t]),
             torch.from_numpy(v[t - 1].copy()),
             torch.tensor(label, dtype=torch.float32),
         )
+        if not self.pixels:
+            return item
+        size = torch.tensor([i0.shape[2], i0.shape[1]], dtype=torch.float32)  # (W, H)
+        return (*item, torch.from_numpy(pixel) * size)  # type: ignore[return-value]
 
     def labels(self) -> NDArray[np.float64]:
         """Every sample's label (its attempt's), from the index."""
@@ -165,15 +197,20 @@ class GraspSamples(Dataset[Sample]):
             self._files[path] = open_shard(path)
         group = int(self._groups[a])
         f = self._files[path]
-        columns = present_columns(f, ["images", "poses", "closing_pose", "label"])
+        wanted = ["images", "poses", "closing_pose", "label"] + (["extra"] if self.pixels else [])
+        columns = present_columns(f, wanted)
         try:
             table = f.read_row_group(group, columns=columns)
         except (pa.ArrowException, OSError) as e:
             raise DatasetError(f"{path}: row group {group}: unreadable (corrupt?): {e}") from e
         row = table.slice(int(self._group_rows[a]), 1).to_pylist()[0]
         closing = row.get("closing_pose")  # absent in a version-1 shard, null in the sim's
-        v = motions(np.asarray(row["poses"]), None if closing is None else np.asarray(closing))
-        return row["images"], v, float(row["label"])
+        poses = np.asarray(row["poses"], np.float64).reshape(-1, 4)
+        final = poses[-1] if closing is None else np.asarray(closing, np.float64)
+        v = motions(poses, final)
+        extra = json.loads(row.get("extra") or "{}") if self.pixels else {}
+        pixel = final_pixel(final, extra) if self.pixels else _NO_PIXEL
+        return row["images"], v, float(row["label"]), pixel
 
 
 def _chw(frame: bytes | NDArray[np.uint8]) -> torch.Tensor:

@@ -1,6 +1,7 @@
-"""The grasp success network g(I_t, v_t) (paper §3.1, Fig. 3), its presets, checkpoints
-and the inference wrapper the servo uses."""
+"""The grasp success networks g(I_t, v_t) (paper §3.1: Fig. 3; the cpu preset: a learned
+pointer), their presets, checkpoints and the inference wrapper the servo uses."""
 
+from handeye.model.build import GraspModel, build_model
 from handeye.model.checkpoint import (
     CHECKPOINT_FORMAT_VERSION,
     Checkpoint,
@@ -11,6 +12,7 @@ from handeye.model.checkpoint import (
 )
 from handeye.model.config import MODEL_PRESETS, ModelConfig
 from handeye.model.network import GraspNet, center_crop, normalize, pair, random_crop
+from handeye.model.pointer import PointerGraspNet
 from handeye.model.predictor import GraspPredictor
 
 __all__ = [
@@ -18,9 +20,12 @@ __all__ = [
     "MODEL_PRESETS",
     "Checkpoint",
     "CheckpointError",
+    "GraspModel",
     "GraspNet",
     "GraspPredictor",
     "ModelConfig",
+    "PointerGraspNet",
+    "build_model",
     "center_crop",
     "export_checkpoint",
     "load_checkpoint",

@@ -21,8 +21,8 @@ from typing import Any
 import torch
 from pydantic import ValidationError
 
+from handeye.model.build import GraspModel, build_model
 from handeye.model.config import ModelConfig
-from handeye.model.network import GraspNet
 
 CHECKPOINT_FORMAT = "handeye.grasp-net"
 CHECKPOINT_FORMAT_VERSION = 2  # 2: the motor input is scaled (ModelConfig.motion_scale)
@@ -38,7 +38,7 @@ class Checkpoint:
     """A loaded checkpoint; ``model`` has its weights loaded and is in eval mode."""
 
     path: Path
-    model: GraspNet
+    model: GraspModel
     config: ModelConfig
     step: int
     version: str
@@ -48,7 +48,7 @@ class Checkpoint:
 
 def save_checkpoint(
     path: str | Path,
-    model: GraspNet,
+    model: GraspModel,
     *,
     step: int = 0,
     train_config: str | None = None,
@@ -149,7 +149,7 @@ def load_checkpoint(
         raise CheckpointError(
             f"{p}: model_config does not match the expected one; (checkpoint, expected): {diff}"
         )
-    model = GraspNet(config)
+    model = build_model(config)
     try:
         result = model.load_state_dict(raw["model"], strict=False)
     except RuntimeError as e:  # shape mismatches

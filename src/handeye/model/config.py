@@ -31,6 +31,8 @@ thousands of steps just to bring it to the features' scale.
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, model_validator
 
 from handeye.config import Config
@@ -53,8 +55,11 @@ def pool_out(size: int, kernel: int, stride: int) -> int:
 class ModelConfig(Config):
     """Sizes of g(I_t, v_t). ``image_size`` is what the dataset stores (square side),
     ``crop_size`` what the network sees (random crops in training, centre crops at
-    inference)."""
+    inference). ``architecture``: ``fig3`` the paper's network
+    (:class:`handeye.model.network.GraspNet`), ``pointer`` the data-efficient one of the
+    ``cpu`` preset (:class:`handeye.model.pointer.PointerGraspNet`)."""
 
+    architecture: Literal["fig3", "pointer"] = "fig3"
     image_size: int = Field(gt=0)
     crop_size: int = Field(gt=0)
     filters: int = Field(default=64, gt=0)  # conv channels and the motor FC's width
@@ -62,6 +67,8 @@ class ModelConfig(Config):
     pool_strides: tuple[int, int, int] = (3, 3, 2)
     #: metres per unit of dx, dy, dz at the motor FC's input (sin/cos of the yaw unscaled)
     motion_scale: float = Field(default=0.1, gt=0)
+    #: pointer only: the side in pixels of the I_0 patch the success head reads
+    patch_size: int = Field(default=24, gt=0)
 
     @model_validator(mode="after")
     def _check_sizes(self) -> ModelConfig:
@@ -69,6 +76,13 @@ class ModelConfig(Config):
             raise ValueError(
                 f"crop_size ({self.crop_size}) must not exceed image_size ({self.image_size})"
             )
+        if self.architecture == "pointer":
+            if self.crop_size % 16 or self.patch_size % 4 or self.patch_size > self.crop_size:
+                raise ValueError(
+                    f"pointer: crop_size must be a multiple of 16 and patch_size a multiple "
+                    f"of 4 no larger than it, got {self.crop_size} and {self.patch_size}"
+                )
+            return self
         if any(s < 1 for s in self.pool_strides):
             raise ValueError(f"pool_strides must be >= 1, got {self.pool_strides}")
         sizes = self.map_sizes()
@@ -96,5 +110,8 @@ class ModelConfig(Config):
 
 MODEL_PRESETS: dict[str, ModelConfig] = {
     "paper": ModelConfig(image_size=512, crop_size=472, pool_strides=(3, 3, 2)),
-    "cpu": ModelConfig(image_size=72, crop_size=64, pool_strides=(2, 2, 2)),
+    # the cpu preset's network (BENCHMARKS.md, "Learning": measured against cpu-fig3)
+    "cpu": ModelConfig(architecture="pointer", image_size=72, crop_size=64, filters=32),
+    # Fig. 3 at the cpu preset's image size: what the pointer network replaced there
+    "cpu-fig3": ModelConfig(image_size=72, crop_size=64, pool_strides=(2, 2, 2)),
 }

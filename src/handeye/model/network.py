@@ -31,6 +31,8 @@ class GraspNet(nn.Module):
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
+        if config.architecture != "fig3":
+            raise ValueError(f"GraspNet: architecture must be 'fig3', got {config}")
         self.config = config
         f = config.filters
         k1, k2, k3 = POOL_KERNELS
@@ -99,22 +101,34 @@ def center_crop(images: Tensor, size: int) -> Tensor:
     return images[..., top : top + size, left : left + size]
 
 
-def random_crop(images: Tensor, size: int, generator: torch.Generator | None = None) -> Tensor:
-    """(B, C, H, W) -> (B, C, size, size), one uniform offset per sample.
-
-    Channels of a sample share the offset, so I_0 and I_t stay aligned.
-    """
-    b, _, h, w = images.shape
+def random_offsets(
+    b: int, h: int, w: int, size: int, generator: torch.Generator | None = None
+) -> tuple[list[int], list[int]]:
+    """One uniform (top, left) offset per sample for ``size`` crops of (h, w) images."""
     if size > h or size > w:
         raise ValueError(f"crop size {size} exceeds image size {h}x{w}")
     tops = torch.randint(0, h - size + 1, (b,), generator=generator).tolist()
     lefts = torch.randint(0, w - size + 1, (b,), generator=generator).tolist()
+    return tops, lefts
+
+
+def crop_at(images: Tensor, tops: list[int], lefts: list[int], size: int) -> Tensor:
+    """(B, C, H, W) -> (B, C, size, size) from each sample's (top, left)."""
     return torch.stack(
         [
             images[i, :, t : t + size, s : s + size]
             for i, (t, s) in enumerate(zip(tops, lefts, strict=True))
         ]
     )
+
+
+def random_crop(images: Tensor, size: int, generator: torch.Generator | None = None) -> Tensor:
+    """(B, C, H, W) -> (B, C, size, size), one uniform offset per sample.
+
+    Channels of a sample share the offset, so I_0 and I_t stay aligned.
+    """
+    b, _, h, w = images.shape
+    return crop_at(images, *random_offsets(b, h, w, size, generator), size)
 
 
 def pair(i0: Tensor, it: Tensor) -> Tensor:

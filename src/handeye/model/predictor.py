@@ -33,11 +33,14 @@ from numpy.typing import NDArray
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+from handeye.model.build import GraspModel
 from handeye.model.checkpoint import load_checkpoint
 from handeye.model.config import MOTION_DIM, ModelConfig
-from handeye.model.network import GraspNet, center_crop, normalize, pair
+from handeye.model.network import center_crop, normalize, pair
+from handeye.model.pointer import PointerFeatures
 
 Inference = Literal["auto", "reference", "fp32", "bf16"]
+Features = torch.Tensor | PointerFeatures
 
 
 def native_bf16(device: torch.device) -> bool:
@@ -49,7 +52,7 @@ def native_bf16(device: torch.device) -> bool:
     return False
 
 
-def fold_batch_norm(model: GraspNet) -> GraspNet:
+def fold_batch_norm(model: GraspModel) -> GraspModel:
     """An eval-mode copy of ``model`` with every conv -> batch norm pair fused into one
     conv (the norm replaced by an identity); ``model`` itself is untouched."""
     folded = copy.deepcopy(model).eval()
@@ -75,7 +78,7 @@ class GraspPredictor:
 
     def __init__(
         self,
-        model: GraspNet,
+        model: GraspModel,
         version: str,
         device: str | torch.device = "cpu",
         inference: Inference = "auto",
@@ -97,7 +100,7 @@ class GraspPredictor:
             self.model if inference == "reference" else fold_batch_norm(self.model).to(self.dtype)
         )
         self._version = version
-        self._last: tuple[np.ndarray, np.ndarray, torch.Tensor] | None = None
+        self._last: tuple[np.ndarray, np.ndarray, Features] | None = None
 
     @classmethod
     def from_checkpoint(
@@ -135,12 +138,16 @@ class GraspPredictor:
             return np.zeros(0, dtype=np.float32)
 
         features = self.features(i0, it)
-        logits = self.net.head(features, torch.from_numpy(v)[None].to(self.device, self.dtype))
+        logits = self.net.head(
+            features,  # type: ignore[arg-type]  # each network takes its own trunk's
+            torch.from_numpy(v)[None].to(self.device, self.dtype),
+        )
         return torch.sigmoid(logits[0].float()).cpu().numpy()
 
     @torch.inference_mode()
-    def features(self, i0: np.ndarray, it: np.ndarray) -> torch.Tensor:
-        """Trunk features ``(1, C, h, w)`` of an image pair (reused for the same pair)."""
+    def features(self, i0: np.ndarray, it: np.ndarray) -> Features:
+        """Trunk features of an image pair (reused for the same pair): ``(1, C, h, w)``,
+        or the pointer network's pair of tensors."""
         last = self._last
         if last is not None and np.array_equal(last[0], i0) and np.array_equal(last[1], it):
             return last[2]

@@ -41,6 +41,12 @@ class TrainConfig(Config):
     #: list each attempt's last step (t = T) this many times in the training set: the
     #: step whose image decides the grasp, against T - 1 moving steps
     final_step_repeat: int = Field(default=1, ge=1)
+    #: pointer networks: the weight of the forward model's loss (squared error of the
+    #: predicted pixel of p_T, in crop coordinates [-1, 1]) beside the success loss
+    pointer_weight: float = Field(default=1.0, ge=0)
+    #: pointer networks: the fraction of training samples whose success head reads the
+    #: patch at the true pixel of p_T instead of the predicted one (teacher forcing)
+    pointer_teacher: float = Field(default=0.5, ge=0, le=1)
     seed: int = 0
     # validation split: None = the highest robot id when there are >= 2 robots
     val_robots: list[int] | None = None
@@ -59,6 +65,10 @@ class TrainConfig(Config):
 
 TRAIN_PRESETS: dict[str, TrainConfig] = {
     "cpu": TrainConfig(name="cpu", model=MODEL_PRESETS["cpu"], epochs=10, batch_size=32),
+    # the paper's Fig. 3 at the cpu preset's size: the measured alternative to ``cpu``
+    "cpu-fig3": TrainConfig(
+        name="cpu-fig3", model=MODEL_PRESETS["cpu-fig3"], epochs=10, batch_size=32
+    ),
     "paper": TrainConfig(
         name="paper", model=MODEL_PRESETS["paper"], epochs=10, batch_size=32, num_workers=8
     ),

@@ -47,13 +47,15 @@ from handeye.data.dataset import (
     split_by_robot,
 )
 from handeye.data.shards import read_index
+from handeye.model.build import GraspModel, build_model
 from handeye.model.checkpoint import (
     CHECKPOINT_FORMAT_VERSION,
     load_checkpoint,
     resolve_checkpoint,
     save_checkpoint,
 )
-from handeye.model.network import GraspNet, center_crop, normalize, pair, random_crop
+from handeye.model.network import crop_at, normalize, pair, random_offsets
+from handeye.model.pointer import PointerGraspNet
 from handeye.train.config import TRAIN_FORMAT_VERSION, TrainConfig
 from handeye.train.metrics import classification_metrics, log_loss, roc_auc
 
@@ -134,39 +136,79 @@ def _device(d: _Dist, device: str | None) -> torch.device:
     return torch.device("cpu")
 
 
+@dataclass
+class Batch:
+    """Network inputs: images (B, 6, crop, crop) float, motions (B, 5), labels (B,), and
+    for pointer networks the pixel of p_T (B, 2) in the crop's [-1, 1] coordinates (NaN
+    where the data has no calibration), else None."""
+
+    images: torch.Tensor
+    motions: torch.Tensor
+    labels: torch.Tensor
+    pixels: torch.Tensor | None = None
+
+
 def prepare_batch(
-    batch: Sample, crop: int, device: torch.device, generator: torch.Generator | None
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    batch: Sequence[torch.Tensor],
+    crop: int,
+    device: torch.device,
+    generator: torch.Generator | None,
+) -> Batch:
     """Dataset items -> network inputs: random crops with ``generator`` (training), centre
-    crops without (validation, as the predictor does), normalised, on ``device``."""
-    i0, it, v, y = batch
+    crops without (validation, as the predictor does), normalised, on ``device``. A fifth
+    item (the pixel of p_T, from ``GraspSamples(pixels=True)``) follows its crop."""
+    i0, it, v, y = batch[:4]
     images = pair(i0, it)
-    images = random_crop(images, crop, generator) if generator else center_crop(images, crop)
-    return normalize(images.to(device, non_blocking=True)), v.to(device), y.to(device)
+    b, _, h, w = images.shape
+    if generator is not None:
+        tops, lefts = random_offsets(b, h, w, crop, generator)
+    else:  # the centre square, as center_crop takes it
+        tops, lefts = [(h - crop) // 2] * b, [(w - crop) // 2] * b
+    images = crop_at(images, tops, lefts, crop)
+    pixels = None
+    if len(batch) > 4:
+        corner = torch.tensor([lefts, tops], dtype=torch.float32).T  # (B, 2): x, y
+        pixels = ((batch[4] - corner) / crop * 2 - 1).to(device)
+    return Batch(
+        normalize(images.to(device, non_blocking=True)), v.to(device), y.to(device), pixels
+    )
 
 
 def train_step(
     model: nn.Module,
     optimizer: torch.optim.Optimizer,
-    images: torch.Tensor,
-    motions: torch.Tensor,
-    labels: torch.Tensor,
+    batch: Batch,
     amp: bool = False,
     positive_weight: float = 1.0,
+    pointer: tuple[float, float] = (1.0, 0.5),
+    generator: torch.Generator | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """One optimizer step on a prepared batch: images (B, 6, crop, crop) float, motions
-    (B, 5), labels (B,) -> (loss, logits (B,)), both detached.
+    """One optimizer step on a prepared batch -> (success loss, logits (B,)), both
+    detached.
 
     ``positive_weight`` w weighs the successes' cross-entropy w times, on the logit
     shifted by log w: the weighted loss is minimised by logit + log w = log(w p / (1 - p)),
     so the network's own logit stays log(p / (1 - p)), calibrated for the servo's fixed
-    thresholds, while the rare successes pull w times harder."""
-    with torch.autocast(images.device.type, dtype=torch.bfloat16, enabled=amp):
-        logits = model(images, motions)
+    thresholds, while the rare successes pull w times harder.
+
+    A batch with pixels trains a pointer network: ``pointer`` = (weight of the forward
+    model's squared pixel error, teacher-forcing fraction), see :class:`TrainConfig`."""
+    x, v, y = batch.images, batch.motions, batch.labels
+    with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=amp):
+        if batch.pixels is None:
+            logits, aux = model(x, v), None
+        else:
+            weight, teacher = pointer
+            use = torch.rand(len(y), 1, generator=generator).to(x.device) < teacher
+            forced = torch.where(use, batch.pixels, torch.full_like(batch.pixels, math.nan))
+            logits, predicted = model(x, v, forced)
+            known = batch.pixels.isfinite().all(1)
+            err = (predicted.float() - batch.pixels).pow(2).sum(1)
+            aux = weight * torch.where(known, err, 0.0).sum() / known.sum().clamp(min=1)
     w = torch.tensor(positive_weight, device=logits.device)  # w = 1: the plain loss
-    loss = binary_cross_entropy_with_logits(logits.float() + w.log(), labels, pos_weight=w)
+    loss = binary_cross_entropy_with_logits(logits.float() + w.log(), y, pos_weight=w)
     optimizer.zero_grad(set_to_none=True)
-    loss.backward()
+    (loss if aux is None else loss + aux).backward()
     optimizer.step()
     return loss.detach(), logits.detach()
 
@@ -192,7 +234,7 @@ def positive_weight(config: TrainConfig, data: Dataset[Sample]) -> float:
 
 
 def evaluate(
-    model: GraspNet,
+    model: GraspModel,
     data: Dataset[Sample],
     batch_size: int,
     device: torch.device,
@@ -206,17 +248,25 @@ def evaluate(
     the motor command says where the gripper will close). ``groups``: sample masks of
     named subsets, each scored the same way under ``"<name>/"``."""
     model.eval()
-    probs, labels = [], []
+    probs, labels, errors = [], [], []
+    crop = model.config.crop_size
     loader = DataLoader(data, batch_size=batch_size, shuffle=False)
     with torch.inference_mode():
-        for batch in loader:
-            x, v, y = prepare_batch(batch, model.config.crop_size, device, None)
-            probs.append(torch.sigmoid(model(x, v).float()).cpu().numpy())
-            labels.append(y.cpu().numpy())
+        for items in loader:
+            batch = prepare_batch(items, crop, device, None)
+            probs.append(torch.sigmoid(model(batch.images, batch.motions).float()).cpu().numpy())
+            labels.append(batch.labels.cpu().numpy())
+            if batch.pixels is not None and isinstance(model, PointerGraspNet):
+                predicted = model.locate(model.trunk(batch.images), batch.motions[:, None])
+                errors.append(((predicted[:, 0] - batch.pixels) * crop / 2).norm(dim=1).numpy())
     p = np.concatenate(probs) if probs else np.zeros(0)
     y_ = np.concatenate(labels) if labels else np.zeros(0)
-    final = data.final_step() if isinstance(data, GraspSamples) else None
+    steps = getattr(data, "final_step", None)  # GraspSamples and views of one
+    final = steps() if callable(steps) else None
     metrics = _metrics(p, y_, final, bins)
+    err = np.concatenate(errors) if errors else np.zeros(0)
+    if np.isfinite(err).any():  # the forward model: pixels off, in the crop
+        metrics["pixel_error"] = float(np.nanmean(err))
     for name, mask in (groups or {}).items():
         sub = _metrics(p[mask], y_[mask], None if final is None else final[mask], bins)
         metrics |= {f"{name}/{k}": v for k, v in sub.items()}
@@ -300,7 +350,7 @@ def fit(
     weight = positive_weight(config, train_set)
 
     torch.manual_seed(config.seed)
-    net = GraspNet(config.model)
+    net = build_model(config.model)
     if init is not None and not resume:
         net.load_state_dict(
             load_checkpoint(resolve_checkpoint(init), config.model).model.state_dict()
@@ -378,6 +428,7 @@ def fit(
     sampler = ResumableSampler(n_train, config.seed, d.rank, d.world_size)
     steps_per_epoch = math.ceil(sampler.per_rank / config.batch_size)
     amp = config.amp and dev.type == "cuda"
+    pointer = (config.pointer_weight, config.pointer_teacher)
     console = Console()
     stopped = False
     with _progress(progress and d.main) as bar:
@@ -398,9 +449,12 @@ def fit(
             )
             model.train()
             loss_sum, hits, seen = 0.0, 0.0, 0
-            for batch in loader:
-                x, v, y = prepare_batch(batch, config.model.crop_size, dev, crop_rng)
-                loss, logits = train_step(model, optimizer, x, v, y, amp, weight)
+            for items in loader:
+                batch = prepare_batch(items, config.model.crop_size, dev, crop_rng)
+                y = batch.labels
+                loss, logits = train_step(
+                    model, optimizer, batch, amp, weight, pointer, generator=crop_rng
+                )
                 step += 1
                 step_in_epoch += 1
                 loss_sum += float(loss) * len(y)
@@ -528,12 +582,15 @@ def train(
         raise TrainError(f"{data_dir}: no training attempts left after holding out validation")
     frames = np.asarray(index.column("steps").to_numpy(), dtype=np.int64) + 1
     cache = int(frames.sum()) * h * w * 3 <= config.cache_mb * 2**20
-    samples = GraspSamples(data_dir, attempts=train_ids, cache=cache)
+    pixels = config.model.architecture == "pointer"  # the forward model's labels
+    samples = GraspSamples(data_dir, attempts=train_ids, cache=cache, pixels=pixels)
     train_set: Dataset[Sample] = samples
     if config.final_step_repeat > 1:  # each attempt's last step listed that many times
         extra = np.flatnonzero(samples.final_step()).tolist() * (config.final_step_repeat - 1)
         train_set = Subset(samples, list(range(len(samples))) + extra)
-    val_set = GraspSamples(data_dir, attempts=val_ids, cache=cache) if val_ids else None
+    val_set = (
+        GraspSamples(data_dir, attempts=val_ids, cache=cache, pixels=pixels) if val_ids else None
+    )
     out = Path(out_dir)
     splits = {"train": train_ids, "val": val_ids}
     if resume and (out / "splits.json").is_file():

@@ -1,0 +1,154 @@
+"""The ``cpu`` preset's grasp success network: g(I_0, I_t, v) through a learned pointer.
+
+At the data one machine collects (thousands of attempts), the paper's Fig. 3 network
+does not learn where a motion v_t leads: one success bit per attempt is too weak a signal
+to teach the hand-eye mapping, and a tiled v added to local convolutions gives the
+network no easy way to point at the image location a motion ends at (BENCHMARKS.md,
+"Learning"). This network makes that mapping an explicit, separately supervised part:
+
+``locate``
+    a forward model of the gripper in the image: from (I_0, I_t) and v, the pixel where
+    the pose p_t + v appears (a small CoordConv net; v is added, after one MLP, to its
+    16x16 map). Trained on the pixel of p_T projected with the camera calibration
+    recorded with simulated data: a *training label only*, never an input.
+``score``
+    a success head that reads the ``patch_size`` patch of I_0 (the bin without the arm)
+    at that pixel, a spatial transformer (:func:`torch.nn.functional.grid_sample`),
+    together with v's change of yaw.
+
+At inference the network is g(I_0, I_t, v): images and the motion, no calibration,
+as the paper's. ``trunk`` runs the images once per observation, ``head`` scores N
+commands in one batched call (the servo's CEM), as :class:`GraspNet` does.
+"""
+
+from __future__ import annotations
+
+from typing import overload
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from handeye.model.config import IN_CHANNELS, MOTION_DIM, ModelConfig
+
+PointerFeatures = tuple[Tensor, Tensor]  # (map (B, C, s/4, s/4), I_0 (B, 3, s, s))
+
+
+def _block(c_in: int, c_out: int, stride: int) -> nn.Sequential:
+    """3x3 conv -> group norm (batch-size independent, as the servo scores one image) ->
+    ReLU."""
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, 3, stride, 1), nn.GroupNorm(4, c_out), nn.ReLU(inplace=True)
+    )
+
+
+def coordinates(b: int, h: int, w: int, like: Tensor) -> Tensor:
+    """(b, 2, h, w): x and y of each cell in [-1, 1] (CoordConv's extra channels)."""
+    ys = torch.linspace(-1, 1, h, device=like.device, dtype=like.dtype)
+    xs = torch.linspace(-1, 1, w, device=like.device, dtype=like.dtype)
+    grid = torch.stack(torch.meshgrid(xs, ys, indexing="xy"))
+    return grid.unsqueeze(0).expand(b, 2, h, w)
+
+
+def patches(images: Tensor, centers: Tensor, size: int) -> Tensor:
+    """images: (B, 3, S, S); centers: (B, 2) in [-1, 1] (x right, y down, the image's
+    edges at +-1) -> (B, 3, size, size): the axis-aligned patch of ``size`` pixels
+    centred there (the border repeated past the edges)."""
+    b, _, s, _ = images.shape
+    theta = torch.zeros(b, 2, 3, device=images.device, dtype=images.dtype)
+    theta[:, 0, 0] = theta[:, 1, 1] = size / s
+    theta[:, :, 2] = centers
+    grid = F.affine_grid(theta, [b, 3, size, size], align_corners=False)
+    return F.grid_sample(images, grid, align_corners=False, padding_mode="border")
+
+
+class PointerGraspNet(nn.Module):
+    """g(I_0, I_t, v): logits of p(success), and the pixel v leads to."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        if config.architecture != "pointer":
+            raise ValueError(f"PointerGraspNet: architecture must be 'pointer', got {config}")
+        self.config = config
+        c, s, p = config.filters, config.crop_size, config.patch_size
+        self.image_layers = nn.Sequential(  # (B, 6 + 2, s, s) -> (B, c, s/4, s/4)
+            _block(IN_CHANNELS + 2, c, 2), _block(c, c, 2), _block(c, c, 1)
+        )
+        self.motor = nn.Sequential(nn.Linear(MOTION_DIM, c), nn.ReLU(inplace=True), nn.Linear(c, c))
+        self.locator = nn.Sequential(  # (B*N, c + 2, s/4, s/4) -> (B*N, 2)
+            _block(c + 2, c, 2),
+            _block(c, c, 2),
+            nn.Flatten(),
+            nn.Linear(c * (s // 16) ** 2, config.fc_units),
+            nn.ReLU(inplace=True),
+            nn.Linear(config.fc_units, 2),
+        )
+        self.patch_layers = nn.Sequential(  # (B*N, 3, p, p) -> (B*N, c * (p/4)^2)
+            _block(3, c, 1), _block(c, c, 2), _block(c, c, 2), nn.Flatten()
+        )
+        self.success = nn.Sequential(
+            nn.Linear(c * (p // 4) ** 2 + 2, config.fc_units),
+            nn.ReLU(inplace=True),
+            nn.Linear(config.fc_units, 1),
+        )
+        gain = torch.ones(MOTION_DIM)
+        gain[:3] = 1.0 / config.motion_scale
+        self.motion_gain: Tensor
+        self.register_buffer("motion_gain", gain, persistent=False)  # from the config
+
+    def trunk(self, images: Tensor) -> PointerFeatures:
+        """images: (B, 6, s, s) normalised, I_0 first -> (the joint map, I_0)."""
+        b, _, h, w = images.shape
+        x = torch.cat([images, coordinates(b, h, w, images)], 1)
+        return self.image_layers(x), images[:, :3]
+
+    def locate(self, features: PointerFeatures, motions: Tensor) -> Tensor:
+        """motions: (B, N, 5) encoded, metres -> (B, N, 2): the predicted pixel of the
+        pose each motion leads to, in the crop's [-1, 1] coordinates (x right, y down)."""
+        fmap, _ = features
+        b, c, h, w = fmap.shape
+        n = motions.shape[1]
+        m = self.motor(motions * self.motion_gain)  # (B, N, C)
+        joined = (fmap.unsqueeze(1) + m[..., None, None]).reshape(b * n, c, h, w)
+        joined = torch.cat([joined, coordinates(b * n, h, w, joined)], 1)
+        out: Tensor = self.locator(joined)
+        return out.reshape(b, n, 2)
+
+    def score(self, features: PointerFeatures, motions: Tensor, pixels: Tensor) -> Tensor:
+        """Logits (B, N) of the I_0 patches at ``pixels`` (B, N, 2) with each motion's yaw."""
+        _, i0 = features
+        b, n = motions.shape[:2]
+        where = pixels.clamp(-1.2, 1.2).reshape(b * n, 2)
+        crops = patches(i0.repeat_interleave(n, 0), where, self.config.patch_size)
+        joined = torch.cat([self.patch_layers(crops), motions[..., 3:].reshape(b * n, 2)], 1)
+        out: Tensor = self.success(joined)
+        return out.reshape(b, n)
+
+    def head(self, features: PointerFeatures, motions: Tensor) -> Tensor:
+        """motions: (B, N, 5) -> logits (B, N), at the predicted pixels."""
+        return self.score(features, motions, self.locate(features, motions))
+
+    @overload
+    def forward(self, images: Tensor, motions: Tensor) -> Tensor: ...
+
+    @overload
+    def forward(
+        self, images: Tensor, motions: Tensor, teacher: Tensor
+    ) -> tuple[Tensor, Tensor]: ...
+
+    def forward(
+        self, images: Tensor, motions: Tensor, teacher: Tensor | None = None
+    ) -> Tensor | tuple[Tensor, Tensor]:
+        """images: (B, 6, s, s), motions: (B, 5) -> logits (B,).
+
+        With ``teacher`` (B, 2) (training): the success head reads the patch at the
+        teacher's pixel where it is finite, at the predicted one elsewhere (the
+        prediction detached there), and the result is ``(logits (B,), predicted
+        pixels (B, 2))``."""
+        features = self.trunk(images)
+        v = motions.unsqueeze(1)
+        pixels = self.locate(features, v)
+        if teacher is None:
+            return self.score(features, v, pixels).squeeze(1)
+        forced = torch.where(teacher.isfinite(), teacher, pixels[:, 0].detach())
+        return self.score(features, v, forced.unsqueeze(1)).squeeze(1), pixels[:, 0]

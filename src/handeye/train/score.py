@@ -1,0 +1,81 @@
+"""Any network's figures on any dataset: what it learned, and whether it reads v_t.
+
+``auc_moving_v_shuffled`` scores the moving steps (t < T) again with their v_t permuted
+among themselves: the images stay, the motions lose their link to them. A network that
+tells where a motion leads loses AUC there; one that judges the scene alone does not.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch.utils.data import Dataset
+
+from handeye.data.dataset import GraspSamples, Sample, Source
+from handeye.data.shards import read_index
+from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
+from handeye.train.trainer import evaluate
+
+
+class ShuffledMotions(Dataset[Sample]):
+    """``data`` with sample i's motion taken from sample ``order[i]`` (pixels dropped:
+    they belong to the original motion)."""
+
+    def __init__(self, data: GraspSamples, order: NDArray[np.int64]) -> None:
+        self.data, self.order = data, order
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def __getitem__(self, i: int) -> Sample:
+        i0, it, _, label = self.data[i][:4]
+        return i0, it, self.data[int(self.order[i])][2], label
+
+    def final_step(self) -> NDArray[np.bool_]:
+        return self.data.final_step()
+
+
+def score(
+    checkpoint: str | Path,
+    data: Source,
+    *,
+    batch_size: int = 256,
+    seed: int = 0,
+    cache_mb: int = 1024,
+    device: str = "cpu",
+) -> dict[str, Any]:
+    """Figures of ``checkpoint`` (a file or a run directory) on every sample of ``data``:
+    ``auc``, ``auc_moving``, ``auc_final``, ``auc_moving_v_shuffled``, ``loss``,
+    ``base_loss`` (and ``pixel_error`` for a pointer network on calibrated data), plus
+    the counts."""
+    path = resolve_checkpoint(checkpoint)
+    model = load_checkpoint(path).model
+    index = read_index(data)
+    frames = int(np.asarray(index.column("steps").to_numpy()).sum() + index.num_rows)
+    size = model.config.image_size
+    cache = frames * size * size * 3 <= cache_mb * 2**20
+    pointer = model.config.architecture == "pointer"
+    samples = GraspSamples(data, cache=cache, pixels=pointer)
+    dev = torch.device(device)
+    metrics = evaluate(model, samples, batch_size, dev)
+    moving = np.flatnonzero(~samples.final_step())
+    order = np.arange(len(samples))
+    order[moving] = np.random.default_rng(seed).permutation(moving)
+    shuffled = evaluate(model, ShuffledMotions(samples, order), batch_size, dev)
+    labels = samples.labels()
+    return {
+        "checkpoint": str(path),
+        "data": str(data),
+        "attempts": index.num_rows,
+        "samples": len(samples),
+        "moving_samples": len(moving),
+        "success_rate": float(index.column("label").to_numpy().mean()),
+        "positive_rate": float(labels.mean()),
+        **{k: metrics[k] for k in ("auc", "auc_moving", "auc_final", "loss", "base_loss")},
+        "auc_moving_v_shuffled": shuffled["auc_moving"],
+        **({"pixel_error": metrics["pixel_error"]} if "pixel_error" in metrics else {}),
+    }
