@@ -21,6 +21,7 @@ from handeye.model import (
     GraspNet,
     GraspPredictor,
     ModelConfig,
+    PointerGraspNet,
     load_checkpoint,
     save_checkpoint,
 )
@@ -246,3 +247,29 @@ def test_final_step_repeat_lists_the_last_steps_again(data: Path, tmp_path: Path
         )
     )
     assert run["train_samples"] == plain + 2 * run["train_attempts"]  # one last step each
+
+
+def test_the_pointer_network_learns_where_the_motion_ends(tmp_path: Path) -> None:
+    """On synthetic attempts whose records carry a calibration, the forward model's pixel
+    error falls well below a constant guess's, and resume stays exact for it too."""
+    root = tmp_path / "data"
+    with ShardWriter(root, {"synthetic": True}, records_per_shard=64) as w:
+        for r in make_records(120, steps=3, size=32, robots=3):
+            w.write(r)
+    model = ModelConfig(
+        architecture="pointer", image_size=32, crop_size=32, filters=8, fc_units=16, patch_size=8
+    )
+    config = TINY.model_copy(
+        update={"model": model, "epochs": 8, "batch_size": 16, "lr": 3e-3, "lr_decay": 1.0}
+    )
+    result = train(config, root, tmp_path / "run", progress=False)
+    errors = [h["val/pixel_error"] for h in result.history]
+    # a constant guess at the centre is about 12 px off (uniform final poses)
+    assert errors[-1] < 0.75 * errors[0] and errors[-1] < 7.0, errors
+    assert isinstance(load_checkpoint(result.best).model, PointerGraspNet)
+    part = train(config, root, tmp_path / "part", max_steps=7, progress=False)
+    resumed = train(config, root, tmp_path / "part", resume=True, max_steps=9, progress=False)
+    full = train(config, root, tmp_path / "full", max_steps=9, progress=False)
+    assert part.step == 7 and resumed.step == full.step == 9
+    for k, v in _weights(full.last).items():
+        assert torch.equal(v, _weights(resumed.last)[k]), k

@@ -25,6 +25,16 @@ OBJECTS = tuple(f"synthetic/obj_{k}" for k in range(6))
 CAMERA_HEIGHT = 0.7  # depth of the table, metres
 
 
+def calibration(size: int) -> dict[str, object]:
+    """A pinhole camera above the origin looking down whose pixels at the table height
+    are :func:`to_pixel`'s, as record ``extra`` keys (see ``Calibration.to_extra``)."""
+    view = np.diag([1.0, 1.0, -1.0, 1.0])  # x right, y down the image, depth downwards
+    view[2, 3] = CAMERA_HEIGHT
+    f = (CAMERA_HEIGHT - TABLE_Z) * size / (2 * WORKSPACE_HALF)
+    k = [[f, 0.0, size / 2], [0.0, f, size / 2], [0.0, 0.0, 1.0]]
+    return {"camera_T_base": view.tolist(), "intrinsics": k, "image_size": [size, size]}
+
+
 def to_pixel(xy: NDArray[np.float64], size: int) -> NDArray[np.float64]:
     """Robot-frame x, y ``(..., 2)`` to pixel column, row ``(..., 2)`` of the top view."""
     return (np.asarray(xy) + WORKSPACE_HALF) / (2 * WORKSPACE_HALF) * size
@@ -90,7 +100,7 @@ def make_record(
         variation={"robot": i % robots, "synthetic": True},
         started_at=float(i),
         finished_at=float(i) + 0.5,
-        extra={"blob_xy": blob.tolist()},
+        extra={"blob_xy": blob.tolist(), **calibration(size)},
     )
 
 
