@@ -72,13 +72,15 @@ def test_config_rejects_unknown_keys_and_options_of_the_other_policy() -> None:
         collect_config(4, robots=0)
 
 
-def test_out_that_is_a_file_is_a_clear_error(tmp_path: Path) -> None:
+def test_out_that_is_a_file_is_a_clear_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     afile = tmp_path / "data.txt"
     afile.write_text("not a directory")
     with pytest.raises(CollectError, match=r"--out .*data\.txt.*is a file"):
         collect(tiny_config(2), afile, progress=False)
-    with pytest.raises(CollectError, match="is a file"):
-        main(["collect", "--robots", "2", "--attempts", "2", "--out", str(afile)])
+    assert main(["collect", "--robots", "2", "--attempts", "2", "--out", str(afile)]) == 2
+    assert "handeye collect: error:" in capsys.readouterr().err
 
 
 def test_checkpoint_of_another_image_size_is_refused(tmp_path: Path) -> None:

@@ -300,7 +300,7 @@ def test_tiny_evaluation_in_the_cell(tmp_path: Path, capsys: pytest.CaptureFixtu
         "with_replacement: {session_attempts: 2, objects: 3}\n"
     )
     assert main(["evaluate", "--methods", "random,hand-engineered", *overrides]) == 0
-    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    printed = json.loads(capsys.readouterr().out)  # stdout holds the JSON document alone
     assert {r["method"] for r in printed["rates"]} == {"random", "hand-engineered"}
     assert all(r["n"] == 2 for r in printed["rates"])
     out = tmp_path / "out"

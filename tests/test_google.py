@@ -418,8 +418,8 @@ def test_cli_import_google(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     src = tmp_path / "grasping_dataset_052.tfrecord-00000-of-00001"
     write_tfrecord(src, [example_bytes(attempt_features()), b"not an example"])
     argv = ["data", "import-google", str(src), "--size", "16", "--out"]
-    with pytest.raises(GoogleDatasetError, match="record 1: not a tf"):
-        main([*argv, str(tmp_path / "strict")])  # a bad record fails the command
+    assert main([*argv, str(tmp_path / "strict")]) == 2  # a bad record fails the command
+    assert "record 1: not a tf" in capsys.readouterr().err
     with pytest.warns(UserWarning):
         assert main([*argv, str(tmp_path / "out"), "--skip-bad"]) == 0
     out = capsys.readouterr().out

@@ -7,22 +7,32 @@ Subcommands register themselves with :func:`command`; keep one block per subcomm
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
+import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 from typing import Any
+
+from handeye.errors import HandeyeError
 
 Handler = Callable[[argparse.Namespace], int | None]
 Builder = Callable[[argparse.ArgumentParser], Handler]
-Registry = dict[str, tuple[str, Builder]]
+#: name -> (help, example command line, builder)
+Registry = dict[str, tuple[str, str, Builder]]
 _COMMANDS: Registry = {}
+#: the environment variable that, set to 1, shows the traceback of a named error
+DEBUG_ENV = "HANDEYE_DEBUG"
 
 
-def _registrar(table: Registry) -> Callable[[str, str], Callable[[Builder], Builder]]:
-    """A decorator factory that files builders into ``table`` under a name and help."""
+def _registrar(table: Registry) -> Callable[[str, str, str], Callable[[Builder], Builder]]:
+    """A decorator factory that files builders into ``table`` under a name, a help line and
+    one example (shown in the command's ``--help``)."""
 
-    def decorator(name: str, help: str) -> Callable[[Builder], Builder]:
+    def decorator(name: str, help: str, example: str) -> Callable[[Builder], Builder]:
         def register(build: Builder) -> Builder:
-            table[name] = (help, build)
+            table[name] = (help, example, build)
             return build
 
         return register
@@ -34,15 +44,144 @@ def _registrar(table: Registry) -> Callable[[str, str], Callable[[Builder], Buil
 command = _registrar(_COMMANDS)
 
 
+class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Every flag's default in its help; the epilog (the example) as written. A default
+    of None (the preset's or the config's value, named in the help) or False (a switch)
+    is not shown."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default in (None, False) or action.required:
+            return action.help
+        return super()._get_help_string(action)
+
+
+def _add_parser(sub: Any, name: str, help_: str, example: str) -> argparse.ArgumentParser:
+    parser: argparse.ArgumentParser = sub.add_parser(
+        name,
+        help=help_,
+        description=help_,
+        epilog=f"example:\n  {example}\n",
+        formatter_class=_Formatter,
+    )
+    return parser
+
+
+# ---------------------------------------------------------------- flag values
+
+
+def _int_at_least(low: int, high: int | None = None) -> Callable[[str], int]:
+    """An argparse ``type``: an integer in ``low..high``, refused before anything runs."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low or (high is not None and value > high):
+            span = f">= {low}" if high is None else f"in {low}..{high}"
+            raise argparse.ArgumentTypeError(f"expected an integer {span}, got {value}")
+        return value
+
+    parse.__name__ = "int"  # argparse names the type in its messages
+    return parse
+
+
+positive_int = _int_at_least(1)
+nonnegative_int = _int_at_least(0)
+#: T, time steps of an attempt (AttemptConfig.steps)
+steps_int = _int_at_least(2, 50)
+
+
+def _float_in(low: float, high: float | None, low_open: bool, what: str) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        too_low = value <= low if low_open else value < low
+        if too_low or (high is not None and value > high) or value != value:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text}")
+        return value
+
+    parse.__name__ = "float"
+    return parse
+
+
+#: a probability or a fraction of a whole: 0..1
+probability = _float_in(0.0, 1.0, False, "a number in 0..1")
+#: a share that must hold something: (0, 1]
+fraction = _float_in(0.0, 1.0, True, "a number in (0, 1]")
+positive_float = _float_in(0.0, None, True, "a number > 0")
+
+
+def _fractions(text: str) -> list[float]:
+    """``--fractions``: a comma list of numbers in (0, 1]."""
+    values = [fraction(f.strip()) for f in text.split(",") if f.strip()]
+    if not values:
+        raise argparse.ArgumentTypeError(f"expected a comma list of numbers, got {text!r}")
+    return values
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr() -> Iterator[None]:
+    """Everything written to stdout (Python's and the C library's, e.g. PyBullet's
+    ``argv[0]=`` at connect) goes to stderr inside the block, so a ``--json`` command's
+    stdout holds its one JSON document alone."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no file descriptor 1 (an embedded interpreter)
+        saved = -1
+    if saved >= 0:
+        os.dup2(2, 1)
+    python_stdout, sys.stdout = sys.stdout, sys.stderr
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        sys.stdout = python_stdout
+        if saved >= 0:
+            os.dup2(saved, 1)
+            os.close(saved)
+
+
+def _import_pybullet_quietly() -> None:
+    """Import PyBullet with the C library's stderr sent to /dev/null: its import prints
+    a build-time line there, which would be a second line beside a one-line error."""
+    sys.stderr.flush()
+    try:
+        saved = os.dup(2)
+    except OSError:
+        return
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 2)
+    try:
+        import pybullet  # noqa: F401
+    except ImportError:
+        pass
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
+
+
+def _print_json(document: object) -> None:
+    print(json.dumps(document, indent=2))
+
+
 # ---------------------------------------------------------------- cameras / demo (sim)
 
 
-@command("demo", "the built-in demonstration: robots making random grasp attempts")
+@command(
+    "demo",
+    "the built-in demonstration: robots making random grasp attempts",
+    "handeye demo --robots 2 --attempts 3 --out runs/demo",
+)
 def _demo(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--out", default="runs/demo", help="output directory")
-    p.add_argument("--robots", type=int, default=4)
-    p.add_argument("--attempts", type=int, default=4, help="attempts per robot")
-    p.add_argument("--steps", type=int, default=3, help="time steps T per attempt")
+    p.add_argument("--robots", type=positive_int, default=4, help="robot ids 0..R-1")
+    p.add_argument("--attempts", type=positive_int, default=4, help="attempts per robot")
+    p.add_argument("--steps", type=steps_int, default=3, help="time steps T per attempt")
 
     def run(a: argparse.Namespace) -> int:
         from handeye.demo import run_demo
@@ -53,12 +192,18 @@ def _demo(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
-@command("cameras", "contact sheet of the robots' camera views (the paper's Fig. 7)")
+@command(
+    "cameras",
+    "contact sheet of the robots' camera views (the paper's Fig. 7)",
+    "handeye cameras --robots 14 --out sheet.png",
+)
 def _cameras(p: argparse.ArgumentParser) -> Handler:
-    p.add_argument("--robots", type=int, default=14, help="robot ids 0..N-1")
+    p.add_argument("--robots", type=positive_int, default=14, help="robot ids 0..N-1")
     p.add_argument("--out", required=True, help="PNG file to write")
     p.add_argument("--config", default=None, help="cell config YAML (default: built-in)")
-    p.add_argument("--size", type=int, default=None, help="image side in pixels")
+    p.add_argument(
+        "--size", type=positive_int, default=None, help="image side in pixels (default: 128)"
+    )
 
     def run(a: argparse.Namespace) -> int:
         from handeye.sim.sheet import write_contact_sheet
@@ -77,12 +222,16 @@ _DATA_COMMANDS: Registry = {}
 data_command = _registrar(_DATA_COMMANDS)
 
 
-@command("data", "datasets of grasp attempts: summary, pictures, imports")
+@command(
+    "data",
+    "datasets of grasp attempts: summary, checks, pictures, imports",
+    "handeye data info runs/demo/data",
+)
 def _data(p: argparse.ArgumentParser) -> Handler:
     sub = p.add_subparsers(dest="data_command", required=True)
     handlers: dict[str, Handler] = {}
-    for name, (help_, build) in _DATA_COMMANDS.items():
-        handlers[name] = build(sub.add_parser(name, help=help_, description=help_))
+    for name, (help_, example, build) in _DATA_COMMANDS.items():
+        handlers[name] = build(_add_parser(sub, name, help_, example))
 
     def run(a: argparse.Namespace) -> int | None:
         return handlers[a.data_command](a)
@@ -90,7 +239,11 @@ def _data(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
-@data_command("info", "attempts, images, success rates (per robot, round, T), objects, bytes")
+@data_command(
+    "info",
+    "attempts, images, success rates (per robot, round, T), objects, bytes",
+    "handeye data info runs/demo --json",
+)
 def _data_info(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("dir", help="dataset directory (of Parquet shards)")
     p.add_argument("--json", action="store_true", help="print JSON instead of tables")
@@ -111,11 +264,15 @@ def _data_info(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
-@data_command("show", "grid image of attempts: I_0, I_1..I_T and the label")
+@data_command(
+    "show",
+    "grid image of attempts: I_0, I_1..I_T and the label",
+    "handeye data show runs/demo/data --attempts 4 --out grid.png",
+)
 def _data_show(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("dir", help="dataset directory (of Parquet shards)")
     p.add_argument("--out", required=True, help="PNG file to write")
-    p.add_argument("--attempts", type=int, default=8, help="how many attempts (rows)")
+    p.add_argument("--attempts", type=positive_int, default=8, help="how many attempts (rows)")
 
     def run(a: argparse.Namespace) -> int:
         from handeye.data.inspect import show_grid
@@ -126,11 +283,17 @@ def _data_show(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
-@data_command("import-google", "convert Google Brain grasping TFRecords into handeye shards")
+@data_command(
+    "import-google",
+    "convert Google Brain grasping TFRecords into handeye shards",
+    "handeye data import-google grasping_dataset_057.tfrecord* --size 64 --out runs/google",
+)
 def _data_import_google(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("files", nargs="+", help="TFRecord files, or directories of *.tfrecord*")
     p.add_argument("--out", required=True, help="dataset directory to write shards into")
-    p.add_argument("--size", type=int, default=512, help="square image side; 0 = native 640x512")
+    p.add_argument(
+        "--size", type=nonnegative_int, default=512, help="square image side; 0 = native 640x512"
+    )
     p.add_argument("--skip-bad", action="store_true", help="warn about bad records, skip them")
 
     def run(a: argparse.Namespace) -> int:
@@ -145,10 +308,14 @@ def _data_import_google(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
-@data_command("resize", "copy a dataset with its images at another size (for another preset)")
+@data_command(
+    "resize",
+    "copy a dataset with its images at another size (for another preset)",
+    "handeye data resize runs/demo/data --size 32 --out runs/demo-32",
+)
 def _data_resize(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("dir", help="dataset directory (of Parquet shards)")
-    p.add_argument("--size", type=int, required=True, help="square image side to write")
+    p.add_argument("--size", type=positive_int, required=True, help="square image side to write")
     p.add_argument("--out", required=True, help="dataset directory to write; a rerun continues")
 
     def run(a: argparse.Namespace) -> int:
@@ -169,12 +336,18 @@ def _weight(text: str) -> float | str:
     if text == "balanced":
         return text
     try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number or 'balanced', got {text!r}") from None
+        return positive_float(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected a number > 0 or 'balanced', got {text!r}"
+        ) from None
 
 
-@command("train", "fit the grasp success network g(I_t, v_t) to a dataset of attempts")
+@command(
+    "train",
+    "fit the grasp success network g(I_t, v_t) to a dataset of attempts",
+    "handeye train runs/demo/data --epochs 2 --out runs/train-demo",
+)
 def _train(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("data", help="dataset directory (of Parquet shards)")
     p.add_argument("--out", required=True, help="run directory (checkpoints, config, TensorBoard)")
@@ -182,19 +355,27 @@ def _train(p: argparse.ArgumentParser) -> Handler:
         "--preset", default="cpu", choices=["cpu", "cpu-fig3", "paper"], help="model + training"
     )
     p.add_argument("--config", default=None, help="YAML with TrainConfig keys over the preset")
-    p.add_argument("--epochs", type=int, default=None)
-    p.add_argument("--batch-size", type=int, default=None)
-    p.add_argument("--lr", type=float, default=None, help="Adam learning rate")
+    p.add_argument("--epochs", type=positive_int, default=None, help="(default: the preset's)")
+    p.add_argument("--batch-size", type=positive_int, default=None, help="(default: the preset's)")
+    p.add_argument(
+        "--lr", type=positive_float, default=None, help="Adam learning rate (the preset's)"
+    )
     p.add_argument(
         "--positive-weight",
         type=_weight,
         default=None,
         help="the successes' loss weight: a number, or 'balanced' (failures / successes)",
     )
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--workers", type=int, default=None, help="DataLoader worker processes")
-    p.add_argument("--fraction", type=float, default=None, help="train on the first F by order")
-    p.add_argument("--max-steps", type=int, default=None, help="stop after N optimizer steps")
+    p.add_argument("--seed", type=nonnegative_int, default=None, help="(default: the preset's)")
+    p.add_argument(
+        "--workers", type=nonnegative_int, default=None, help="DataLoader worker processes"
+    )
+    p.add_argument(
+        "--fraction", type=fraction, default=None, help="train on the first F by order (all)"
+    )
+    p.add_argument(
+        "--max-steps", type=positive_int, default=None, help="stop after N optimizer steps"
+    )
     p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     p.add_argument("--init", default=None, help="start from this checkpoint's weights (fine-tune)")
     p.add_argument("--device", default=None, help="e.g. cpu, cuda:0 (default: cuda if present)")
@@ -230,21 +411,24 @@ def _train(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
-@command("score", "a network's AUC on a dataset: every step, moving steps, last step, v shuffled")
+@command(
+    "score",
+    "a network's AUC on a dataset: every step, moving steps, last step, v shuffled",
+    "handeye score runs/demo/data --checkpoint models/handeye-cpu.pt --json",
+)
 def _score(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("data", help="dataset directory (shards)")
     p.add_argument("--checkpoint", required=True, help="checkpoint file, or a run directory")
-    p.add_argument("--seed", type=int, default=0, help="the v_t shuffle's seed (0)")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="the v_t shuffle's seed")
     p.add_argument("--json", action="store_true", help="print one JSON document")
 
     def run(a: argparse.Namespace) -> int:
-        import json
-
         from handeye.train.score import score
 
-        result = score(a.checkpoint, a.data, seed=a.seed)
+        with _stdout_to_stderr() if a.json else contextlib.nullcontext():
+            result = score(a.checkpoint, a.data, seed=a.seed)
         if a.json:
-            print(json.dumps(result, indent=2))
+            _print_json(result)
         else:
             for k, v in result.items():
                 print(f"{k:>24}  {v:.4f}" if isinstance(v, float) else f"{k:>24}  {v}")
@@ -253,7 +437,11 @@ def _score(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
-@command("export", "copy a trained network without its training state (for shipping)")
+@command(
+    "export",
+    "copy a trained network without its training state (for shipping)",
+    'handeye export runs/train-demo --out model.pt --command "handeye train ..."',
+)
 def _export(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("checkpoint", help="checkpoint file, or a run directory (its best.pt)")
     p.add_argument("--out", required=True, help="checkpoint file to write (and OUT.json)")
@@ -294,12 +482,16 @@ def _export(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
-@command("servo", "closed-loop grasps with a trained network, drawn as in the paper's Fig. 3")
+@command(
+    "servo",
+    "closed-loop grasps with a trained network, drawn as in the paper's Fig. 3",
+    "handeye servo --checkpoint models/handeye-cpu.pt --attempts 2 --out runs/servo",
+)
 def _servo(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--checkpoint", required=True, help="checkpoint file, or a run directory")
-    p.add_argument("--robot-id", type=int, default=0)
-    p.add_argument("--attempts", type=int, default=3)
-    p.add_argument("--steps", type=int, default=10, help="step limit per attempt")
+    p.add_argument("--robot-id", type=nonnegative_int, default=0, help="the cell's robot")
+    p.add_argument("--attempts", type=positive_int, default=3, help="grasp attempts")
+    p.add_argument("--steps", type=steps_int, default=10, help="step limit per attempt")
     p.add_argument("--objects", default="novel", choices=["train", "novel"], help="object set")
     p.add_argument("--out", required=True, help="directory for GIFs, PNG frames, summary.json")
 
@@ -323,28 +515,40 @@ def _servo(p: argparse.ArgumentParser) -> Handler:
 # ---------------------------------------------------------------- collect (the fleet)
 
 
-@command("collect", "grasp attempts from a fleet of simulated robots (Ray actors) into shards")
+@command(
+    "collect",
+    "grasp attempts from a fleet of simulated robots (Ray actors) into shards",
+    "handeye collect --robots 2 --attempts 20 --steps 3 --out runs/collect",
+)
 def _collect(p: argparse.ArgumentParser) -> Handler:
-    p.add_argument("--robots", type=int, default=14, help="robot ids 0..R-1, one actor each")
-    p.add_argument("--attempts", type=int, required=True, help="N in total; a rerun continues")
-    p.add_argument("--steps", type=int, default=None, help="T: time steps per attempt")
+    p.add_argument(
+        "--robots", type=positive_int, default=14, help="robot ids 0..R-1, one actor each"
+    )
+    p.add_argument(
+        "--attempts", type=positive_int, required=True, help="N in total; a rerun continues"
+    )
+    p.add_argument("--steps", type=steps_int, default=None, help="T: time steps per attempt (5)")
     p.add_argument("--out", required=True, help="dataset directory (shared by all robots)")
-    p.add_argument("--round", type=int, default=None, help="collection round (default 0)")
+    p.add_argument("--round", type=nonnegative_int, default=None, help="collection round (0)")
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
     p.add_argument("--checkpoint", default=None, help="run dir or .pt: ε-greedy servo policy")
-    p.add_argument("--epsilon", type=float, default=None, help="ε of the servo policy (0.1)")
+    p.add_argument("--epsilon", type=probability, default=None, help="ε of the servo policy (0.1)")
     p.add_argument("--cell-preset", default="cpu", choices=["cpu", "paper"])
     p.add_argument("--cell-config", default=None, help="cell config YAML over the preset")
-    p.add_argument("--records-per-shard", type=int, default=None, help="shard size (16)")
-    p.add_argument("--cpus-per-robot", type=float, default=None, help="default: CPUs shared")
+    p.add_argument("--records-per-shard", type=positive_int, default=None, help="shard size (16)")
+    p.add_argument(
+        "--cpus-per-robot", type=positive_float, default=None, help="(default: CPUs shared)"
+    )
     p.add_argument(
         "--random-approach",
-        type=float,
+        type=probability,
         default=None,
         help="random policy: move this fraction of the way to a random grasp point (0)",
     )
     p.add_argument("--objects", default=None, choices=["train", "novel"], help="object set (train)")
-    p.add_argument("--seed", type=int, default=None, help="mixed into every attempt's seed (0)")
+    p.add_argument(
+        "--seed", type=nonnegative_int, default=None, help="mixed into every attempt's seed (0)"
+    )
 
     def run(a: argparse.Namespace) -> int:
         from handeye.collect import collect, collect_config
@@ -376,13 +580,15 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
 def _evaluation_flags(p: argparse.ArgumentParser, protocol: str) -> None:
     """The flags of an EvaluationConfig shared by ``evaluate`` and ``data-study``."""
     p.add_argument("--protocol", default=protocol, choices=["with", "without", "both"])
-    p.add_argument("--attempts", type=int, default=None, help="with replacement (100)")
-    p.add_argument("--repetitions", type=int, default=None, help="without replacement (4)")
-    p.add_argument("--workers", type=int, default=None, help="Ray workers; 0/1: in process")
+    p.add_argument("--attempts", type=positive_int, default=None, help="with replacement (100)")
+    p.add_argument("--repetitions", type=positive_int, default=None, help="without replacement (4)")
+    p.add_argument(
+        "--workers", type=nonnegative_int, default=None, help="Ray workers; 0/1: in process (0)"
+    )
     p.add_argument("--objects", default=None, choices=["train", "novel"], help="(novel)")
-    p.add_argument("--steps", type=int, default=None, help="T: step limit per attempt (10)")
-    p.add_argument("--robots", type=int, default=None, help="robot ids 0..R-1 (4)")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--steps", type=steps_int, default=None, help="T: step limit per attempt (10)")
+    p.add_argument("--robots", type=positive_int, default=None, help="robot ids 0..R-1 (4)")
+    p.add_argument("--seed", type=nonnegative_int, default=None, help="(0)")
     p.add_argument("--success", default=None, choices=["truth", "detector"], help="(truth)")
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
 
@@ -410,7 +616,46 @@ def _evaluation_overrides(a: argparse.Namespace, prefix: str = "") -> dict[str, 
     return {prefix + k: v for k, v in given.items() if v is not None}
 
 
-@command("evaluate", "the paper's evaluation protocols: Table 1 with Wilson intervals, a bar plot")
+def _claim_evaluation(out: Path, config: dict[str, Any], checkpoint: str | None) -> None:
+    """Refuse an ``--out`` that holds an evaluation of other settings (its tables would be
+    overwritten); say so on stderr when a rerun goes on with finished sessions there."""
+    from handeye.config import WHERE_IT_RUNS, ConfigError
+    from handeye.model.checkpoint import resolve_checkpoint
+
+    def what(c: dict[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in c.items() if k not in WHERE_IT_RUNS}
+
+    report, journal = out / "evaluation.json", out / "jobs.jsonl"
+    if report.is_file():
+        try:
+            earlier = json.loads(report.read_text())
+        except json.JSONDecodeError as e:
+            raise ConfigError(f"{report}: not readable JSON ({e}); use another --out") from None
+        ckpt = None if checkpoint is None else str(resolve_checkpoint(checkpoint))
+        needs = any(m in ("servo", "open-loop") for m in config.get("methods", []))
+        same_ckpt = not needs or earlier.get("checkpoint") == ckpt
+        if what(earlier.get("config", {})) != what(config) or not same_ckpt:
+            diff = sorted(
+                k for k in set(config) | set(earlier.get("config", {}))
+                if k not in WHERE_IT_RUNS and config.get(k) != earlier.get("config", {}).get(k)
+            ) + ([] if same_ckpt else ["--checkpoint"])  # fmt: skip
+            raise ConfigError(
+                f"--out {out}: holds an evaluation of other settings ({', '.join(diff)} "
+                "differ); use a new --out, or the same settings to continue it"
+            )
+    if journal.is_file() and journal.stat().st_size:
+        print(
+            f"{journal}: sessions finished there with the same settings are reused; "
+            "a new --out runs them all again",
+            file=sys.stderr,
+        )
+
+
+@command(
+    "evaluate",
+    "the paper's evaluation protocols: Table 1 with Wilson intervals, a bar plot",
+    "handeye evaluate --checkpoint models/handeye-cpu.pt --protocol with --out runs/eval",
+)
 def _evaluate(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--checkpoint", default=None, help="checkpoint file or training run directory")
     p.add_argument(
@@ -432,8 +677,6 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--json", action="store_true", help="print the rates as JSON")
 
     def run(a: argparse.Namespace) -> int:
-        import json
-
         from handeye.baselines import METHODS, NEEDS_NETWORK
         from handeye.evaluate import ConditionsConfig, evaluate, evaluation_config
 
@@ -453,10 +696,12 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
             conditions = ConditionsConfig.from_names(names).model_dump()
             overrides.update({f"conditions.{k}": v for k, v in conditions.items()})
         config = evaluation_config(a.config, **overrides)
-        result = evaluate(config, a.checkpoint, a.out)
+        _claim_evaluation(Path(a.out), config.model_dump(mode="json"), a.checkpoint)
+        with _stdout_to_stderr() if a.json else contextlib.nullcontext():
+            result = evaluate(config, a.checkpoint, a.out)
         if a.json:
             files = {k: str(v) for k, v in result.files.items()}
-            print(json.dumps({"rates": [r.to_dict() for r in result.rates], "files": files}))
+            _print_json({"rates": [r.to_dict() for r in result.rates], "files": files})
         else:
             _print_tables(result)
         return 0
@@ -464,16 +709,22 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
-@command("loop", "the paper's schedule: random round, then 4 refits with the servo collecting")
+@command(
+    "loop",
+    "the paper's schedule: random round, then 4 refits with the servo collecting",
+    "handeye loop --preset cpu --out runs/loop",
+)
 def _loop(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--out", required=True, help="directory for every round's data and models")
     p.add_argument("--preset", default="cpu", choices=["cpu", "paper"])
-    p.add_argument("--attempts", type=int, default=None, help="total attempts over all rounds")
-    p.add_argument("--robots", type=int, default=None)
-    p.add_argument("--epochs", type=int, default=None, help="epochs per refit")
+    p.add_argument(
+        "--attempts", type=positive_int, default=None, help="total attempts over all rounds"
+    )
+    p.add_argument("--robots", type=positive_int, default=None, help="(the preset's)")
+    p.add_argument("--epochs", type=positive_int, default=None, help="epochs per refit")
     p.add_argument(
         "--interleave",
-        type=float,
+        type=probability,
         default=0.0,
         help="fraction of the random attempts moved after each servo round, closing in with "
         "that round's T (default 0: all random attempts first, as in the paper)",
@@ -482,7 +733,7 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
         "--warm-start", action="store_true", help="start each refit from the previous network"
     )
     p.add_argument(
-        "--seed", type=int, default=0, help="seed of the attempts and of every refit (0)"
+        "--seed", type=nonnegative_int, default=0, help="seed of the attempts and of every refit"
     )
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster")
 
@@ -511,7 +762,11 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
-@command("data-study", "Table 2: the servo retrained on the first 12, 25, 50, 100 pct of a dataset")
+@command(
+    "data-study",
+    "Table 2: the servo retrained on the first 12, 25, 50, 100 pct of a dataset",
+    "handeye data-study runs/loop/data --fractions 0.25,1 --out runs/study",
+)
 def _data_study(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("data", help="dataset directory (of Parquet shards)")
     p.add_argument("--out", required=True, help="directory for models, evaluations, table, plot")
@@ -519,8 +774,10 @@ def _data_study(p: argparse.ArgumentParser) -> Handler:
         "--preset", default="cpu", choices=["cpu", "cpu-fig3", "paper"], help="model + training"
     )
     p.add_argument("--config", default=None, help="YAML with StudyConfig keys over the preset")
-    p.add_argument("--fractions", default=None, help="comma list (0.12,0.25,0.5,1)")
-    p.add_argument("--epochs", type=int, default=None, help="epochs of every training run")
+    p.add_argument(
+        "--fractions", type=_fractions, default=None, help="comma list (0.12,0.25,0.5,1)"
+    )
+    p.add_argument("--epochs", type=positive_int, default=None, help="epochs of every training run")
     _evaluation_flags(p, protocol="without")
 
     def run(a: argparse.Namespace) -> int:
@@ -528,7 +785,7 @@ def _data_study(p: argparse.ArgumentParser) -> Handler:
 
         overrides = _evaluation_overrides(a, prefix="evaluation.")
         if a.fractions is not None:
-            overrides["fractions"] = [float(f) for f in a.fractions.split(",") if f.strip()]
+            overrides["fractions"] = a.fractions
         if a.epochs is not None:
             overrides["train.epochs"] = a.epochs
         result = data_study(study_config(a.preset, a.config, **overrides), a.data, a.out)
@@ -538,12 +795,16 @@ def _data_study(p: argparse.ArgumentParser) -> Handler:
     return run
 
 
-@command("reproduce", "the whole paper: loop, final model, Tables 1 and 2, a servo GIF, a report")
+@command(
+    "reproduce",
+    "the whole paper: loop, final model, Tables 1 and 2, a servo GIF, a report",
+    "handeye reproduce --preset tiny --out runs/tiny",
+)
 def _reproduce(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--out", required=True, help="output directory; a rerun continues it")
     p.add_argument("--preset", default="cpu", choices=["tiny", "cpu", "paper"])
     p.add_argument("--config", default=None, help="YAML with ReproduceConfig keys over the preset")
-    p.add_argument("--workers", type=int, default=None, help="evaluation workers (Ray)")
+    p.add_argument("--workers", type=nonnegative_int, default=None, help="evaluation workers (Ray)")
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
 
     def run(a: argparse.Namespace) -> int:
@@ -561,19 +822,53 @@ def _reproduce(p: argparse.ArgumentParser) -> Handler:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from handeye import __version__
+
     parser = argparse.ArgumentParser(
-        prog="handeye", description="Learning hand-eye coordination for robotic grasping."
+        prog="handeye",
+        description="Learning hand-eye coordination for robotic grasping.",
+        epilog="example:\n  handeye demo --out runs/demo\n\n"
+        "'handeye CMD --help' shows a command's flags, their defaults and an example.",
+        formatter_class=_Formatter,
+    )
+    parser.add_argument("--version", action="version", version=f"handeye {__version__}")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help=f"show the traceback of a refused input (or set {DEBUG_ENV}=1)",
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    for name, (help_, build) in _COMMANDS.items():
-        p = sub.add_parser(name, help=help_, description=help_)
+    for name, (help_, example, build) in _COMMANDS.items():
+        p = _add_parser(sub, name, help_, example)
         p.set_defaults(_run=build(p))
     return parser
 
 
+def error_line(error: BaseException) -> str:
+    """A named error's message on one line (pydantic's and others' run over several)."""
+    from handeye.config import one_line
+
+    return one_line(str(error)) or type(error).__name__
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """The error boundary: a named error (:class:`HandeyeError`) is a bad input, told in
+    one line ``handeye CMD: error: ...`` on stderr with exit status 2; ``--debug`` or
+    HANDEYE_DEBUG=1 shows its traceback instead. Any other exception is a bug and keeps
+    its traceback."""
     args = build_parser().parse_args(argv)
-    return int(args._run(args) or 0)
+    debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
+    _import_pybullet_quietly()
+    try:
+        return int(args._run(args) or 0)
+    except HandeyeError as e:
+        if debug:
+            raise
+        name = " ".join(
+            x for x in ("handeye", args.command, getattr(args, "data_command", None)) if x
+        )
+        print(f"{name}: error: {error_line(e)}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -16,6 +16,8 @@ from typing import Any, TypeVar
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 
+from handeye.errors import HandeyeError
+
 C = TypeVar("C", bound="Config")
 
 CONFIG_FORMAT_VERSION = 1
@@ -30,7 +32,7 @@ class Config(BaseModel):
         return json.dumps(self.model_dump(mode="json"), indent=2, sort_keys=True)
 
 
-class ConfigError(ValueError):
+class ConfigError(ValueError, HandeyeError):
     """A config file or override that does not fit its schema."""
 
 
@@ -92,13 +94,16 @@ def config_over(
     """:func:`load_config` over ``base`` (e.g. a preset's dump): the YAML file's keys on
     top of it (nested blocks merged), then the dotted overrides."""
     data: dict[str, Any] = copy.deepcopy(dict(base))
-    where = "overrides"
+    where = ""
     if path is not None:
         p = Path(path)
-        where = str(p)
+        where = f"{p}: "
         if not p.is_file():
             raise ConfigError(f"{p}: config file not found")
-        loaded = yaml.safe_load(p.read_text())
+        try:
+            loaded = yaml.safe_load(p.read_text())
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{p}: not valid YAML: {_yaml_problem(e)}") from None
         if loaded is None:
             loaded = {}
         if not isinstance(loaded, dict):
@@ -114,4 +119,33 @@ def config_over(
     try:
         return cls.model_validate(data)
     except ValidationError as e:
-        raise ConfigError(f"{where}: invalid {cls.__name__}:\n{e}") from None
+        raise ConfigError(f"{where}invalid {cls.__name__}: {describe_validation(e)}") from None
+
+
+def _yaml_problem(error: yaml.YAMLError) -> str:
+    """Where and what, without the parser's quoted snippet."""
+    mark = getattr(error, "problem_mark", None)
+    problem = getattr(error, "problem", None)
+    if mark is None or problem is None:
+        return one_line(str(error))
+    return f"line {mark.line + 1}, column {mark.column + 1}: {problem}"
+
+
+def one_line(text: str) -> str:
+    """``text`` with its lines joined by "; " and runs of spaces collapsed: a message for
+    one line of a terminal."""
+    return "; ".join(" ".join(line.split()) for line in text.splitlines() if line.strip())
+
+
+def describe_validation(error: ValidationError) -> str:
+    """A pydantic error on one line: each failing key (dotted) with what was wrong and
+    the value given, e.g. ``attempt.steps: Input should be greater than or equal to 1
+    (got 0)``."""
+    parts = []
+    for item in error.errors():
+        key = ".".join(str(k) for k in item["loc"]) or "(top level)"
+        got = repr(item.get("input"))
+        got = got if len(got) <= 60 else got[:57] + "..."
+        shown = "" if item["type"] == "missing" else f" (got {got})"
+        parts.append(f"{key}: {item['msg']}{shown}")
+    return one_line("; ".join(parts))

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from handeye.errors import HandeyeError
+
 FloatArray = NDArray[np.float64]
 
 POSE_DIM = 4
@@ -115,7 +117,7 @@ class Workspace:
         return p
 
 
-class WorkspaceError(ValueError):
+class WorkspaceError(ValueError, HandeyeError):
     """A commanded pose outside the robot's workspace."""
 
 

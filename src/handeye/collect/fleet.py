@@ -41,6 +41,7 @@ from handeye import __version__
 from handeye.collect.episode import AttemptConfig, run_attempt
 from handeye.config import Config, ConfigError, load_config
 from handeye.data.shards import episode_ids, list_shards, read_index, shard_config
+from handeye.errors import HandeyeError
 from handeye.servo.servo import ServoConfig
 from handeye.sim.config import CellConfig, cell_config
 
@@ -65,7 +66,7 @@ _SAME_ROUND = (
 )
 
 
-class CollectError(RuntimeError):
+class CollectError(RuntimeError, HandeyeError):
     """A collection that cannot start or cannot go on (bad output, a robot failing)."""
 
 
@@ -253,7 +254,12 @@ class RobotWorker:
         eid = episode_id(cfg.round, k, index)
         objects = cell.object_names()
         attempt = run_attempt(
-            cell, self.policy, np.random.default_rng(seed), cfg.attempt, cell.held_object
+            cell,
+            self.policy,
+            np.random.default_rng(seed),
+            cfg.attempt,
+            cell.held_object,
+            cell.object_positions,
         )
         record = attempt.record(
             episode_id=eid,

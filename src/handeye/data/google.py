@@ -42,6 +42,7 @@ from scipy.spatial.transform import Rotation
 from handeye.data.resize import centre_square, nearest_square
 from handeye.data.schema import EpisodeRecord
 from handeye.data.tfrecord import RawRecord, Skipped, TFRecordError, read_tfrecord
+from handeye.errors import HandeyeError
 from handeye.geometry import FloatArray, encode_motion, motion
 
 OnError = Literal["raise", "skip"]
@@ -83,7 +84,7 @@ def key_params(n: int) -> str:
 REQUIRED_KEYS = (KEY_CLEAR_VIEW, KEY_STEPS, KEY_SUCCESS, KEY_GRIPPER, KEY_ROBOT)
 
 
-class GoogleDatasetError(ValueError):
+class GoogleDatasetError(ValueError, HandeyeError):
     """An attempt that cannot be converted; names the file, record index and key."""
 
     def __init__(self, file: str, index: int, key: str | None, reason: str) -> None:

@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 from PIL import Image
 
 from handeye.data.schema import SCHEMA_VERSION, SUPPORTED_SCHEMA_VERSIONS, EpisodeRecord
+from handeye.errors import HandeyeError
 
 OnError = Literal["raise", "skip"]
 
@@ -106,7 +107,7 @@ INDEX_COLUMNS = (
 )
 
 
-class DatasetError(ValueError):
+class DatasetError(ValueError, HandeyeError):
     """A shard or dataset directory that cannot be read as handeye episodes."""
 
 

@@ -22,6 +22,8 @@ from typing import Literal
 
 import crc32c
 
+from handeye.errors import HandeyeError
+
 OnError = Literal["raise", "skip"]
 
 _MASK_DELTA = 0xA282EAD8
@@ -30,7 +32,7 @@ _HEADER = struct.Struct("<QI")  # length, masked crc of the length
 _FOOTER = struct.Struct("<I")  # masked crc of the data
 
 
-class TFRecordError(ValueError):
+class TFRecordError(ValueError, HandeyeError):
     """A record whose framing or CRC is wrong; the message names the file and index."""
 
     def __init__(self, file: str, index: int, reason: str) -> None:

@@ -21,6 +21,7 @@ from typing import Any
 import torch
 from pydantic import ValidationError
 
+from handeye.errors import HandeyeError
 from handeye.model.build import GraspModel, build_model
 from handeye.model.config import ModelConfig
 
@@ -29,7 +30,7 @@ CHECKPOINT_FORMAT_VERSION = 2  # 2: the motor input is scaled (ModelConfig.motio
 SUPPORTED_CHECKPOINT_VERSIONS = (2,)
 
 
-class CheckpointError(ValueError):
+class CheckpointError(ValueError, HandeyeError):
     """A file that is not a readable checkpoint of the expected model."""
 
 
@@ -128,7 +129,12 @@ def load_checkpoint(
     try:
         raw = torch.load(p, map_location=map_location, weights_only=True)
     except Exception as e:  # torch raises several types for foreign or corrupt files
-        raise CheckpointError(f"{p}: not a readable checkpoint: {e}") from None
+        # torch's own message suggests weights_only=False, which would run pickled code
+        raise CheckpointError(
+            f"{p}: not a readable checkpoint ({type(e).__name__}): expected a file written "
+            "by handeye train or handeye export; this one is truncated, corrupt or another "
+            "kind of file"
+        ) from e
     if not isinstance(raw, dict) or raw.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{p}: not a {CHECKPOINT_FORMAT} checkpoint (no 'format' marker)")
     version = raw.get("format_version")

@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from pydantic import Field, model_validator
 
 from handeye.config import Config
+from handeye.errors import HandeyeError
 from handeye.geometry import FloatArray, Workspace, as_pose
 
 ScoreFn = Callable[[FloatArray], ArrayLike]
@@ -82,7 +83,7 @@ class CemConfig(Config):
         return self
 
 
-class CemConstraintError(ValueError):
+class CemConstraintError(ValueError, HandeyeError):
     """No (or too few) commands satisfy the constraints: workspace, yaw, user region."""
 
 

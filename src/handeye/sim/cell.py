@@ -19,6 +19,7 @@ import pybullet_data
 from numpy.typing import ArrayLike, NDArray
 from pybullet_utils.bullet_client import BulletClient
 
+from handeye.errors import HandeyeError
 from handeye.geometry import FloatArray, Workspace, as_pose, wrap_angle
 from handeye.robot import Calibration, Observation
 from handeye.sim.config import CellConfig
@@ -39,7 +40,7 @@ _TABLE_POS = (0.60, 0.0, -0.89)
 _BIN_POS = (0.74, 0.075, -0.26)
 
 
-class SimulationError(RuntimeError):
+class SimulationError(RuntimeError, HandeyeError):
     """The simulation could not be brought back to a valid state."""
 
 
@@ -477,6 +478,11 @@ class SimCell:
             self._settle()
             done.append(f"returned {len(escaped)}")
         return done
+
+    def object_positions(self) -> dict[str, list[float]]:
+        """Ground truth: every object's position (x, y, z) in the robot's frame, by name
+        (recorded with the images as a training aid, see ``run_attempt``)."""
+        return {k: [round(float(x), 5) for x in self.object_position(k)] for k in self._objects}
 
     def object_position(self, name: str) -> FloatArray:
         """Ground truth position of an object (tests and visualisation only)."""

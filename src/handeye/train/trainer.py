@@ -47,6 +47,7 @@ from handeye.data.dataset import (
     split_by_robot,
 )
 from handeye.data.shards import read_index
+from handeye.errors import HandeyeError
 from handeye.model.build import GraspModel, build_model
 from handeye.model.checkpoint import (
     CHECKPOINT_FORMAT_VERSION,
@@ -66,7 +67,7 @@ RESUMABLE_CHANGES = frozenset({"epochs", "num_workers", "log_every", "checkpoint
 _TRAIN_STATE_KEYS = ("progress", "optimizer", "scheduler", "crop_rng", "torch_rng")
 
 
-class TrainError(ValueError):
+class TrainError(ValueError, HandeyeError):
     """Data, a run directory or a config that the trainer cannot use as given."""
 
 
