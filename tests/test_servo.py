@@ -200,3 +200,22 @@ def test_servo_decides_alike_on_the_folded_fp32_predictor() -> None:
     np.testing.assert_allclose(fast.cem.scores, ref.cem.scores, rtol=0, atol=1e-5)
     assert fast.branch == ref.branch
     np.testing.assert_array_equal(fast.target, ref.target)
+
+
+def test_ground_truth_is_taken_with_every_frame_and_kept_in_extra() -> None:
+    robot, calls = FakeRobot(), []
+
+    def truth() -> dict[str, list[float]]:
+        calls.append(len(robot.history))
+        return {"obj": [0.5, 0.0, float(len(calls))]}
+
+    attempt = run_attempt(
+        robot, RandomPolicy(), np.random.default_rng(0), AttemptConfig(steps=3), truth=truth
+    )
+    assert attempt.truth is not None and len(attempt.truth) == len(attempt.images) == 4
+    record = attempt.record(
+        episode_id="e", robot_id=0, attempt=0, round=0, seed=0, policy="random",
+        objects=["obj"], variation={}, extra={"k": 1},
+    )  # fmt: skip
+    assert record.extra["k"] == 1
+    assert [f["obj"][2] for f in record.extra["truth"]["objects_at_image"]] == [1, 2, 3, 4]

@@ -42,7 +42,12 @@ def run_demo(
             seed = int(np.random.SeedSequence([robot_id, attempt]).generate_state(1)[0])
             objects = cell.object_names()
             attempt_result = run_attempt(
-                cell, RandomPolicy(), np.random.default_rng(seed), attempt_config, cell.held_object
+                cell,
+                RandomPolicy(),
+                np.random.default_rng(seed),
+                attempt_config,
+                cell.held_object,
+                cell.object_positions,
             )
             writer.write(
                 attempt_result.record(

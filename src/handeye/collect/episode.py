@@ -54,7 +54,8 @@ def on_table(target: FloatArray, table_height: float) -> FloatArray:
 @dataclass
 class Attempt:
     """What one attempt measured. ``images``/``depths``: T+1 frames (I_0..I_T);
-    ``poses``/``commanded``: (T, 4); ``decisions``: the policy's diagnostics per move."""
+    ``poses``/``commanded``: (T, 4); ``decisions``: the policy's diagnostics per move;
+    ``truth``: the simulator's object positions at each frame, when asked for."""
 
     images: list[NDArray[np.uint8]]
     depths: list[NDArray[np.float32]]
@@ -65,6 +66,7 @@ class Attempt:
     closed_by: Literal["policy", "step_limit"]
     started_at: float
     finished_at: float
+    truth: list[dict[str, list[float]]] | None = None
 
     @property
     def steps(self) -> int:
@@ -89,8 +91,12 @@ class Attempt:
         epsilon: float = 0.0,
         extra: dict[str, object] | None = None,
     ) -> EpisodeRecord:
-        """The attempt as a dataset record, with its bookkeeping attached."""
+        """The attempt as a dataset record, with its bookkeeping attached; the ground
+        truth, if recorded, goes to ``extra["truth"]`` (a training aid, never an input)."""
         d = self.detection
+        extra = dict(extra or {})
+        if self.truth is not None:
+            extra["truth"] = {"objects_at_image": self.truth}
         return EpisodeRecord(
             episode_id=episode_id,
             robot_id=robot_id,
@@ -113,7 +119,7 @@ class Attempt:
             epsilon=epsilon,
             started_at=self.started_at,
             finished_at=self.finished_at,
-            extra=dict(extra or {}),
+            extra=extra,
         )
 
 
@@ -123,10 +129,12 @@ def run_attempt(
     rng: np.random.Generator,
     config: AttemptConfig | None = None,
     held_object: Callable[[], str | None] | None = None,
+    truth: Callable[[], dict[str, list[float]]] | None = None,
 ) -> Attempt:
     """Run one attempt of at most ``config.steps`` time steps with ``policy``.
 
     ``held_object``: the simulator's ground truth, recorded beside the detector's label.
+    ``truth``: the simulator's object positions (name -> x, y, z), taken with every frame.
     """
     cfg = config or AttemptConfig()
     started = time.time()
@@ -134,6 +142,7 @@ def run_attempt(
     robot.move_out_of_view()
     first = robot.observe(depth=True)
     images, depths = [first.rgb], [_depth(first.depth)]
+    seen = [truth()] if truth is not None else None
     poses: list[FloatArray] = []
     commanded: list[FloatArray] = []
     decisions: list[ServoStep] = []
@@ -143,6 +152,8 @@ def run_attempt(
         obs = robot.observe(depth=True)
         images.append(obs.rgb)
         depths.append(_depth(obs.depth))
+        if seen is not None and truth is not None:
+            seen.append(truth())
         poses.append(robot.pose())
         if t == last:
             commanded.append(poses[-1])  # close without moving
@@ -167,6 +178,7 @@ def run_attempt(
         closed_by=closed_by,  # type: ignore[arg-type]
         started_at=started,
         finished_at=time.time(),
+        truth=seen,
     )
 
 

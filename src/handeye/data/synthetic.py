@@ -100,7 +100,11 @@ def make_record(
         variation={"robot": i % robots, "synthetic": True},
         started_at=float(i),
         finished_at=float(i) + 0.5,
-        extra={"blob_xy": blob.tolist(), **calibration(size)},
+        extra={
+            "blob_xy": blob.tolist(),
+            "truth": {"objects_at_image": [{"blob": [*blob.tolist(), TABLE_Z]}] * (steps + 1)},
+            **calibration(size),
+        },
     )
 
 
