@@ -18,25 +18,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
 
-from handeye.data.dataset import GraspSamples, Sample
+from handeye.data.dataset import GraspSamples
 from handeye.model.checkpoint import load_checkpoint
+from handeye.train.score import ShuffledMotions
 from handeye.train.trainer import evaluate
-
-
-class MotionsFrom(Dataset[Sample]):
-    """``data``'s samples with the motor command of sample ``source[i]`` in sample i."""
-
-    def __init__(self, data: GraspSamples, source: np.ndarray) -> None:
-        self.data, self.source = data, source
-
-    def __len__(self) -> int:
-        return len(self.data)
-
-    def __getitem__(self, i: int) -> Sample:
-        i0, it, _, label = self.data[i]
-        return i0, it, self.data[int(self.source[i])][2], label
 
 
 def main() -> None:
@@ -61,7 +47,9 @@ def main() -> None:
     for k in range(int(steps.max())):
         where = np.flatnonzero(from_end == k)
         source[where] = rng.permutation(where)
-    shuffled = evaluate(model, MotionsFrom(val, source), 256, torch.device("cpu"), groups=groups)
+    shuffled = evaluate(
+        model, ShuffledMotions(val, source), 256, torch.device("cpu"), groups=groups
+    )
     print(
         json.dumps(
             {

@@ -24,6 +24,10 @@ def test_schedule_is_half_random_and_t_grows_to_ten() -> None:
     assert [r.steps for r in rounds] == [2, 4, 6, 8, 10]
     with pytest.raises(ValueError, match="too few"):
         schedule(5)
+    cpu = schedule(1000, first_steps=3, first_approach=0.5)  # the cpu preset's shape
+    assert (cpu[0].steps, cpu[0].random_approach) == (3, 0.5)
+    assert [r.steps for r in cpu] == [3, 5, 6, 8, 10]
+    assert all(r.random_approach == 0 for r in cpu[1:])
 
 
 def test_interleaved_schedule_stays_half_random_with_later_random_rounds_closing_in() -> None:

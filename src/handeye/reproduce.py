@@ -121,16 +121,19 @@ def _tiny() -> ReproduceConfig:
 
 
 def _cpu() -> ReproduceConfig:
-    """A 2-core machine in about 1-2 hours: 2,000 attempts over the paper's 4 refits
-    (3 epochs each), the paper's evaluation sizes (100 with, 4 x 30 without replacement).
+    """A 2-core machine in under 2 hours: 4,000 attempts over the paper's 4 refits, the
+    paper's evaluation sizes (100 with, 4 x 30 without replacement).
 
-    Measured on 2 shared cores at load 5-7 (40 attempts, 80 evaluated): collection about
-    1.6 random T = 2 attempts/s and 0.5-1 servo attempts/s, evaluation about 2 s per
-    attempt with 2 workers; so ~27 min collecting, ~12 training, ~30 for Table 1 and ~12
-    for Table 2 (about half of each on a quiet machine)."""
+    Where it differs from the paper's recipe, each measured (BENCHMARKS.md, "Learning"):
+    the pointer network instead of Fig. 3 (``handeye.model.pointer``); the random round
+    closes in on one point with T = 3 (short moves down to the table, like the servo's)
+    instead of uniform jumps with T = 2; and every robot's data is trained on (validation
+    holds out 2% of the objects), as the paper evaluated on the robots that collected."""
+    train = resolve_config("cpu", epochs=5, val_robots=[], val_objects=0.02)
+    rounds = schedule(4000, first_steps=3, first_approach=0.5)
     return ReproduceConfig(
         name="cpu",
-        loop=LoopConfig(robots=4, rounds=schedule(2000), train=resolve_config("cpu", epochs=3)),
+        loop=LoopConfig(robots=4, rounds=rounds, train=train),
         evaluation=EvaluationConfig(workers=2),
     )
 

@@ -80,9 +80,13 @@ def schedule(
     last_steps: int = 10,
     interleave: float = 0.0,
     random_approach: float = 0.5,
+    first_approach: float = 0.0,
 ) -> list[RoundSpec]:
     """The paper's shape: half of ``total`` random with T = ``first_steps``, the other half
     split over ``refits`` servo rounds whose T grows evenly to ``last_steps``.
+
+    ``first_approach`` > 0: the first round's random moves close in on one point (the
+    ``cpu`` preset's exploration, short moves down to the table like the servo's).
 
     ``interleave`` = f > 0 moves the fraction f of the random half out of the first round:
     after each servo round comes a random round with the same T whose moves close in on
@@ -94,7 +98,14 @@ def schedule(
         raise ValueError(f"schedule: interleave expected in [0, 1), got {interleave}")
     random_half = total // 2
     later = round(random_half * interleave)
-    rounds = [RoundSpec(attempts=random_half - later, steps=first_steps, policy="random")]
+    rounds = [
+        RoundSpec(
+            attempts=random_half - later,
+            steps=first_steps,
+            policy="random",
+            random_approach=first_approach,
+        )
+    ]
     for r in range(1, refits + 1):
         steps = round(first_steps + (last_steps - first_steps) * r / refits)
         rounds.append(
