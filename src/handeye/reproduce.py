@@ -88,8 +88,10 @@ class ReproduceConfig(Config):
 
 
 def _tiny() -> ReproduceConfig:
-    """A few attempts of every stage on 32x32 images with an 8-filter network (CI)."""
-    model = ModelConfig(image_size=32, crop_size=28, filters=8, fc_units=8, pool_strides=(2, 2, 2))
+    """A few attempts of every stage on 32x32 images with an 8-filter pointer network (CI)."""
+    model = ModelConfig(
+        architecture="pointer", image_size=32, crop_size=32, filters=8, fc_units=8, patch_size=8
+    )
     train = TrainConfig(
         name="tiny", model=model, epochs=1, batch_size=8, val_robots=[], val_objects=0.0
     )
