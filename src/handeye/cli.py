@@ -13,7 +13,7 @@ import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from handeye.errors import HandeyeError
 
@@ -53,6 +53,14 @@ class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescription
         if action.default in (None, False) or action.required:
             return action.help
         return super()._get_help_string(action)
+
+
+class _Parser(argparse.ArgumentParser):
+    """A refused flag in one line on stderr (argparse's usage lines are one ``--help``
+    away), exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _add_parser(sub: Any, name: str, help_: str, example: str) -> argparse.ArgumentParser:
@@ -184,7 +192,15 @@ def _demo(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--steps", type=steps_int, default=3, help="time steps T per attempt")
 
     def run(a: argparse.Namespace) -> int:
+        from handeye.data.shards import DatasetError, list_shards
         from handeye.demo import run_demo
+
+        data = Path(a.out) / "data"
+        if data.is_dir() and list_shards(data):
+            raise DatasetError(
+                f"--out {a.out}: {data} already holds a demo dataset, and a second run would "
+                "write the same attempt ids again; use a new --out (or delete that one)"
+            )
 
         run_demo(a.out, robots=a.robots, attempts=a.attempts, steps=a.steps)
         return 0
@@ -231,7 +247,9 @@ def _data(p: argparse.ArgumentParser) -> Handler:
     sub = p.add_subparsers(dest="data_command", required=True)
     handlers: dict[str, Handler] = {}
     for name, (help_, example, build) in _DATA_COMMANDS.items():
-        handlers[name] = build(_add_parser(sub, name, help_, example))
+        q = _add_parser(sub, name, help_, example)
+        handlers[name] = build(q)
+        q.set_defaults(_prog=q.prog)
 
     def run(a: argparse.Namespace) -> int | None:
         return handlers[a.data_command](a)
@@ -245,20 +263,58 @@ def _data(p: argparse.ArgumentParser) -> Handler:
     "handeye data info runs/demo --json",
 )
 def _data_info(p: argparse.ArgumentParser) -> Handler:
-    p.add_argument("dir", help="dataset directory (of Parquet shards)")
+    p.add_argument("dir", help="dataset directory (of Parquet shards, or a folder above one)")
     p.add_argument("--json", action="store_true", help="print JSON instead of tables")
     p.add_argument("--skip-bad", action="store_true", help="warn about bad shards, skip them")
 
     def run(a: argparse.Namespace) -> int:
-        import json
+        from handeye.data.inspect import dataset_info, info_warnings, locate_dataset, print_info
 
-        from handeye.data.inspect import dataset_info, print_info
-
-        info = dataset_info(a.dir, on_error="skip" if a.skip_bad else "raise")
+        root = locate_dataset(a.dir)
+        if str(root) != str(a.dir):
+            print(f"{a.dir}: no shards there; reading {root}", file=sys.stderr)
+        with _stdout_to_stderr() if a.json else contextlib.nullcontext():
+            info = dataset_info(root, on_error="skip" if a.skip_bad else "raise")
         if a.json:
-            print(json.dumps(info, indent=2))
+            _print_json(info)
         else:
             print_info(info)
+        for warning in info_warnings(info):
+            print(f"handeye data info: warning: {warning}", file=sys.stderr)
+        return 0
+
+    return run
+
+
+@data_command(
+    "verify",
+    "read every row group and decode every image; name each bad shard and row",
+    "handeye data verify runs/demo/data --json",
+)
+def _data_verify(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("dir", help="dataset directory (of Parquet shards, or a folder above one)")
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+
+    def run(a: argparse.Namespace) -> int:
+        from handeye.data.inspect import locate_dataset
+        from handeye.data.verify import verify_dataset
+
+        root = locate_dataset(a.dir)
+        if str(root) != str(a.dir):
+            print(f"{a.dir}: no shards there; reading {root}", file=sys.stderr)
+        with _stdout_to_stderr() if a.json else contextlib.nullcontext():
+            report = verify_dataset(root)
+        if a.json:
+            _print_json(report.to_dict())
+        else:
+            print(report.summary())
+        if not report.ok:
+            print(
+                f"handeye data verify: error: {len(report.faults)} bad rows or shards in "
+                f"{', '.join(report.bad_shards)}",
+                file=sys.stderr,
+            )
+            return 1
         return 0
 
     return run
@@ -824,7 +880,7 @@ def _reproduce(p: argparse.ArgumentParser) -> Handler:
 def build_parser() -> argparse.ArgumentParser:
     from handeye import __version__
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="handeye",
         description="Learning hand-eye coordination for robotic grasping.",
         epilog="example:\n  handeye demo --out runs/demo\n\n"
@@ -840,7 +896,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (help_, example, build) in _COMMANDS.items():
         p = _add_parser(sub, name, help_, example)
-        p.set_defaults(_run=build(p))
+        p.set_defaults(_run=build(p), _prog=p.prog)
     return parser
 
 
@@ -864,10 +920,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except HandeyeError as e:
         if debug:
             raise
-        name = " ".join(
-            x for x in ("handeye", args.command, getattr(args, "data_command", None)) if x
-        )
-        print(f"{name}: error: {error_line(e)}", file=sys.stderr)
+        print(f"{args._prog}: error: {error_line(e)}", file=sys.stderr)
         return 2
 
 

@@ -98,18 +98,7 @@ def config_over(
     if path is not None:
         p = Path(path)
         where = f"{p}: "
-        if not p.is_file():
-            raise ConfigError(f"{p}: config file not found")
-        try:
-            loaded = yaml.safe_load(p.read_text())
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{p}: not valid YAML: {_yaml_problem(e)}") from None
-        if loaded is None:
-            loaded = {}
-        if not isinstance(loaded, dict):
-            kind = type(loaded).__name__
-            raise ConfigError(f"{p}: expected a mapping at the top level, got {kind}")
-        data = merge(data, loaded)
+        data = merge(data, read_yaml(p))
     for key, value in (overrides or {}).items():
         node = data
         parts = key.split(".")
@@ -120,6 +109,24 @@ def config_over(
         return cls.model_validate(data)
     except ValidationError as e:
         raise ConfigError(f"{where}invalid {cls.__name__}: {describe_validation(e)}") from None
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """A config file's top-level mapping (empty for an empty file); a missing file,
+    malformed YAML or another top-level type is a :class:`ConfigError` naming the file."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{p}: config file not found")
+    try:
+        loaded = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{p}: not valid YAML: {_yaml_problem(e)}") from None
+    if loaded is None:
+        return {}
+    if not isinstance(loaded, dict):
+        kind = type(loaded).__name__
+        raise ConfigError(f"{p}: expected a mapping at the top level, got {kind}")
+    return loaded
 
 
 def _yaml_problem(error: yaml.YAMLError) -> str:

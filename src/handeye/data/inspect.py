@@ -14,7 +14,14 @@ from PIL import Image, ImageDraw
 from rich.console import Console
 from rich.table import Table
 
-from handeye.data.shards import DatasetError, OnError, list_shards, read_index, read_records
+from handeye.data.shards import (
+    SHARD_SUFFIX,
+    DatasetError,
+    OnError,
+    list_shards,
+    read_index,
+    read_records,
+)
 
 SUCCESS_RGB = (40, 170, 60)
 FAILURE_RGB = (200, 50, 40)
@@ -47,12 +54,14 @@ def dataset_info(root: str | Path, on_error: OnError = "raise") -> dict[str, Any
         }
     )
     objects = {o for objs in index.column("objects").to_pylist() for o in objs}
+    ids = index.column("episode_id").to_pylist()
     n = len(labels)
     return {
         "path": str(root),
         "shards": len(shards),
         "bytes": sum(Path(s).stat().st_size for s in shards),
         "attempts": n,
+        "duplicate_ids": n - len(set(ids)),
         "images": sum(t + 1 for t in steps),
         "successes": sum(labels),
         "success_rate": sum(labels) / n if n else None,
@@ -64,6 +73,34 @@ def dataset_info(root: str | Path, on_error: OnError = "raise") -> dict[str, Any
     }
 
 
+def locate_dataset(root: str | Path) -> Path:
+    """The directory of shards that ``root`` names: ``root`` itself when it holds shards
+    (or is one), else the one directory below it that does (``handeye demo --out DIR``
+    writes them to ``DIR/data``). Raises :class:`DatasetError` saying where shards are
+    when there are none at ``root`` or several datasets below it."""
+    p = Path(root)
+    if list_shards(p):
+        return p
+    below = sorted({q.parent for q in p.rglob(f"*{SHARD_SUFFIX}") if list_shards(q.parent)})
+    if len(below) == 1:
+        return below[0]
+    if below:
+        names = ", ".join(str(q) for q in below[:5]) + (", ..." if len(below) > 5 else "")
+        raise DatasetError(f"{p}: no shards here; datasets below it: {names}")
+    raise DatasetError(f"{p}: no shards (*{SHARD_SUFFIX}) here or in its subdirectories")
+
+
+def info_warnings(info: dict[str, Any]) -> list[str]:
+    """What a reader of :func:`dataset_info` should not miss."""
+    dup = info.get("duplicate_ids", 0)
+    if not dup:
+        return []
+    return [
+        f"{info['path']}: {dup} attempts repeat an episode id already in the dataset "
+        "(the same attempts written twice?); training refuses such a dataset"
+    ]
+
+
 def print_info(info: dict[str, Any], console: Console | None = None) -> None:
     """Rich tables of :func:`dataset_info`'s result."""
     console = console or Console()
@@ -71,6 +108,7 @@ def print_info(info: dict[str, Any], console: Console | None = None) -> None:
     rate = info["success_rate"]
     for key, value in [
         ("attempts", info["attempts"]),
+        ("repeated episode ids", info.get("duplicate_ids", 0)),
         ("images", info["images"]),
         ("success rate", "-" if rate is None else f"{rate:.1%} ({info['successes']})"),
         ("distinct objects", info["objects"]),

@@ -16,10 +16,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
 from pydantic import Field, ValidationError
 
-from handeye.config import Config, ConfigError, merge
+from handeye.config import Config, ConfigError, describe_validation, merge, read_yaml
 from handeye.model.config import MODEL_PRESETS, ModelConfig
 
 TRAIN_FORMAT_VERSION = 1
@@ -87,12 +86,7 @@ def resolve_config(
     if path is not None:
         p = Path(path)
         where = str(p)
-        if not p.is_file():
-            raise ConfigError(f"{p}: config file not found")
-        loaded = yaml.safe_load(p.read_text()) or {}
-        if not isinstance(loaded, dict):
-            raise ConfigError(f"{p}: expected a mapping at the top level")
-        data = merge(data, loaded)
+        data = merge(data, read_yaml(p))
     for key, value in overrides.items():
         if value is None:
             continue
@@ -104,4 +98,4 @@ def resolve_config(
     try:
         return TrainConfig.model_validate(data)
     except ValidationError as e:
-        raise ConfigError(f"{where}: invalid TrainConfig:\n{e}") from None
+        raise ConfigError(f"{where}: invalid TrainConfig: {describe_validation(e)}") from None
