@@ -20,8 +20,6 @@ from handeye.errors import HandeyeError
 
 C = TypeVar("C", bound="Config")
 
-CONFIG_FORMAT_VERSION = 1
-
 
 class Config(BaseModel):
     """Base for every config: unknown keys are errors; instances are immutable."""

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import struct
 import warnings
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -115,14 +115,3 @@ def read_tfrecord(
             else:
                 yield RawRecord(name, index, data)
             index += 1
-
-
-def read_tfrecords(
-    paths: Iterable[str | Path],
-    *,
-    on_error: OnError = "raise",
-    skipped: list[Skipped] | None = None,
-) -> Iterator[RawRecord]:
-    """:func:`read_tfrecord` over several files, in the given order."""
-    for p in paths:
-        yield from read_tfrecord(p, on_error=on_error, skipped=skipped)

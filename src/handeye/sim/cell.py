@@ -34,7 +34,6 @@ _TIPS = (10, 13)
 _FINGER_LINKS = (8, 10, 11, 13)
 _OPEN_ANGLE = 0.3
 _HOME = (0.0, 0.41, 0.0, -1.59, 0.0, 1.14, 0.0, 0.0)
-_DOWN = p.getQuaternionFromEuler((math.pi, 0.0, 0.0))
 _ROBOT_BASE_Z = 0.0
 _TABLE_POS = (0.60, 0.0, -0.89)
 _BIN_POS = (0.74, 0.075, -0.26)
