@@ -152,5 +152,6 @@ def describe_validation(error: ValidationError) -> str:
         got = repr(item.get("input"))
         got = got if len(got) <= 60 else got[:57] + "..."
         shown = "" if item["type"] == "missing" else f" (got {got})"
-        parts.append(f"{key}: {item['msg']}{shown}")
+        msg = item["msg"][:1].lower() + item["msg"][1:]
+        parts.append(f"{key}: {msg}{shown}")
     return one_line("; ".join(parts))

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from handeye import __version__
 from handeye.baselines.policies import NEEDS_NETWORK
+from handeye.config import ConfigError
 from handeye.evaluate.config import EVALUATION_FORMAT_VERSION, EvaluationConfig
 from handeye.evaluate.protocols import (
     AttemptResult,
@@ -82,14 +83,14 @@ def evaluate(
     version: str | None = None
     if needs:
         if checkpoint is None:
-            raise ValueError(f"methods {needs} need a trained network: pass a checkpoint")
+            raise ConfigError(f"methods {needs} need a trained network: pass a checkpoint")
         from handeye.model.checkpoint import load_checkpoint
 
         path = resolve_checkpoint(checkpoint)
         loaded = load_checkpoint(path)
         size, cam = loaded.config.image_size, config.cell.camera
         if (cam.width, cam.height) != (size, size):
-            raise ValueError(
+            raise ConfigError(
                 f"{path}: the model expects {size}x{size} images but the cell renders "
                 f"{cam.width}x{cam.height}; set cell.camera.width/height to {size}"
             )

@@ -22,7 +22,7 @@ from rich.console import Console
 
 from handeye import __version__
 from handeye.baselines.policies import NEEDS_NETWORK
-from handeye.config import WHERE_IT_RUNS, Config, claim_directory, config_over
+from handeye.config import WHERE_IT_RUNS, Config, ConfigError, claim_directory, config_over
 from handeye.data.dataset import Source, split_by_order
 from handeye.data.shards import read_index
 from handeye.evaluate.config import EVALUATION_FORMAT_VERSION, EvaluationConfig
@@ -164,7 +164,7 @@ def read_rates(path: Path, config: EvaluationConfig) -> tuple[Path | None, list[
     file is another evaluation's."""
     data = json.loads(path.read_text())
     if data.get("format_version") != EVALUATION_FORMAT_VERSION:
-        raise ValueError(
+        raise ConfigError(
             f"{path}: format_version {data.get('format_version')!r}, "
             f"expected {EVALUATION_FORMAT_VERSION}"
         )
@@ -176,7 +176,7 @@ def read_rates(path: Path, config: EvaluationConfig) -> tuple[Path | None, list[
         if lacks:
             differs.append(f"{key} (lacks {lacks})")
     if differs:
-        raise ValueError(
+        raise ConfigError(
             f"{path}: another evaluation (differs in {', '.join(differs)}); "
             "remove it or use a new output directory"
         )
@@ -224,7 +224,7 @@ def data_study(
         name = fraction_name(fraction)
         ids = split_by_order(index, fraction)[0]
         if not ids:
-            raise ValueError(
+            raise ConfigError(
                 f"fractions: {name} of the {index.num_rows} attempts in {data_dir} is none"
             )
         given = (evaluations or {}).get(fraction)
@@ -232,7 +232,7 @@ def data_study(
             source = Path(given) / "evaluation.json"
             stored, rates = read_rates(source, config.evaluation)
             if stored is None:
-                raise ValueError(f"{source}: evaluates no network; expected the {name} model's")
+                raise ConfigError(f"{source}: evaluates no network; expected the {name} model's")
             checkpoint = stored
             console.print(f"data study {name}: model and rates from {source}")
         else:
@@ -245,7 +245,7 @@ def data_study(
             if done.is_file():
                 stored, rates = read_rates(done, config.evaluation)
                 if stored is None or stored.resolve() != checkpoint.resolve():
-                    raise ValueError(f"{done}: evaluates {stored}, not {checkpoint}")
+                    raise ConfigError(f"{done}: evaluates {stored}, not {checkpoint}")
             else:
                 console.print(f"data study {name}: evaluating {checkpoint}")
                 rates = evaluate(config.evaluation, checkpoint, done.parent, runner).rates

@@ -13,6 +13,7 @@ import numpy as np
 from rich.progress import track
 
 from handeye.collect.episode import AttemptConfig, run_attempt
+from handeye.config import ConfigError
 from handeye.model.predictor import GraspPredictor
 from handeye.servo.servo import ServoConfig, ServoPolicy
 from handeye.servo.visualize import save_attempt
@@ -33,15 +34,15 @@ def run_servo(
 ) -> list[dict[str, object]]:
     """Run ``attempts`` servo attempts on robot ``robot_id``; returns one summary each."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     predictor = GraspPredictor.from_checkpoint(checkpoint)
     cfg = cell_config or CellConfig()
     size = predictor.config.image_size
     if (cfg.camera.width, cfg.camera.height) != (size, size):
-        raise ValueError(
+        raise ConfigError(
             f"{checkpoint}: the model expects {size}x{size} images but the cell renders "
             f"{cfg.camera.width}x{cfg.camera.height}; set camera.width/height to {size}"
         )
+    out.mkdir(parents=True, exist_ok=True)  # only once the inputs are known to fit
     cell = SimCell(robot_id, cfg)
     policy = ServoPolicy(predictor, servo_config or ServoConfig())
     attempt_config = AttemptConfig(steps=steps)
