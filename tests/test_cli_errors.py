@@ -79,6 +79,17 @@ def test_debug_flag_and_environment_show_the_traceback(
         main(argv)
 
 
+def test_a_refused_collect_leaves_no_out_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "random.pt"
+    bad.write_bytes(os.urandom(256))
+    out = tmp_path / "collected"
+    argv = ["collect", "--attempts", "2", "--robots", "1", "--checkpoint", str(bad)]
+    refused([*argv, "--out", str(out)], capsys, str(bad))
+    assert not out.exists()
+
+
 def test_an_unexpected_error_keeps_its_traceback(
     dataset: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -915,9 +915,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
     _import_pybullet_quietly()
+    out = getattr(args, "out", None)
+    fresh = Path(out) if isinstance(out, str) and not Path(out).exists() else None
     try:
         return int(args._run(args) or 0)
     except HandeyeError as e:
+        if fresh is not None and fresh.is_dir() and not any(fresh.iterdir()):
+            fresh.rmdir()  # a refused command leaves no empty --out behind
         if debug:
             raise
         print(f"{args._prog}: error: {error_line(e)}", file=sys.stderr)
