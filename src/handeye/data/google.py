@@ -27,7 +27,7 @@ import io
 import time
 import warnings
 import zlib
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -161,6 +161,19 @@ def _example_class() -> type[Message]:
 
 
 _EXAMPLE = _example_class()
+
+
+def example_bytes(features: Mapping[str, bytes | Sequence[float]]) -> bytes:
+    """A serialized ``tf.train.Example``: each bytes value as a one-value ``bytes_list``,
+    each float sequence as a ``float_list`` (synthetic attempts for tests and benchmarks)."""
+    msg = _EXAMPLE()
+    for key, value in features.items():
+        feature = msg.features.feature[key]
+        if isinstance(value, bytes):
+            feature.bytes_list.value.append(value)
+        else:
+            feature.float_list.value.extend(value)
+    return msg.SerializeToString()
 
 
 class Example:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import struct
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -115,3 +115,12 @@ def read_tfrecord(
             else:
                 yield RawRecord(name, index, data)
             index += 1
+
+
+def write_tfrecord(path: str | Path, payloads: Iterable[bytes]) -> None:
+    """Write ``payloads`` as one TFRecord file (the framing :func:`read_tfrecord` reads)."""
+    with open(path, "wb") as f:
+        for data in payloads:
+            length = struct.pack("<Q", len(data))
+            f.write(length + struct.pack("<I", masked_crc(length)))
+            f.write(data + _FOOTER.pack(masked_crc(data)))
