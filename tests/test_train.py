@@ -125,7 +125,12 @@ def test_resume_continues_exactly(data: Path, tmp_path: Path) -> None:
     a, b = _weights(full.last), _weights(resumed.last)
     for k in a:
         assert torch.equal(a[k], b[k]), k
-    assert resumed.history == full.history
+
+    def results(history: list[dict[str, float]]) -> list[dict[str, float]]:
+        return [{k: v for k, v in row.items() if k != "seconds"} for row in history]
+
+    assert results(resumed.history) == results(full.history)  # all but the wall time
+    assert all(row["seconds"] > 0 for row in resumed.history)
     # the run goes on to the end of its epochs from there
     done = train(TINY, data, tmp_path / "part", resume=True, progress=False)
     assert done.epoch == 2 and done.step == 6

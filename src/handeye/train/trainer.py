@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -288,7 +289,7 @@ def _metrics(
 def _shown(key: str) -> bool:
     """Whether an epoch's console line shows ``key`` (all of it is in TensorBoard and the
     history): everything but the counters, and of a validation group only its AUC."""
-    return key not in ("epoch", "step") and (key.count("/") < 2 or key.endswith("/auc"))
+    return key not in ("epoch", "step", "seconds") and (key.count("/") < 2 or key.endswith("/auc"))
 
 
 def _progress(enabled: bool) -> Progress:
@@ -430,6 +431,7 @@ def fit(
     steps_per_epoch = math.ceil(sampler.per_rank / config.batch_size)
     amp = config.amp and dev.type == "cuda"
     pointer = (config.pointer_weight, config.pointer_teacher)
+    started, trained = time.perf_counter(), history[-1].get("seconds", 0.0) if history else 0.0
     console = Console()
     stopped = False
     with _progress(progress and d.main) as bar:
@@ -479,6 +481,7 @@ def fit(
                 row = {
                     "epoch": float(epoch),
                     "step": float(step),
+                    "seconds": trained + time.perf_counter() - started,  # wall, this run
                     "lr": optimizer.param_groups[0]["lr"],
                 }
                 if seen:
