@@ -1,4 +1,4 @@
-"""``benchmarks/ceiling.py`` on tiny synthetic data, and the ground truth it reads."""
+"""``benchmarks/diagnostics/ceiling.py`` on tiny synthetic data, and the ground truth it reads."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from handeye.data.shards import ShardWriter
 from handeye.data.synthetic import make_records
 from handeye.data.truth import closing_offsets
 
-SCRIPT = Path(__file__).parents[1] / "benchmarks" / "ceiling.py"
+SCRIPT = Path(__file__).parents[1] / "benchmarks" / "diagnostics" / "ceiling.py"
 
 
 def _write(root: Path, n: int, truth: bool) -> Path:

@@ -6,7 +6,7 @@ objects nearest the closing pose, in the gripper's frame, in the last frame
 the nearest object's horizontal distance alone. Needs records collected with ground truth
 (every simulated collection keeps it). Prints one JSON document.
 
-    .venv/bin/python benchmarks/ceiling.py DATA [--folds 5]
+    .venv/bin/python benchmarks/diagnostics/ceiling.py DATA [--folds 5]
 """
 
 from __future__ import annotations

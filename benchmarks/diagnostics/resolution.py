@@ -10,7 +10,7 @@ tensors (as ``benchmarks/train.py``), the run's wall time, and per epoch the val
 loss, AUC, and AUC on held-out robots and novel objects, beside the base rate's loss.
 Each finished size is appended to OUT/results.jsonl; a rerun skips it.
 
-    .venv/bin/python benchmarks/resolution.py DATA --out DIR \\
+    .venv/bin/python benchmarks/diagnostics/resolution.py DATA --out DIR \\
         [--sizes 108:96,72:64,54:48] [--epochs 4]
 """
 
@@ -20,15 +20,19 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
 import torch
-from train import raw_rate
 
 from handeye.data.dataset import image_size
 from handeye.data.resize import resize_dataset
 from handeye.train import resolve_config, train
+
+# the raw rate exactly as benchmarks/train.py measures it
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from train import raw_rate
 
 KEYS = (
     "val/loss",

@@ -7,7 +7,7 @@ are timed (CPU time), with the deepest arm-object penetration and the number of 
 arm's contact points. Each ``--set`` group is one setting (cell config overrides,
 comma-separated); the settings are timed in turn ``--repeats`` times.
 
-    .venv/bin/python benchmarks/contact_step.py [--set control.arm_force=100 ...]
+    .venv/bin/python benchmarks/diagnostics/contact_step.py [--set control.arm_force=100 ...]
 """
 
 from __future__ import annotations

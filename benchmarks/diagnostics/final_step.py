@@ -8,7 +8,7 @@ line at the end. ``--positive-repeat K`` lists every success K times in the trai
 ``--from-end K`` takes the step K before the last instead (K = 1: the last move, t = T - 1,
 where v_t says where on the table the gripper will close).
 
-    .venv/bin/python benchmarks/final_step.py DATA --out RUN [--epochs 8]
+    .venv/bin/python benchmarks/diagnostics/final_step.py DATA --out RUN [--epochs 8]
         [--positive-repeat 1] [--positive-weight 1] [--from-end 0]
 """
 

@@ -6,7 +6,7 @@ counts the poses whose pixel lies inside the image, per step t. Occlusion by the
 not counted, so these are upper bounds on what the network can see. Prints a table and
 one JSON line at the end.
 
-    .venv/bin/python benchmarks/gripper_in_view.py DATA [--margin 0]
+    .venv/bin/python benchmarks/diagnostics/gripper_in_view.py DATA [--margin 0]
 """
 
 from __future__ import annotations

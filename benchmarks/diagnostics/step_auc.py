@@ -7,7 +7,7 @@ AUC by the length of the remaining move |p_T - p_t| (horizontal), in quartiles, 
 same AUCs with v_t shuffled among the samples of each k: what the network gets from the
 images alone (if shuffling costs nothing, it does not read v_t).
 
-    .venv/bin/python benchmarks/step_auc.py RUN [--checkpoint best|last]
+    .venv/bin/python benchmarks/diagnostics/step_auc.py RUN [--checkpoint best|last]
 """
 
 from __future__ import annotations

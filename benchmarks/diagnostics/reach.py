@@ -7,7 +7,8 @@ recorded pose is the reached one, so a miss does not mislabel data, but a comman
 arm cannot follow is one the network learns nothing from), and the attempts that
 lifted an object (the simulator's ground truth).
 
-    .venv/bin/python benchmarks/reach.py [--attempts 200] [--block 50] [--robot 3] [--set K=V]
+    .venv/bin/python benchmarks/diagnostics/reach.py [--attempts 200] [--block 50] [--robot 3]
+        [--set K=V]
 """
 
 from __future__ import annotations
