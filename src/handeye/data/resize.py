@@ -3,11 +3,12 @@
 A network preset fixes the image side it trains on (``model.image_size``), and
 ``handeye train`` refuses data of another size. ``handeye data resize SRC --size S --out
 DST`` writes a copy of SRC at S x S, so one collection serves presets of several
-resolutions (the cpu preset's resolution was chosen this way, BENCHMARKS.md). RGB frames
-are area-averaged (PIL's box filter), depth frames take the nearest pixel (never
-averaging depths across an edge); a non-square frame is centre-cropped to a square
-first. Each source shard becomes one shard of the same name stem, written atomically, so
-a rerun after a crash continues with the shards not yet written.
+resolutions (the cpu preset's resolution was chosen this way, in
+docs/notes/learning-history.md). RGB frames are area-averaged (PIL's box filter), depth
+frames take the nearest pixel (never averaging depths across an edge); a non-square
+frame is centre-cropped to a square first. Each source shard becomes one shard of the
+same name stem, written atomically, so a rerun after a crash continues with the shards
+not yet written.
 """
 
 from __future__ import annotations
