@@ -264,6 +264,11 @@ def test_verify_names_a_shard_damaged_in_the_middle(
     refused(["data", "show", str(tmp_path / "ds"), "--attempts", "8", "--out", str(grid)],
             capsys, str(paths[1]))  # fmt: skip
     assert not grid.exists()
+    (tmp_path / "t.yaml").write_text(
+        "model: {image_size: 64, crop_size: 64}\nval_robots: []\nval_objects: 0.0\nepochs: 1\n"
+    )
+    train = ["train", str(tmp_path / "ds"), "--out", str(tmp_path / "run")]
+    refused([*train, "--config", str(tmp_path / "t.yaml")], capsys, str(paths[1]))
 
 
 # ---------------------------------------------------------------- evaluate
