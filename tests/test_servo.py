@@ -136,6 +136,10 @@ def test_random_approach_closes_in_on_one_random_grasp_point(seed: int) -> None:
     # lowered to the table), so v_t = p_T - p_t shrinks step by step
     assert np.all(np.diff(remaining) < 0) and remaining[-1] == 0.0
     assert attempt.poses[-1][2] == pytest.approx(robot.table_height)
+    # every move descends towards the table and is shorter than the one before it
+    assert np.all(np.diff(attempt.poses[:, 2]) < 0)
+    moves = np.linalg.norm(np.diff(attempt.poses[:-1, :3], axis=0), axis=1)
+    assert np.all(np.diff(moves) < 0)
     assert robot.workspace.contains(attempt.poses).all()
     with pytest.raises(ValueError, match="approach"):
         RandomPolicy(approach=1.5)
