@@ -130,7 +130,11 @@ def _share(n: int, parts: int, r: int) -> int:
 
 LOOP_PRESETS: dict[str, dict[str, Any]] = {
     # minutes on a 2-core CPU: 4 refits of 2 epochs over a few hundred attempts
-    "cpu": {"robots": 4, "rounds": schedule(400), "train": resolve_config("cpu", epochs=2)},
+    "cpu": {
+        "robots": 4,
+        "rounds": schedule(400, first_steps=3, first_approach=0.5),
+        "train": resolve_config("cpu", epochs=2),
+    },
     # the paper's order of magnitude: 800,000 attempts on a cluster, 512x512 images
     "paper": {
         "robots": 14,
