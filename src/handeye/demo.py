@@ -9,11 +9,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from rich.progress import track
 
 from handeye.collect.episode import AttemptConfig, run_attempt
 from handeye.data.inspect import dataset_info, print_info, show_grid
 from handeye.data.shards import ShardWriter
+from handeye.progress import track
 from handeye.servo.servo import RandomPolicy
 from handeye.sim.cell import SimCell
 from handeye.sim.config import CellConfig

@@ -489,9 +489,10 @@ def import_google(
     undecodable image is warned about, left out and listed in the report; ``"raise"``
     stops at the first one (shards written so far stay complete).
     """
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn
 
     from handeye.data.shards import ShardWriter
+    from handeye.progress import Bar
 
     if on_error not in ("raise", "skip"):
         raise ValueError(f"on_error: expected 'raise' or 'skip', got {on_error!r}")
@@ -506,7 +507,7 @@ def import_google(
         "files": report.files,
     }
     start = time.perf_counter()
-    bar = Progress(
+    bar = Bar(
         TextColumn("import-google"),
         BarColumn(),
         TextColumn("{task.completed} attempts, {task.fields[skipped]} skipped"),

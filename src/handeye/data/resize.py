@@ -20,7 +20,6 @@ from typing import TypeVar
 import numpy as np
 from numpy.typing import NDArray
 from PIL import Image
-from rich.progress import track
 
 from handeye.data.schema import EpisodeRecord
 from handeye.data.shards import (
@@ -31,6 +30,7 @@ from handeye.data.shards import (
     shard_config,
     write_records,
 )
+from handeye.progress import track
 
 Scalar = TypeVar("Scalar", bound=np.generic)
 

@@ -30,6 +30,7 @@ from rich.progress import Progress
 from handeye.baselines.policies import NEEDS_NETWORK, Method, make_policy
 from handeye.evaluate.config import EvaluationConfig, Protocol
 from handeye.evaluate.stats import wilson_interval
+from handeye.progress import Bar
 from handeye.robot import Bin
 
 _PROTOCOL_KEY = {"with": 1, "without": 2}
@@ -257,7 +258,7 @@ def run_jobs(
     earlier = read_journal(journal, fingerprint) if journal is not None else {}
     results: list[list[AttemptResult] | None] = [earlier.get(job.key) for job in jobs]
     todo = [i for i, r in enumerate(results) if r is None]
-    with Progress(transient=True) as progress:
+    with Bar(*Progress.get_default_columns(), transient=True) as progress:
         bar = progress.add_task(
             "evaluation sessions", total=len(jobs), completed=len(jobs) - len(todo)
         )

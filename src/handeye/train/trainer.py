@@ -33,7 +33,7 @@ import torch
 import torch.distributed as dist
 from numpy.typing import NDArray
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeRemainingColumn
 from torch import nn
 from torch.nn.functional import binary_cross_entropy_with_logits
 from torch.utils.data import DataLoader, Dataset, Sampler, Subset
@@ -58,6 +58,7 @@ from handeye.model.checkpoint import (
 )
 from handeye.model.network import crop_at, normalize, pair, random_offsets
 from handeye.model.pointer import PointerGraspNet
+from handeye.progress import Bar
 from handeye.train.config import TRAIN_FORMAT_VERSION, TrainConfig
 from handeye.train.metrics import classification_metrics, log_loss, roc_auc
 
@@ -292,8 +293,8 @@ def _shown(key: str) -> bool:
     return key not in ("epoch", "step", "seconds") and (key.count("/") < 2 or key.endswith("/auc"))
 
 
-def _progress(enabled: bool) -> Progress:
-    return Progress(
+def _progress(enabled: bool) -> Bar:
+    return Bar(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
