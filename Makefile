@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 # Table 1 with replacement on novel objects, with the network shipped in models/
 demo: $(STAMP)
 	$(VENV)/bin/handeye evaluate --checkpoint models/handeye-cpu.pt --protocol with \
-		--workers 2 --out runs/demo
+		--workers 2 --out runs/table1
 
 test: $(STAMP)
 	$(VENV)/bin/pytest -q
