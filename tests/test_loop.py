@@ -12,7 +12,7 @@ from handeye.config import ConfigError
 from handeye.data.shards import read_index
 from handeye.model.config import ModelConfig
 from handeye.sim.config import cell_config
-from handeye.train.config import resolve_config
+from handeye.train.config import TrainConfig, resolve_config
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow, pytest.mark.sim]
 
@@ -99,8 +99,11 @@ def test_rounds_pass_seed_approach_and_the_previous_network_to_collection_and_re
     collected: list[object] = []
     inits: list[object] = []
 
-    def fake_train(config: object, data: object, run: Path, **kw: object) -> tuple[Path, dict]:
+    epochs: list[int] = []
+
+    def fake_train(config: TrainConfig, data: object, run: Path, **kw: object) -> tuple[Path, dict]:
         inits.append(kw.get("init"))
+        epochs.append(config.epochs)
         return run / "best.pt", {}
 
     monkeypatch.setattr(loop, "collect", lambda config, data, progress: collected.append(config))
@@ -108,7 +111,11 @@ def test_rounds_pass_seed_approach_and_the_previous_network_to_collection_and_re
     monkeypatch.setattr(loop, "_row", lambda data, r, spec, metrics: {"round": r})
     monkeypatch.setattr(loop, "_write_summary", lambda out, rows: None)
     config = loop_config(
-        "cpu", rounds=schedule(16, refits=2, interleave=0.5), seed=7, warm_start=True
+        "cpu",
+        rounds=schedule(16, refits=2, interleave=0.5),
+        seed=7,
+        warm_start=True,
+        refit_epochs=1,
     )
     loop._rounds(config, tmp_path, progress=False)
     assert [c.seed for c in collected] == [7] * 5  # type: ignore[attr-defined]
@@ -122,6 +129,9 @@ def test_rounds_pass_seed_approach_and_the_previous_network_to_collection_and_re
         None,
     ]
     assert inits == [None, models / "round1" / "best.pt", models / "round3" / "best.pt"]
+    assert epochs == [config.train.epochs, 1, 1]  # the first fit is from scratch
+    with pytest.raises(ValueError, match="refit_epochs: only with warm_start"):
+        loop_config("cpu", refit_epochs=1)
 
 
 def test_loop_command_builds_the_schedule_its_flags_ask_for(
@@ -138,5 +148,7 @@ def test_loop_command_builds_the_schedule_its_flags_ask_for(
     assert config.rounds == schedule(16, interleave=0.5)
     assert config.warm_start and config.seed == 3 and config.train.seed == 3
     assert config.robots == 2 and config.train.epochs == 1
+    assert main([*args, "--warm-start", "--refit-epochs", "2"]) == 0
+    assert got[-1].refit_epochs == 2 and got[-1].train.epochs == 1
     assert main(args) == 0  # the paper's shape by default
     assert got[-1].rounds == schedule(16) and not got[-1].warm_start and got[-1].seed == 0

@@ -789,6 +789,12 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
         "--warm-start", action="store_true", help="start each refit from the previous network"
     )
     p.add_argument(
+        "--refit-epochs",
+        type=positive_int,
+        default=None,
+        help="with --warm-start: epochs of each refit after the first fit (default: --epochs)",
+    )
+    p.add_argument(
         "--seed", type=nonnegative_int, default=0, help="seed of the attempts and of every refit"
     )
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster")
@@ -802,6 +808,12 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
             over["rounds"] = schedule(total, interleave=a.interleave)
         if a.warm_start:
             over["warm_start"] = True
+        if a.refit_epochs is not None:
+            if not a.warm_start:
+                p.error(
+                    "--refit-epochs: only with --warm-start (a refit from scratch takes --epochs)"
+                )
+            over["refit_epochs"] = a.refit_epochs
         if a.robots is not None:
             over["robots"] = a.robots
         train = LOOP_PRESETS[a.preset]["train"]

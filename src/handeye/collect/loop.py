@@ -60,6 +60,9 @@ class LoopConfig(Config):
     #: each refit starts from the previous refit's network instead of from scratch (it is
     #: still fitted to all data so far); the paper does not say which it did
     warm_start: bool = False
+    #: epochs of each warm-started refit (and of the final fit); None: ``train.epochs``.
+    #: The first fit, from scratch, always takes ``train.epochs``
+    refit_epochs: int | None = Field(None, ge=1)
     #: mixed into every round's attempt seeds (each refit's seed is ``train.seed``)
     seed: int = Field(0, ge=0)
     cell: CellConfig = CellConfig()
@@ -70,6 +73,10 @@ class LoopConfig(Config):
     def _schedule(self) -> LoopConfig:
         if self.rounds[0].policy != "random":
             raise ValueError("rounds[0].policy: the first round has no network yet; use 'random'")
+        if self.refit_epochs is not None and not self.warm_start:
+            raise ValueError(
+                "refit_epochs: only with warm_start (a refit from scratch takes train.epochs)"
+            )
         return self
 
 
@@ -184,7 +191,11 @@ def _rounds(config: LoopConfig, out: Path, progress: bool) -> list[dict[str, Any
         if spec.policy == "servo":
             run = out / "models" / f"round{r}"
             checkpoint, metrics = train_once(
-                config.train, data, run, init=_init(config, checkpoint), progress=progress
+                _refit(config, checkpoint),
+                data,
+                run,
+                init=_init(config, checkpoint),
+                progress=progress,
             )
         collect(
             CollectConfig(
@@ -205,7 +216,7 @@ def _rounds(config: LoopConfig, out: Path, progress: bool) -> list[dict[str, Any
         rows.append(_row(data, r, spec, metrics if spec.policy == "servo" else {}))
         _write_summary(out, rows)
     final, metrics = train_once(
-        config.train,
+        _refit(config, checkpoint),
         data,
         out / "models" / "final",
         init=_init(config, checkpoint),
@@ -218,6 +229,13 @@ def _rounds(config: LoopConfig, out: Path, progress: bool) -> list[dict[str, Any
 
 def _init(config: LoopConfig, previous: Path | None) -> Path | None:
     return previous if config.warm_start else None
+
+
+def _refit(config: LoopConfig, previous: Path | None) -> TrainConfig:
+    """The train config of a fit: ``refit_epochs`` when it starts from ``previous``."""
+    if _init(config, previous) is None or config.refit_epochs is None:
+        return config.train
+    return config.train.model_copy(update={"epochs": config.refit_epochs})
 
 
 def _metric_cols(metrics: dict[str, float]) -> dict[str, Any]:
