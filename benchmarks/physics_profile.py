@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import pybullet as p
 
-from handeye.collect.episode import AttemptConfig, run_attempt
-from handeye.servo.servo import RandomPolicy
+from handeye.rollout.episode import AttemptConfig, run_attempt
+from handeye.rollout.policy import RandomPolicy
 from handeye.sim.cell import SimCell
 from handeye.sim.config import CellConfig
 

@@ -26,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from handeye.collect.episode import AttemptConfig, run_attempt
 from handeye.config import parse_overrides
-from handeye.servo.servo import RandomPolicy
+from handeye.rollout.episode import AttemptConfig, run_attempt
+from handeye.rollout.policy import RandomPolicy
 from handeye.sim.cell import SimCell
 from handeye.sim.config import cell_config
 

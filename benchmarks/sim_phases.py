@@ -18,8 +18,8 @@ import time
 
 import numpy as np
 
-from handeye.collect.episode import AttemptConfig, run_attempt
-from handeye.servo.servo import RandomPolicy
+from handeye.rollout.episode import AttemptConfig, run_attempt
+from handeye.rollout.policy import RandomPolicy
 from handeye.sim.cell import SimCell
 from handeye.sim.config import CellConfig
 

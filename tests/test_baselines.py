@@ -19,9 +19,9 @@ from handeye.baselines import (
     candidate_grasps,
     make_policy,
 )
-from handeye.collect.episode import AttemptConfig, run_attempt
 from handeye.geometry import decode_motion
 from handeye.robot import Observation
+from handeye.rollout.episode import AttemptConfig, run_attempt
 
 IMG = np.zeros((8, 8, 3), np.uint8)
 

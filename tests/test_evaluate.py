@@ -30,7 +30,7 @@ from handeye.evaluate import (
 from handeye.evaluate.conditions import PushDuringGrasp
 from handeye.evaluate.config import PushConfig
 from handeye.evaluate.protocols import AttemptResult, Job, Session
-from handeye.servo import RandomPolicy
+from handeye.rollout.policy import RandomPolicy
 
 CATALOGUE = [f"obj-{i:02d}" for i in range(20)]
 

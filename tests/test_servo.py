@@ -10,15 +10,13 @@ import torch
 from fakes import FakeRobot
 from PIL import Image
 
-from handeye.collect.episode import AttemptConfig, run_attempt
 from handeye.model import GraspNet, GraspPredictor, ModelConfig
 from handeye.model.predictor import Inference
 from handeye.robot import Robot
+from handeye.rollout.episode import AttemptConfig, run_attempt
+from handeye.rollout.policy import Action, Decision, EpsilonGreedy, RandomPolicy
 from handeye.servo import (
     CLOSE_NOW,
-    Action,
-    EpsilonGreedy,
-    RandomPolicy,
     RegionBox,
     ServoConfig,
     ServoPolicy,
@@ -150,7 +148,7 @@ class Still:
 
     def act(self, robot, i0, it, step, rng) -> Action:  # type: ignore[no-untyped-def]
         pose = robot.pose()
-        return Action(pose, False, ServoStep(step, "move", pose, pose))
+        return Action(pose, False, Decision(step, "move", pose, pose))
 
 
 def test_epsilon_greedy_explores_one_step_in_ten() -> None:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from handeye.collect.episode import AttemptConfig, run_attempt
 from handeye.geometry import decode_motion
+from handeye.rollout.episode import AttemptConfig, run_attempt
 from handeye.servo import ServoPolicy
 
 pytestmark = pytest.mark.sim

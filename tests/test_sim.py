@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from conftest import NO_ACTUATION_ERROR
 
-from handeye.collect.episode import Attempt, AttemptConfig, run_attempt
-from handeye.collect.success import Detection, close_lift_and_detect
 from handeye.geometry import WorkspaceError, wrap_angle
-from handeye.servo.servo import RandomPolicy
+from handeye.rollout.episode import Attempt, AttemptConfig, run_attempt
+from handeye.rollout.policy import RandomPolicy
+from handeye.rollout.success import Detection, close_lift_and_detect
 from handeye.sim.cell import SimCell
 from handeye.sim.config import CellConfig
 
@@ -383,7 +383,7 @@ def test_the_gym_env_passes_the_checker_and_grasps() -> None:
     import gymnasium as gym
     from gymnasium.utils.env_checker import check_env
 
-    import handeye.sim  # noqa: F401  (registers the env)
+    import handeye.rollout.env  # noqa: F401  (registers the env)
 
     env = gym.make(
         "handeye/Grasp-v0", config={"cell": {"camera": {"width": 32, "height": 32}}, "max_steps": 3}
@@ -418,3 +418,17 @@ def test_cell_overrides_parse_from_key_value_strings() -> None:
     assert config.control.solver_iterations == 10 and config.control.cone_friction is False
     with pytest.raises(ConfigError, match="KEY=VALUE"):
         parse_overrides(["control.solver_iterations"])
+
+
+def test_importing_the_cell_loads_no_gymnasium_fleet_shards_or_servo() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, handeye.sim.cell\n"
+        "heavy = ('gymnasium', 'ray', 'pyarrow', 'handeye.collect', 'handeye.data',"
+        " 'handeye.servo', 'handeye.rollout')\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in heavy or m.startswith(heavy)))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

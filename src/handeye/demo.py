@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
-from handeye.collect.episode import AttemptConfig, run_attempt
 from handeye.data.inspect import dataset_info, print_info, show_grid
 from handeye.data.shards import ShardWriter
 from handeye.progress import track
-from handeye.servo.servo import RandomPolicy
+from handeye.rollout.episode import AttemptConfig, run_attempt
+from handeye.rollout.policy import RandomPolicy
 from handeye.sim.cell import SimCell
 from handeye.sim.config import CellConfig
 from handeye.sim.sheet import write_contact_sheet

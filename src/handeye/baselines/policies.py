@@ -1,5 +1,5 @@
-"""The baselines of the paper's §6.1 as :class:`handeye.servo.servo.Policy` objects, so
-the one episode runner (:func:`handeye.collect.episode.run_attempt`) executes every method
+"""The baselines of the paper's §6.1 as :class:`handeye.rollout.policy.Policy` objects, so
+the one episode runner (:func:`handeye.rollout.episode.run_attempt`) executes every method
 with the same task-space controller.
 
 The two planning baselines (hand-engineered, open loop) decide once, at the attempt's
@@ -26,16 +26,8 @@ from handeye.baselines.handeng import HandEngConfig, plan_grasp
 from handeye.baselines.open_loop import OpenLoopConfig, best_candidate, candidate_grasps
 from handeye.geometry import FloatArray, Workspace
 from handeye.robot import Robot
-from handeye.servo.servo import (
-    Action,
-    GraspScorer,
-    Policy,
-    RandomPolicy,
-    ServoConfig,
-    ServoPolicy,
-    ServoStep,
-    closing_pose,
-)
+from handeye.rollout.policy import Action, Decision, Policy, RandomPolicy, closing_pose
+from handeye.servo.servo import GraspScorer, ServoConfig, ServoPolicy
 
 Method = Literal["servo", "open-loop", "hand-engineered", "random"]
 METHODS: tuple[Method, ...] = ("servo", "open-loop", "hand-engineered", "random")
@@ -43,7 +35,7 @@ NEEDS_NETWORK: frozenset[Method] = frozenset({"servo", "open-loop"})
 
 
 @dataclass(frozen=True)
-class BaselineStep(ServoStep):
+class BaselineStep(Decision):
     """A planning baseline's decision: ``found`` whether a grasp was planned; ``grasp``
     (4,) the planned grasp; ``scores`` (N,) the open-loop candidates' scores."""
 

@@ -1,5 +1,5 @@
-"""handeye.collect: one grasp attempt (:mod:`.episode`), success detection
-(:mod:`.success`) and the fleet of simulated robots that collects datasets (:mod:`.fleet`)."""
+"""handeye.collect: the fleet of simulated robots that collects datasets (:mod:`.fleet`),
+each robot running the rollout (:func:`handeye.rollout.episode.run_attempt`)."""
 
 from handeye.collect.fleet import (
     AttemptSummary,

@@ -38,10 +38,10 @@ import numpy as np
 from pydantic import Field
 
 from handeye import __version__
-from handeye.collect.episode import AttemptConfig, run_attempt
 from handeye.config import Config, ConfigError, load_config
 from handeye.data.shards import episode_ids, list_shards, read_index, shard_config
 from handeye.errors import HandeyeError
+from handeye.rollout.episode import AttemptConfig, run_attempt
 from handeye.servo.servo import ServoConfig
 from handeye.sim.config import CellConfig, cell_config
 
@@ -305,7 +305,8 @@ class RobotWorker:
 
 
 def _make_policy(config: CollectConfig) -> tuple[Any, str | None]:
-    from handeye.servo.servo import EpsilonGreedy, RandomPolicy, ServoPolicy
+    from handeye.rollout.policy import EpsilonGreedy, RandomPolicy
+    from handeye.servo.servo import ServoPolicy
 
     if config.checkpoint is None:
         return RandomPolicy(approach=config.random_approach), None

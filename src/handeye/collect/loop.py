@@ -23,11 +23,11 @@ from pydantic import Field, model_validator
 from rich.console import Console
 from rich.table import Table
 
-from handeye.collect.episode import AttemptConfig
 from handeye.collect.fleet import CollectConfig, collect
 from handeye.config import Config
 from handeye.data.shards import read_index
 from handeye.evaluate.stats import wilson_interval
+from handeye.rollout.episode import AttemptConfig
 from handeye.sim.config import CellConfig
 from handeye.train.config import TrainConfig, resolve_config
 from handeye.train.trainer import train_once

@@ -2,7 +2,7 @@
 of an attempt depends on, for diagnostics and training aids only, never a network input.
 
 ``extra["truth"]["objects_at_image"]`` lists, for each frame I_0..I_T, every object's
-position (x, y, z) in the robot's frame by name (:func:`handeye.collect.episode.run_attempt`).
+position (x, y, z) in the robot's frame by name (:func:`handeye.rollout.episode.run_attempt`).
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 from handeye.evaluate.config import PushConfig
 from handeye.geometry import FloatArray
 from handeye.robot import Robot
-from handeye.servo.servo import Action, Policy
+from handeye.rollout.policy import Action, Policy
 
 
 class Pushable(Protocol):

@@ -14,8 +14,8 @@ from pydantic import Field, field_validator, model_validator
 from handeye.baselines.handeng import HandEngConfig
 from handeye.baselines.open_loop import OpenLoopConfig
 from handeye.baselines.policies import METHODS, Method
-from handeye.collect.episode import AttemptConfig
 from handeye.config import Config, load_config
+from handeye.rollout.episode import AttemptConfig
 from handeye.servo.servo import ServoConfig
 from handeye.sim.config import CellConfig, ObjectsConfig, Range
 

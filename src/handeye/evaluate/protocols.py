@@ -196,9 +196,9 @@ class Job:
 
 def run_job(job: Job, config: EvaluationConfig, checkpoint: str | None) -> list[AttemptResult]:
     """Run one job in a fresh simulated cell (what a worker does)."""
-    from handeye.collect.episode import run_attempt
     from handeye.evaluate.conditions import PushDuringGrasp
-    from handeye.servo.servo import Policy
+    from handeye.rollout.episode import run_attempt
+    from handeye.rollout.policy import Policy
     from handeye.sim.cell import SimCell
 
     scorer = None

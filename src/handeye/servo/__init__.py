@@ -10,11 +10,7 @@ from handeye.servo.cem import (
 )
 from handeye.servo.servo import (
     CLOSE_NOW,
-    Action,
-    EpsilonGreedy,
     GraspScorer,
-    Policy,
-    RandomPolicy,
     ServoConfig,
     ServoPolicy,
     ServoStep,
@@ -23,14 +19,10 @@ from handeye.servo.servo import (
 
 __all__ = [
     "CLOSE_NOW",
-    "Action",
     "CemConfig",
     "CemConstraintError",
     "CemResult",
-    "EpsilonGreedy",
     "GraspScorer",
-    "Policy",
-    "RandomPolicy",
     "Region",
     "RegionBox",
     "ServoConfig",

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from handeye.collect.episode import AttemptConfig, run_attempt
 from handeye.config import ConfigError
 from handeye.model.predictor import GraspPredictor
 from handeye.progress import track
+from handeye.rollout.episode import AttemptConfig, run_attempt
 from handeye.servo.servo import ServoConfig, ServoPolicy
 from handeye.servo.visualize import save_attempt
 from handeye.sim.cell import SimCell

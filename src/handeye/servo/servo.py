@@ -12,7 +12,7 @@ One decision (:func:`servo_step`): infer v* by CEM with the network g, then comp
 Interpretation (documented choice): g only saw sequences ending on the table, so "close
 now" means closing on the table: the gripper first moves straight down to the table
 height, then closes. The episode runner
-(:func:`handeye.collect.episode.run_attempt`) executes the decisions, ends an attempt
+(:func:`handeye.rollout.episode.run_attempt`) executes the decisions, ends an attempt
 that reaches its step limit the same way (descend, close), lifts and detects success.
 """
 
@@ -26,21 +26,15 @@ from numpy.typing import ArrayLike, NDArray
 from pydantic import Field, model_validator
 
 from handeye.config import Config
-from handeye.geometry import (
-    FloatArray,
-    Workspace,
-    apply_motion,
-    as_pose,
-    encode_motion,
-    wrap_angle,
-)
+from handeye.geometry import FloatArray, Workspace, apply_motion, as_pose, encode_motion
 from handeye.robot import Robot
+from handeye.rollout.policy import Action, Decision, closing_pose
 from handeye.servo.cem import CemConfig, CemResult, Region, RegionBox, cem
 
 CLOSE_NOW = np.array([[0.0, 0.0, 0.0, 0.0, 1.0]], dtype=np.float32)
 """The encoded "close without moving" command ∅: (1, 5)."""
 
-Branch = Literal["close", "raise", "move", "random"]
+Branch = Literal["close", "raise", "move"]
 
 
 @runtime_checkable
@@ -80,59 +74,17 @@ class ServoConfig(Config):
 
 
 @dataclass(frozen=True)
-class ServoStep:
-    """Diagnostics of one decision, enough to draw the paper's Fig. 3.
-
-    ``pose``: (4,) gripper pose when I_t was taken; ``target``: (4,) the commanded pose (for
-    ``close``: where the gripper closes); ``p``: g(I_t, ∅) / g(I_t, v*) (NaN for random
-    steps); ``cem``: the CEM samples and scores (None for random steps).
+class ServoStep(Decision):
+    """Diagnostics of one servo decision, enough to draw the paper's Fig. 3: the rollout's
+    :class:`~handeye.rollout.policy.Decision` (``branch``: ``close``, ``raise`` or
+    ``move``) and ``p``: g(I_t, ∅) / g(I_t, v*), with its two terms; ``cem``: the CEM
+    samples and scores.
     """
 
-    step: int
-    branch: Branch
-    pose: FloatArray
-    target: FloatArray
     p: float = float("nan")
     p_close: float = float("nan")
     p_best: float = float("nan")
     cem: CemResult | None = None
-
-
-@dataclass(frozen=True)
-class Action:
-    """What a policy decides: go to ``target`` (4,) (an absolute pose in the robot's frame),
-    or, when ``close``, move to ``target`` and close the gripper there."""
-
-    target: FloatArray
-    close: bool
-    info: ServoStep
-
-
-@runtime_checkable
-class Policy(Protocol):
-    """Chooses the next command of a grasp attempt.
-
-    ``i0``/``it``: (H, W, 3) uint8 images before the attempt and now; ``step``: 0-based
-    index in the attempt. The policy only reads the robot (pose, workspace, table height);
-    the caller executes the returned :class:`Action`.
-    """
-
-    def act(
-        self,
-        robot: Robot,
-        i0: NDArray[np.uint8],
-        it: NDArray[np.uint8],
-        step: int,
-        rng: np.random.Generator,
-    ) -> Action: ...
-
-
-def closing_pose(pose: ArrayLike, workspace: Workspace, table_height: float) -> FloatArray:
-    """``pose`` (4,) moved straight down to the table height, clipped into the workspace
-    (a measured pose may lie a little outside it after actuation error or contact)."""
-    out = workspace.clip(as_pose(pose))
-    out[2] = np.clip(table_height, workspace.low[2], workspace.high[2])
-    return out
 
 
 def servo_step(
@@ -177,7 +129,8 @@ def servo_step(
 
 @dataclass
 class ServoPolicy:
-    """The learned controller f(I_t): :func:`servo_step` as a :class:`Policy`."""
+    """The learned controller f(I_t): :func:`servo_step` as a
+    :class:`~handeye.rollout.policy.Policy`."""
 
     scorer: GraspScorer
     config: ServoConfig = field(default_factory=lambda: ServoConfig())
@@ -204,75 +157,3 @@ class ServoPolicy:
             step,
         )
         return Action(info.target, info.branch == "close", info)
-
-
-@dataclass
-class RandomPolicy:
-    """Random motor commands. Never closes by itself; the attempt closes at its last step.
-
-    ``approach`` = 0 (the default): every target is drawn uniformly in the workspace
-    (position and yaw), so consecutive poses are unrelated.
-
-    ``approach`` = a in (0, 1]: the first decision draws a grasp point uniformly on the
-    table (position and yaw); every move then goes the fraction a of the way from the
-    current pose to it, plus a horizontal jitter uniform in +-``jitter`` metres. The
-    attempt still ends on a random point, but its later steps are short moves near it,
-    like a servo's.
-    """
-
-    approach: float = 0.0
-    jitter: float = 0.02
-    _goal: FloatArray | None = field(default=None, init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.approach <= 1.0:
-            raise ValueError(f"RandomPolicy.approach: expected [0, 1], got {self.approach}")
-        if self.jitter < 0.0:
-            raise ValueError(f"RandomPolicy.jitter: expected >= 0 metres, got {self.jitter}")
-
-    def act(
-        self,
-        robot: Robot,
-        i0: NDArray[np.uint8],
-        it: NDArray[np.uint8],
-        step: int,
-        rng: np.random.Generator,
-    ) -> Action:
-        pose, ws = robot.pose(), robot.workspace
-        if self.approach == 0.0:
-            target = ws.sample(rng)
-        else:
-            if step == 0 or self._goal is None:
-                self._goal = closing_pose(ws.sample(rng), ws, robot.table_height)
-            move = self._goal - pose
-            move[3] = wrap_angle(move[3])
-            move[:2] += rng.uniform(-self.jitter, self.jitter, size=2)
-            target = ws.clip(apply_motion(pose, self.approach * move))
-        return Action(target, False, ServoStep(step, "random", pose, target))
-
-
-@dataclass
-class EpsilonGreedy:
-    """With probability ``epsilon`` a step's command comes from ``explore`` instead of
-    ``policy`` (paper §6: ε = 0.1 during data collection)."""
-
-    policy: Policy
-    epsilon: float = 0.1
-    explore: Policy = field(default_factory=RandomPolicy)
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.epsilon <= 1.0:
-            raise ValueError(
-                f"EpsilonGreedy.epsilon: expected a value in [0, 1], got {self.epsilon}"
-            )
-
-    def act(
-        self,
-        robot: Robot,
-        i0: NDArray[np.uint8],
-        it: NDArray[np.uint8],
-        step: int,
-        rng: np.random.Generator,
-    ) -> Action:
-        chosen = self.explore if rng.random() < self.epsilon else self.policy
-        return chosen.act(robot, i0, it, step, rng)

@@ -17,6 +17,7 @@ from PIL import Image, ImageDraw
 
 from handeye.geometry import project
 from handeye.robot import Calibration
+from handeye.rollout.policy import Decision
 from handeye.servo.servo import ServoStep
 
 
@@ -28,12 +29,13 @@ def score_colour(score: float) -> tuple[int, int, int]:
 
 def draw_step(
     image: NDArray[np.uint8],
-    step: ServoStep,
+    step: Decision,
     calibration: Calibration,
     table_height: float,
     scale: int = 4,
 ) -> NDArray[np.uint8]:
-    """Draw one decision's CEM samples on I_t ``(H, W, 3)``; returns ``(H*scale, W*scale, 3)``.
+    """Draw one decision's CEM samples (a :class:`ServoStep`'s; other decisions have none)
+    on I_t ``(H, W, 3)``; returns ``(H*scale, W*scale, 3)``.
 
     Pixel coordinates are rescaled when the image size differs from the calibration's.
     """
@@ -46,22 +48,24 @@ def draw_step(
         uv, _ = project(points, calibration.view, calibration.intrinsics)
         return [(float(u) * sx, float(v) * sy) for u, v in uv]
 
+    servo = step if isinstance(step, ServoStep) else None
     start = to_px(step.pose[None, :3])[0]
-    if step.cem is not None:
-        finals = step.pose[:3] + step.cem.samples.reshape(-1, 4)[:, :3]
+    if servo is not None and servo.cem is not None:
+        finals = step.pose[:3] + servo.cem.samples.reshape(-1, 4)[:, :3]
         finals[:, 2] = table_height
-        scores = step.cem.scores.reshape(-1)
+        scores = servo.cem.scores.reshape(-1)
         order = np.argsort(scores)  # best drawn on top
         for end, s in zip(to_px(finals[order]), scores[order], strict=True):
             draw.line([start, end], fill=score_colour(s), width=1)
     draw.line([start, to_px(step.target[None, :3])[0]], fill=(255, 255, 255), width=2)
-    draw.text((2, 2), f"t={step.step} {step.branch} p={step.p:.2f}", fill=(255, 255, 255))
+    p = servo.p if servo is not None else float("nan")
+    draw.text((2, 2), f"t={step.step} {step.branch} p={p:.2f}", fill=(255, 255, 255))
     return np.asarray(img)
 
 
 def save_attempt(
     images: Sequence[NDArray[np.uint8]],
-    decisions: Sequence[ServoStep],
+    decisions: Sequence[Decision],
     calibration: Calibration,
     table_height: float,
     out_dir: str | Path,

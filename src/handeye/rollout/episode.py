@@ -18,12 +18,12 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
 
-from handeye.collect.success import Detection, DetectorConfig, close_lift_and_detect
 from handeye.config import Config
 from handeye.data.schema import EpisodeRecord
 from handeye.geometry import FloatArray
 from handeye.robot import Robot
-from handeye.servo.servo import Policy, ServoStep
+from handeye.rollout.policy import Decision, Policy
+from handeye.rollout.success import Detection, DetectorConfig, close_lift_and_detect
 
 
 class AttemptConfig(Config):
@@ -61,7 +61,7 @@ class Attempt:
     depths: list[NDArray[np.float32]]
     poses: FloatArray
     commanded: FloatArray
-    decisions: list[ServoStep]
+    decisions: list[Decision]
     detection: Detection
     closed_by: Literal["policy", "step_limit"]
     started_at: float
@@ -145,7 +145,7 @@ def run_attempt(
     seen = [truth()] if truth is not None else None
     poses: list[FloatArray] = []
     commanded: list[FloatArray] = []
-    decisions: list[ServoStep] = []
+    decisions: list[Decision] = []
     robot.move_to(start_pose(robot, rng, cfg.start_height))
     last, closed_by = cfg.steps, "step_limit"
     for t in range(1, cfg.steps + 1):

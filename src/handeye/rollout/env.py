@@ -11,6 +11,9 @@ Everything goes through the :class:`handeye.robot.Robot` protocol and the same d
 data collection. ``reset(seed=s)`` rebuilds the cell (same robot, same variation) and fills
 its bin from ``s``, so that a seed fixes the episode; a reset without a seed keeps the cell
 and runs its upkeep (object swaps, repairs) as between collected attempts.
+
+Importing this module registers the environment as ``handeye/Grasp-v0`` (so
+``gymnasium.make("handeye.rollout.env:handeye/Grasp-v0")`` works without an import).
 """
 
 from __future__ import annotations
@@ -23,10 +26,10 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 from pydantic import Field
 
-from handeye.collect.episode import start_pose
-from handeye.collect.success import DetectorConfig, close_lift_and_detect
 from handeye.config import Config
 from handeye.geometry import apply_motion
+from handeye.rollout.episode import start_pose
+from handeye.rollout.success import DetectorConfig, close_lift_and_detect
 from handeye.sim.cell import SimCell
 from handeye.sim.config import CellConfig
 
@@ -137,3 +140,7 @@ class GraspEnv(gym.Env[dict[str, Any], NDArray[np.float32]]):
             "image": self._cell.observe().rgb,
             "pose": self._cell.pose().astype(np.float32),
         }
+
+
+if ENV_ID not in gym.registry:
+    gym.register(id=ENV_ID, entry_point="handeye.rollout.env:GraspEnv")
