@@ -18,23 +18,23 @@ Then ``report.md``, written every time from the stages' files.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from pydantic import Field, model_validator
 from rich.console import Console
 
-from handeye import __version__
+from handeye import __version__, report
 from handeye.collect.loop import LOOP_PRESETS, LoopConfig, run_loop, schedule
 from handeye.config import WHERE_IT_RUNS, Config, claim_directory, config_over, merge
 from handeye.evaluate.config import EvaluationConfig, Protocol
 from handeye.evaluate.evaluation import evaluate
 from handeye.evaluate.study import PAPER_FRACTIONS, StudyConfig, data_study, fraction_name
 from handeye.model.config import ModelConfig
+from handeye.ray_session import ray_session
 from handeye.servo.run import run_servo
 from handeye.sim.config import CellConfig
 from handeye.train.config import TrainConfig, resolve_config
@@ -197,21 +197,6 @@ class _Stages:
         self.console.print(f"{head}: done in {self.seconds[name]:.1f} s")
 
 
-@contextlib.contextmanager
-def _ray(needed: bool, address: str | None) -> Iterator[None]:
-    """One Ray session for every stage that uses it (the fleet, parallel evaluations)."""
-    import ray
-
-    started = needed and not ray.is_initialized()
-    if started:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    try:
-        yield
-    finally:
-        if started:
-            ray.shutdown()
-
-
 def run_reproduce(
     config: ReproduceConfig,
     out_dir: str | Path,
@@ -233,7 +218,8 @@ def run_reproduce(
     stages = _Stages(out, total=4)
     attempts = sum(r.attempts for r in config.loop.rounds)
     needed = not final_run.is_file() or config.evaluation.workers > 1
-    with _ray(needed, ray_address):
+    # one Ray session for every stage that uses it (the fleet, parallel evaluations)
+    with ray_session(ray_address, needed=needed):
         stages.run(
             "collect and train",
             f"{attempts} attempts by {config.loop.robots} robots, "
@@ -278,9 +264,9 @@ def run_reproduce(
                 seed=config.evaluation.seed,
             ),
         )
-    report = write_report(config, out, stages.seconds)
-    stages.console.print(f"report: {report}")
-    return report
+    written = write_report(config, out, stages.seconds)
+    stages.console.print(f"report: {written}")
+    return written
 
 
 # ---------------------------------------------------------------- the report
@@ -320,11 +306,13 @@ def write_report(config: ReproduceConfig, out: Path, seconds: dict[str, float]) 
         f"{ev.with_replacement.attempts} attempts with replacement, "
         f"{ev.without_replacement.repetitions} x {ev.without_replacement.attempts} without.",
         "",
-        "| stage | seconds |",
-        "|---|---|",
-        *(f"| {name} | {s:.0f} |" for name, s in seconds.items()),
-        f"| all stages | {total:.0f} |",
-        "",
+        report.markdown_table(
+            [
+                ("stage", "seconds"),
+                *((name, f"{s:.0f}") for name, s in seconds.items()),
+                ("all stages", f"{total:.0f}"),
+            ]
+        ),
         "## Data collection and refits",
         "",
         (out / "loop" / "summary.md").read_text(),

@@ -41,6 +41,7 @@ from handeye import __version__
 from handeye.config import Config, ConfigError, load_config
 from handeye.data.shards import episode_ids, list_shards, read_index, shard_config
 from handeye.errors import HandeyeError
+from handeye.ray_session import ray_session
 from handeye.rollout.episode import AttemptConfig, run_attempt
 from handeye.servo.servo import ServoConfig
 from handeye.sim.config import CellConfig, cell_config
@@ -417,23 +418,11 @@ def collect(
             **result, new=0, skipped=config.attempts, successes=0, restarts=0, seconds=0.0
         )
 
-    import ray
-
-    started = False
-    if not ray.is_initialized():
-        if ray_address is None:
-            ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=ray_address, log_to_driver=False)
-        started = True
-    start = time.perf_counter()  # after Ray's start: the fleet's own time
-    try:
+    with ray_session(ray_address, num_cpus=os.cpu_count()):
+        start = time.perf_counter()  # after Ray's start: the fleet's own time
         fleet = _Fleet(config, out, todo, progress, on_attempt)
         with _sigterm_interrupts():
             fleet.run()
-    finally:
-        if started:
-            ray.shutdown()
     new = len(fleet.durable)
     if new != queued:  # every queued attempt must have reached a shard
         raise CollectError(f"{out}: {queued} attempts queued but {new} written (a bug)")

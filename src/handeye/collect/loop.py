@@ -23,10 +23,12 @@ from pydantic import Field, model_validator
 from rich.console import Console
 from rich.table import Table
 
+from handeye import report
 from handeye.collect.fleet import CollectConfig, collect
 from handeye.config import Config
 from handeye.data.shards import read_index
 from handeye.evaluate.stats import wilson_interval
+from handeye.ray_session import ray_session
 from handeye.rollout.episode import AttemptConfig
 from handeye.sim.config import CellConfig
 from handeye.train.config import TrainConfig, resolve_config
@@ -163,16 +165,8 @@ def run_loop(
             indent=2,
         )
     )
-    import ray
-
-    started = not ray.is_initialized()
-    if started:  # one Ray session for every round (the fleet uses a running one)
-        ray.init(address=ray_address, include_dashboard=False, log_to_driver=False)
-    try:
+    with ray_session(ray_address):  # one Ray session for every round (the fleet's)
         return _rounds(config, out, progress)
-    finally:
-        if started:
-            ray.shutdown()
 
 
 def _rounds(config: LoopConfig, out: Path, progress: bool) -> list[dict[str, Any]]:
@@ -256,30 +250,24 @@ def _fmt(v: Any) -> str:
 def _write_summary(out: Path, rows: list[dict[str, Any]]) -> None:
     (out / "summary.json").write_text(json.dumps(rows, indent=2))
     cols = ["round", "attempts", "T", "policy", "success_rate", "val_auc", "val_accuracy"]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(_fmt(row.get(c)) for c in cols) + " |" for row in rows]
+    table = report.markdown_table([cols, *([_fmt(row.get(c)) for c in cols] for row in rows)])
     (out / "summary.md").write_text(
         "Collection success rate per round; validation AUC/accuracy of the model that "
-        "collected it (held-out robots and objects).\n\n" + "\n".join(lines) + "\n"
+        "collected it (held-out robots and objects).\n\n" + table
     )
     success_plot(rows, out / "summary.png", title=f"loop {out}")
-    table = Table(title=f"loop {out}")
+    shown = Table(title=f"loop {out}")
     for c in cols:
-        table.add_column(c)
+        shown.add_column(c)
     for row in rows:
-        table.add_row(*(_fmt(row.get(c)) for c in cols))
-    Console(stderr=True).print(table)
+        shown.add_row(*(_fmt(row.get(c)) for c in cols))
+    Console(stderr=True).print(shown)
 
 
 def success_plot(rows: list[dict[str, Any]], path: Path, title: str = "") -> Path:
     """Collection success rate (%) by round, one marker per policy, with 95% Wilson
     interval whiskers: the servo's rounds against the random rounds beside them."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    fig, ax = report.figure((6.5, 3.8))
     done = [r for r in rows if isinstance(r["round"], int) and r["success_rate"] is not None]
     for policy in dict.fromkeys(r["policy"] for r in done):
         got = [r for r in done if r["policy"] == policy]
@@ -306,7 +294,4 @@ def success_plot(rows: list[dict[str, Any]], path: Path, title: str = "") -> Pat
     ax.set_ylim(bottom=0)
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return report.save_figure(fig, path)

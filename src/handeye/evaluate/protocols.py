@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 from rich.progress import Progress
@@ -31,6 +31,7 @@ from handeye.baselines.policies import NEEDS_NETWORK, Method, make_policy
 from handeye.evaluate.config import EvaluationConfig, Protocol
 from handeye.evaluate.stats import wilson_interval
 from handeye.progress import Bar
+from handeye.ray_session import ray_session
 from handeye.robot import Bin
 
 _PROTOCOL_KEY = {"with": 1, "without": 2}
@@ -284,24 +285,14 @@ def run_jobs(
         elif todo:
             import ray
 
-            started = not ray.is_initialized()
-            if started:
-                kwargs: dict[str, Any] = {"include_dashboard": False}
-                if config.ray_address:
-                    kwargs["address"] = config.ray_address
-                else:
-                    kwargs["num_cpus"] = config.workers
-                ray.init(**kwargs)
-            try:
+            address = config.ray_address or None
+            with ray_session(address, num_cpus=config.workers, log_to_driver=True):
                 remote = ray.remote(num_cpus=1)(_ray_job)
                 index = {remote.remote(jobs[i], config, checkpoint): i for i in todo}
                 pending = list(index)
                 while pending:
                     done, pending = ray.wait(pending, num_returns=1)
                     finish(index[done[0]], ray.get(done[0]))
-            finally:
-                if started:
-                    ray.shutdown()
     return [r for batch in results if batch is not None for r in batch]
 
 

@@ -9,6 +9,7 @@ import io
 from collections.abc import Sequence
 from pathlib import Path
 
+from handeye import report
 from handeye.evaluate.protocols import Rate
 
 
@@ -44,12 +45,7 @@ def markdown_table(
     rates: Sequence[Rate], title: str | None = None, rows_are: str = "method"
 ) -> str:
     """Table 1 as a markdown table (failure rates, lower is better)."""
-    rows = table_rows(rates, rows_are)
-    lines = [f"**{title}**", ""] if title else []
-    lines.append("| " + " | ".join(rows[0]) + " |")
-    lines.append("|" + "---|" * len(rows[0]))
-    lines += ["| " + " | ".join(r) + " |" for r in rows[1:]]
-    return "\n".join(lines) + "\n"
+    return report.markdown_table(table_rows(rates, rows_are), title)
 
 
 def csv_table(rates: Sequence[Rate], rows_are: str = "method") -> str:
@@ -63,16 +59,12 @@ def bar_plot(rates: Sequence[Rate], path: str | Path, title: str = "Failure rate
     """Grouped bars (one group per column, one bar per method) with 95% interval whiskers."""
     import textwrap
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
 
     methods, columns, by = _grid(rates)
     x = np.arange(len(columns))
     width = 0.8 / max(len(methods), 1)
-    fig, ax = plt.subplots(figsize=(3.5 + 1.6 * len(columns), 4.0))
+    fig, ax = report.figure((3.5 + 1.6 * len(columns), 4.0))
     for i, m in enumerate(methods):
         vals: list[float] = []
         err: list[list[float]] = [[], []]
@@ -89,8 +81,4 @@ def bar_plot(rates: Sequence[Rate], path: str | Path, title: str = "Failure rate
     ax.set_ylim(0, 100)
     ax.set_title(textwrap.fill(title, 70), fontsize=9)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return report.save_figure(fig, path)

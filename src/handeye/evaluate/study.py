@@ -20,7 +20,7 @@ from typing import Any
 from pydantic import Field, field_validator, model_validator
 from rich.console import Console
 
-from handeye import __version__
+from handeye import __version__, report
 from handeye.baselines.policies import NEEDS_NETWORK
 from handeye.config import WHERE_IT_RUNS, Config, ConfigError, claim_directory, config_over
 from handeye.data.dataset import Source, split_by_order
@@ -287,15 +287,10 @@ def fraction_plot(
     table column, with 95% Wilson interval whiskers."""
     import textwrap
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     x = [100 * p.fraction for p in points]
     lines = list(dict.fromkeys((r.method, r.column) for p in points for r in p.rates))
     multi = len({m for m, _ in lines}) > 1
-    fig, ax = plt.subplots(figsize=(6.5, 4.0))
+    fig, ax = report.figure((6.5, 4.0))
     for i, (method, column) in enumerate(lines):
         got = [
             (xi, r) for xi, p in zip(x, points, strict=True) for r in p.rates
@@ -316,8 +311,4 @@ def fraction_plot(
     ax.set_ylim(0, 100)
     ax.set_title(textwrap.fill(title, 70), fontsize=9)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return report.save_figure(fig, path)
