@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from handeye.collect.loop import LoopConfig, loop_config, run_loop, schedule
 from handeye.config import ConfigError
 from handeye.data.shards import read_index
 from handeye.model.config import ModelConfig
+from handeye.pipelines.loop import LoopConfig, loop_config, run_loop, schedule
 from handeye.sim.config import cell_config
 from handeye.train.config import resolve_config
 
@@ -94,7 +94,7 @@ def test_rounds_pass_seed_approach_and_the_previous_network_to_collection_and_re
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The wiring alone, without Ray or a cell: what each round's collection and refit get."""
-    import handeye.collect.loop as loop
+    import handeye.pipelines.loop as loop
 
     collected: list[object] = []
     inits: list[object] = []
@@ -127,7 +127,7 @@ def test_rounds_pass_seed_approach_and_the_previous_network_to_collection_and_re
 def test_loop_command_builds_the_schedule_its_flags_ask_for(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import handeye.collect.loop as loop
+    import handeye.pipelines.loop as loop
     from handeye.cli import main
 
     got: list[LoopConfig] = []

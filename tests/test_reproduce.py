@@ -11,7 +11,7 @@ import pytest
 
 from handeye.cli import main
 from handeye.config import ConfigError
-from handeye.reproduce import REPRODUCE_PRESETS, reproduce_config, run_reproduce
+from handeye.pipelines.reproduce import REPRODUCE_PRESETS, reproduce_config, run_reproduce
 
 
 def test_presets_validate_and_errors_name_the_field() -> None:

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from handeye.model import MODEL_PRESETS, GraspPredictor, load_checkpoint
-from handeye.reproduce import REPRODUCE_PRESETS
+from handeye.pipelines.reproduce import REPRODUCE_PRESETS
 
 SHIPPED = Path(__file__).resolve().parents[1] / "models" / "handeye-cpu.pt"
 

@@ -193,7 +193,7 @@ def _demo(p: argparse.ArgumentParser) -> Handler:
 
     def run(a: argparse.Namespace) -> int:
         from handeye.data.shards import DatasetError, list_shards
-        from handeye.demo import run_demo
+        from handeye.pipelines.demo import run_demo
 
         data = Path(a.out) / "data"
         if data.is_dir() and list_shards(data):
@@ -553,7 +553,7 @@ def _servo(p: argparse.ArgumentParser) -> Handler:
 
     def run(a: argparse.Namespace) -> int:
         from handeye.model.checkpoint import resolve_checkpoint
-        from handeye.servo.run import run_servo
+        from handeye.pipelines.servo import run_servo
         from handeye.sim.config import cell_config
 
         ckpt = resolve_checkpoint(a.checkpoint)
@@ -794,7 +794,7 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster")
 
     def run(a: argparse.Namespace) -> int:
-        from handeye.collect.loop import LOOP_PRESETS, loop_config, run_loop, schedule
+        from handeye.pipelines.loop import LOOP_PRESETS, loop_config, run_loop, schedule
 
         over: dict[str, object] = {}
         if a.attempts is not None or a.interleave:
@@ -864,7 +864,7 @@ def _reproduce(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
 
     def run(a: argparse.Namespace) -> int:
-        from handeye.reproduce import reproduce_config, run_reproduce
+        from handeye.pipelines.reproduce import reproduce_config, run_reproduce
 
         over = {} if a.workers is None else {"evaluation.workers": a.workers}
         report = run_reproduce(reproduce_config(a.preset, a.config, **over), a.out, a.ray_address)

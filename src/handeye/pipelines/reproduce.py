@@ -5,13 +5,13 @@ servo attempt, and one ``report.md`` that puts them beside the paper's numbers.
 Stages and what marks them done (a rerun skips those; the loop, Table 1 and the data
 study also continue inside a stage, from their last finished shard, session or model):
 
-1. ``loop/``: :func:`handeye.collect.loop.run_loop`; done when ``models/final`` is
+1. ``loop/``: :func:`handeye.pipelines.loop.run_loop`; done when ``models/final`` is
    trained. Its final model (all the data) is the model of Table 1 and the 100% point of
    Table 2, as in the paper, where the two rows are the same.
 2. ``table1/``: :func:`handeye.evaluate.evaluate`; done with ``evaluation.json``.
 3. ``study/``: :func:`handeye.evaluate.study.data_study`, the same train config as the
    loop's refits and the same sessions as Table 1; done with ``study.json``.
-4. ``servo/``: :func:`handeye.servo.run.run_servo`; done with ``summary.json``.
+4. ``servo/``: :func:`handeye.pipelines.servo.run_servo`; done with ``summary.json``.
 
 Then ``report.md``, written every time from the stages' files.
 """
@@ -28,14 +28,14 @@ from pydantic import Field, model_validator
 from rich.console import Console
 
 from handeye import __version__, report
-from handeye.collect.loop import LOOP_PRESETS, LoopConfig, run_loop, schedule
 from handeye.config import WHERE_IT_RUNS, Config, claim_directory, config_over, merge
 from handeye.evaluate.config import EvaluationConfig, Protocol
 from handeye.evaluate.evaluation import evaluate
 from handeye.evaluate.study import PAPER_FRACTIONS, StudyConfig, data_study, fraction_name
 from handeye.model.config import ModelConfig
+from handeye.pipelines.loop import LOOP_PRESETS, LoopConfig, run_loop, schedule
+from handeye.pipelines.servo import run_servo
 from handeye.ray_session import ray_session
-from handeye.servo.run import run_servo
 from handeye.sim.config import CellConfig
 from handeye.train.config import TrainConfig, resolve_config
 
