@@ -474,20 +474,28 @@ def _train(p: argparse.ArgumentParser) -> Handler:
 )
 def _score(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("data", help="dataset directory (shards)")
-    p.add_argument("--checkpoint", required=True, help="checkpoint file, or a run directory")
+    p.add_argument(
+        "--checkpoint",
+        required=True,
+        action="append",
+        help="checkpoint file, or a run directory; repeat to score several on the same samples "
+        "(then --json prints a list, in order)",
+    )
     p.add_argument("--seed", type=nonnegative_int, default=0, help="the v_t shuffle's seed")
     p.add_argument("--json", action="store_true", help="print one JSON document")
 
     def run(a: argparse.Namespace) -> int:
-        from handeye.train.score import score
+        from handeye.train.score import score_many
 
         with _stdout_to_stderr() if a.json else contextlib.nullcontext():
-            result = score(a.checkpoint, a.data, seed=a.seed)
+            results = score_many(a.checkpoint, a.data, seed=a.seed)
         if a.json:
-            _print_json(result)
-        else:
-            for k, v in result.items():
-                print(f"{k:>24}  {v:.4f}" if isinstance(v, float) else f"{k:>24}  {v}")
+            _print_json(results[0] if len(results) == 1 else results)
+            return 0
+        for k in dict.fromkeys(k for r in results for k in r):  # a pointer's pixel_error too
+            cells = [r.get(k, "") for r in results]
+            text = [f"{v:.4f}" if isinstance(v, float) else str(v) for v in cells]
+            print(f"{k:>24}  " + "  ".join(text))
         return 0
 
     return run

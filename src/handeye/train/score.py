@@ -7,6 +7,7 @@ tells where a motion leads loses AUC there; one that judges the scene alone does
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -52,30 +53,55 @@ def score(
     ``auc``, ``auc_moving``, ``auc_final``, ``auc_moving_v_shuffled``, ``loss``,
     ``base_loss`` (and ``pixel_error`` for a pointer network on calibrated data), plus
     the counts."""
-    path = resolve_checkpoint(checkpoint)
-    model = load_checkpoint(path).model
+    return score_many(
+        [checkpoint], data, batch_size=batch_size, seed=seed, cache_mb=cache_mb, device=device
+    )[0]
+
+
+def score_many(
+    checkpoints: Sequence[str | Path],
+    data: Source,
+    *,
+    batch_size: int = 256,
+    seed: int = 0,
+    cache_mb: int = 1024,
+    device: str = "cpu",
+) -> list[dict[str, Any]]:
+    """:func:`score` for several networks on the same samples, in one call: the dataset
+    is read (and, where it fits in ``cache_mb``, decoded) once per image size, and every
+    network sees the same v_t shuffle."""
     index = read_index(data)
     frames = int(np.asarray(index.column("steps").to_numpy()).sum() + index.num_rows)
-    size = model.config.image_size
-    cache = frames * size * size * 3 <= cache_mb * 2**20
-    pointer = model.config.architecture == "pointer"
-    samples = GraspSamples(data, cache=cache, pixels=pointer)
     dev = torch.device(device)
-    metrics = evaluate(model, samples, batch_size, dev)
-    moving = np.flatnonzero(~samples.final_step())
-    order = np.arange(len(samples))
-    order[moving] = np.random.default_rng(seed).permutation(moving)
-    shuffled = evaluate(model, ShuffledMotions(samples, order), batch_size, dev)
-    labels = samples.labels()
-    return {
-        "checkpoint": str(path),
-        "data": str(data),
-        "attempts": index.num_rows,
-        "samples": len(samples),
-        "moving_samples": len(moving),
-        "success_rate": float(index.column("label").to_numpy().mean()),
-        "positive_rate": float(labels.mean()),
-        **{k: metrics[k] for k in ("auc", "auc_moving", "auc_final", "loss", "base_loss")},
-        "auc_moving_v_shuffled": shuffled["auc_moving"],
-        **({"pixel_error": metrics["pixel_error"]} if "pixel_error" in metrics else {}),
-    }
+    loaded: dict[tuple[int, bool], GraspSamples] = {}
+    results = []
+    for checkpoint in checkpoints:
+        path = resolve_checkpoint(checkpoint)
+        model = load_checkpoint(path).model
+        size = model.config.image_size
+        pointer = model.config.architecture == "pointer"
+        if (size, pointer) not in loaded:
+            cache = frames * size * size * 3 <= cache_mb * 2**20
+            loaded[size, pointer] = GraspSamples(data, cache=cache, pixels=pointer)
+        samples = loaded[size, pointer]
+        metrics = evaluate(model, samples, batch_size, dev)
+        moving = np.flatnonzero(~samples.final_step())
+        order = np.arange(len(samples))
+        order[moving] = np.random.default_rng(seed).permutation(moving)
+        shuffled = evaluate(model, ShuffledMotions(samples, order), batch_size, dev)
+        labels = samples.labels()
+        results.append(
+            {
+                "checkpoint": str(path),
+                "data": str(data),
+                "attempts": index.num_rows,
+                "samples": len(samples),
+                "moving_samples": len(moving),
+                "success_rate": float(index.column("label").to_numpy().mean()),
+                "positive_rate": float(labels.mean()),
+                **{k: metrics[k] for k in ("auc", "auc_moving", "auc_final", "loss", "base_loss")},
+                "auc_moving_v_shuffled": shuffled["auc_moving"],
+                **({"pixel_error": metrics["pixel_error"]} if "pixel_error" in metrics else {}),
+            }
+        )
+    return results
