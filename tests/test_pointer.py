@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 
-from handeye.data.dataset import final_pixel
-from handeye.geometry import project
+from handeye.data.dataset import DENSE_RANGE, GraspSamples, final_pixel
+from handeye.data.shards import ShardWriter
+from handeye.data.synthetic import WORKSPACE_HALF, make_records
+from handeye.geometry import pixels_to_plane, project
 from handeye.model import MODEL_PRESETS, GraspPredictor, ModelConfig, PointerGraspNet, build_model
+from handeye.model.checkpoint import load_checkpoint
+from handeye.model.network import normalize
 from handeye.model.pointer import patches
+from handeye.train import TrainConfig, train
 
 CPU = MODEL_PRESETS["cpu"]
 SMALL = ModelConfig(architecture="pointer", image_size=36, crop_size=32, filters=8, patch_size=8)
@@ -94,3 +101,73 @@ def test_final_pixel_projects_with_the_recorded_calibration() -> None:
     assert np.isnan(final_pixel(pose, {})).all()
     view[2, 3] = -1.0  # behind the camera
     assert np.isnan(final_pixel(pose, extra | {"camera_T_base": view.tolist()})).all()
+
+
+def test_pixels_to_plane_inverts_project_for_a_tilted_camera() -> None:
+    a = np.deg2rad(35.0)  # looking down at the table from the side
+    rot = np.array([[1.0, 0, 0], [0, -np.sin(a), -np.cos(a)], [0, np.cos(a), -np.sin(a)]])
+    view = np.eye(4)
+    view[:3, :3], view[:3, 3] = rot, -rot @ np.array([0.0, -0.6, 0.7])
+    k = np.array([[60.0, 0, 36], [0, 60.0, 36], [0, 0, 1]])
+    points = np.column_stack(
+        [np.random.default_rng(0).uniform(-0.2, 0.2, (20, 2)), np.full(20, 0.05)]
+    )
+    uv, front = project(points, view, k)
+    assert front.all()
+    np.testing.assert_allclose(pixels_to_plane(uv, view, k, 0.05), points, atol=1e-9)
+    above = pixels_to_plane([[36.0, -500.0]], view, k, 0.05)  # a ray up into the sky
+    assert np.isnan(above).all()
+
+
+def test_dense_targets_measure_the_distance_to_the_nearest_object(tmp_path: Path) -> None:
+    with ShardWriter(tmp_path, {"synthetic": True}, records_per_shard=8) as w:
+        for r in make_records(6, steps=3, size=32):
+            w.write(r)
+    samples = GraspSamples(tmp_path, pixels=True, dense=5, dense_margin=3)
+    seen = []
+    for i in range(0, len(samples), 3):
+        item = samples[i]
+        assert len(item) == 7
+        pixels, targets = item[5].numpy(), item[6].numpy()
+        assert pixels.shape == (5, 2) and targets.shape == (5,)
+        assert ((pixels >= 3) & (pixels <= 29)).all()
+        record = make_records(6, steps=3, size=32)[i // 3]
+        xy = pixels / 32 * (2 * WORKSPACE_HALF) - WORKSPACE_HALF  # to_pixel's inverse
+        want = np.minimum(np.linalg.norm(xy - record.extra["blob_xy"], axis=1), DENSE_RANGE)
+        np.testing.assert_allclose(targets, want / DENSE_RANGE, atol=1e-5)
+        np.testing.assert_array_equal(samples[i + 1][5], item[5])  # fixed per attempt
+        seen.append(pixels)
+    assert not np.allclose(seen[0], seen[1])  # and drawn anew for each attempt
+    with pytest.raises(ValueError, match="pixels=True"):
+        GraspSamples(tmp_path, dense=5)
+
+
+def test_dense_targets_train_the_patch_readout(tmp_path: Path) -> None:
+    """The readout of I_0's patches learns where the object is from the dense targets."""
+    with ShardWriter(tmp_path / "data", {"synthetic": True}, records_per_shard=64) as w:
+        for r in make_records(96, steps=2, size=32):
+            w.write(r)
+    model = SMALL.model_copy(update={"image_size": 32, "crop_size": 32, "dense_readout": True})
+    config = TrainConfig(
+        model=model,
+        epochs=4,
+        batch_size=16,
+        lr=3e-3,
+        lr_decay=1.0,
+        val_robots=[],
+        val_objects=0.0,
+        dense_points=8,
+    )
+    result = train(config, tmp_path / "data", tmp_path / "run", progress=False)
+    net = load_checkpoint(result.last).model
+    assert isinstance(net, PointerGraspNet)
+    samples = GraspSamples(tmp_path / "data", pixels=True, dense=8)
+    items = [samples[i] for i in range(0, len(samples), 2)]
+    i0 = normalize(torch.stack([torch.cat([it[0], it[1]]) for it in items]))[:, :3]
+    pixels = torch.stack([it[5] for it in items]) / 32 * 2 - 1
+    targets = torch.stack([it[6] for it in items])
+    with torch.no_grad():
+        err = (net.dense(i0, pixels) - targets).pow(2).mean()
+    assert err < 0.6 * (targets - targets.mean()).pow(2).mean(), float(err)
+    with pytest.raises(ValueError, match="dense_readout"):
+        TrainConfig(model=SMALL, dense_points=8)

@@ -139,6 +139,27 @@ def project(
     return uv, front
 
 
+def pixels_to_plane(
+    pixels: ArrayLike, view: ArrayLike, intrinsics: ArrayLike, z: float
+) -> FloatArray:
+    """Pixels ``(N, 2)`` (u right, v down, :func:`project`'s) back to the robot-frame
+    points ``(N, 3)`` where their rays meet the horizontal plane at height ``z``; NaN for
+    a ray parallel to it or meeting it behind the camera. The inverse of :func:`project`
+    on that plane."""
+    uv = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+    v, k = np.asarray(view, dtype=np.float64), np.asarray(intrinsics, dtype=np.float64)
+    rays_cam = np.column_stack(
+        [(uv[:, 0] - k[0, 2]) / k[0, 0], (uv[:, 1] - k[1, 2]) / k[1, 1], np.ones(len(uv))]
+    )
+    rot = v[:3, :3]
+    centre = -rot.T @ v[:3, 3]
+    rays = rays_cam @ rot  # rot.T @ ray for each row
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = (z - centre[2]) / rays[:, 2]
+    depth = np.where(np.isfinite(depth) & (depth > 0), depth, np.nan)
+    return centre + depth[:, None] * rays
+
+
 def unproject(depth: ArrayLike, view: ArrayLike, intrinsics: ArrayLike) -> FloatArray:
     """Back-project a depth image ``(H, W)`` (metres along the optical axis) to robot-frame
     points ``(H*W, 3)``; pixels with non-finite or non-positive depth give NaN."""

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import zlib
 from collections import OrderedDict
 from collections.abc import Collection, Sequence
 from pathlib import Path
@@ -41,13 +42,17 @@ from handeye.data.shards import (
     present_columns,
     read_index,
 )
-from handeye.geometry import encode_motion, motion, project
+from handeye.data.truth import nearest_object_distances
+from handeye.geometry import encode_motion, motion, pixels_to_plane, project
 
 Sample = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
 Source = str | Path | Sequence[str | Path]
-# frames (PNG bytes or arrays), v, label, p_T's pixel as a fraction of the image (u, v)
-_Row = tuple[list[Any], NDArray[np.float32], float, NDArray[np.float32]]
+# frames (PNG bytes or arrays), v, label, p_T's pixel as a fraction of the image (u, v),
+# the dense targets (K, 3): pixel as a fraction of the image (u, v), target
+_Row = tuple[list[Any], NDArray[np.float32], float, NDArray[np.float32], NDArray[np.float32]]
 _NO_PIXEL = np.full(2, np.nan, np.float32)
+#: dense targets: the nearest object's distance is clipped here and scaled to [0, 1]
+DENSE_RANGE = 0.1
 
 
 def motions(
@@ -58,6 +63,29 @@ def motions(
     p = np.asarray(poses, dtype=np.float64).reshape(-1, 4)
     final = p[-1] if closing_pose is None else np.asarray(closing_pose, dtype=np.float64)
     return encode_motion(motion(p, final))
+
+
+def dense_targets(
+    extra: dict[str, Any], table_z: float, size: tuple[int, int], k: int, margin: int, seed: int
+) -> NDArray[np.float32]:
+    """``k`` pixels of I_0 drawn with ``seed`` at least ``margin`` pixels inside its edges,
+    each with the horizontal distance from the table point under it to the nearest
+    object's centre, clipped at :data:`DENSE_RANGE` and scaled to [0, 1]: ``(k, 3)``
+    (u and v as fractions of the width and height, target). NaN rows without ground
+    truth or calibration. A simulator-only training aid (``TrainConfig.dense_points``)."""
+    out = np.full((k, 3), np.nan, np.float32)
+    if "camera_T_base" not in extra or "intrinsics" not in extra:
+        return out
+    w, h = size
+    rng = np.random.default_rng(seed)
+    uv = rng.uniform([margin, margin], [max(margin, w - margin), max(margin, h - margin)], (k, 2))
+    points = pixels_to_plane(uv, extra["camera_T_base"], extra["intrinsics"], table_z)
+    distances = nearest_object_distances(points, extra)
+    if distances is None:
+        return out
+    out[:, 0], out[:, 1] = uv[:, 0] / w, uv[:, 1] / h
+    out[:, 2] = np.minimum(distances, DENSE_RANGE) / DENSE_RANGE  # NaN where no ray meets it
+    return out
 
 
 def final_pixel(final_pose: NDArray[np.float64], extra: dict[str, Any]) -> NDArray[np.float32]:
@@ -80,6 +108,9 @@ class GraspSamples(Dataset[Sample]):
     Items: ``i0``, ``it``: uint8 ``(3, H, W)``; ``v``: float32 ``(5,)``; ``label``:
     float32 scalar. With ``pixels=True`` a fifth, ``pixel``: float32 ``(2,)``, the pixel
     ``(u, v)`` of p_T in the stored image (:func:`final_pixel`), NaN where unknown.
+    With ``dense=K`` (and ``pixels``) two more: ``dense_pixels`` float32 ``(K, 2)``, K
+    pixels of I_0 at least ``dense_margin`` inside its edges, and ``dense_targets``
+    ``(K,)`` (:func:`dense_targets`), NaN where unknown.
 
     Only the index stays in memory; an item reads its attempt's row group on demand and
     keeps the last ``lru_rows`` attempts (still PNG-encoded) in a
@@ -98,8 +129,14 @@ class GraspSamples(Dataset[Sample]):
         lru_rows: int = 8,
         on_error: OnError = "raise",
         pixels: bool = False,
+        dense: int = 0,
+        dense_margin: int = 0,
     ) -> None:
-        self.pixels = pixels
+        if dense and not pixels:
+            raise ValueError(
+                "GraspSamples: dense targets come with pixels=True (a pointer network)"
+            )
+        self.pixels, self.dense, self.dense_margin = pixels, dense, dense_margin
         index = read_index(root_or_shards, on_error)
         ids = index.column("episode_id").to_pylist()
         shards = index.column("shard").to_pylist()
@@ -133,8 +170,8 @@ class GraspSamples(Dataset[Sample]):
         if cache:
             self._cache = []
             for a in range(len(steps)):
-                frames, v, label, pixel = self._read(a)
-                self._cache.append(([decode_rgb(b) for b in frames], v, label, pixel))
+                frames, *rest = self._read(a)
+                self._cache.append(([decode_rgb(b) for b in frames], *rest))  # type: ignore[arg-type]
 
     def __len__(self) -> int:
         return len(self._attempt)
@@ -143,7 +180,7 @@ class GraspSamples(Dataset[Sample]):
         if not -len(self) <= i < len(self):
             raise IndexError(f"GraspSamples: index {i} out of range for {len(self)} samples")
         a, t = int(self._attempt[i]), int(self._t[i])
-        frames, v, label, pixel = self._row(a)
+        frames, v, label, pixel, dense = self._row(a)
         i0 = _chw(frames[0])
         item = (
             i0,
@@ -154,7 +191,11 @@ class GraspSamples(Dataset[Sample]):
         if not self.pixels:
             return item
         size = torch.tensor([i0.shape[2], i0.shape[1]], dtype=torch.float32)  # (W, H)
-        return (*item, torch.from_numpy(pixel) * size)  # type: ignore[return-value]
+        located = (*item, torch.from_numpy(pixel) * size)
+        if not self.dense:
+            return located  # type: ignore[return-value]
+        d = torch.from_numpy(dense)
+        return (*located, d[:, :2] * size, d[:, 2])  # type: ignore[return-value]
 
     def labels(self) -> NDArray[np.float64]:
         """Every sample's label (its attempt's), from the index."""
@@ -210,7 +251,19 @@ class GraspSamples(Dataset[Sample]):
         v = motions(poses, final)
         extra = json.loads(row.get("extra") or "{}") if self.pixels else {}
         pixel = final_pixel(final, extra) if self.pixels else _NO_PIXEL
-        return row["images"], v, float(row["label"]), pixel
+        dense = np.zeros((0, 3), np.float32)
+        if self.dense:
+            size = extra.get("image_size") or decode_rgb(row["images"][0]).shape[1::-1]
+            eid = str(self.index.column("episode_id")[a].as_py())
+            dense = dense_targets(
+                extra,
+                float(final[2]),
+                tuple(size),
+                self.dense,
+                self.dense_margin,
+                zlib.crc32(eid.encode()),
+            )
+        return row["images"], v, float(row["label"]), pixel, dense
 
 
 def _chw(frame: bytes | NDArray[np.uint8]) -> torch.Tensor:

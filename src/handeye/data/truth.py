@@ -36,3 +36,16 @@ def closing_offsets(
     out = np.ones((nearest, 3))
     out[: len(local)] = local
     return out.ravel()
+
+
+def nearest_object_distances(
+    points: NDArray[np.float64], extra: dict[str, Any], frame: int = 0
+) -> NDArray[np.float64] | None:
+    """Horizontal distance (metres) from each point ``(N, >=2)`` (robot frame) to the
+    nearest object's centre in image ``frame`` -> ``(N,)``; None without ground truth."""
+    frames = (extra.get("truth") or {}).get("objects_at_image")
+    if not frames or not frames[frame]:
+        return None
+    objects = np.array(list(frames[frame].values()), np.float64).reshape(-1, 3)[:, :2]
+    offsets = np.asarray(points, np.float64)[:, None, :2] - objects[None]
+    return np.asarray(np.linalg.norm(offsets, axis=2).min(axis=1))

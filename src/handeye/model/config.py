@@ -69,6 +69,9 @@ class ModelConfig(Config):
     motion_scale: float = Field(default=0.1, gt=0)
     #: pointer only: the side in pixels of the I_0 patch the success head reads
     patch_size: int = Field(default=24, gt=0)
+    #: pointer only: a linear readout of the patch features, trained on dense simulator
+    #: targets (``TrainConfig.dense_points``); a training aid, unused at inference
+    dense_readout: bool = False
 
     @model_validator(mode="after")
     def _check_sizes(self) -> ModelConfig:

@@ -91,6 +91,8 @@ class PointerGraspNet(nn.Module):
             nn.ReLU(inplace=True),
             nn.Linear(config.fc_units, 1),
         )
+        features = c * (p // 4) ** 2
+        self.dense_head = nn.Linear(features, 1) if config.dense_readout else None
         gain = torch.ones(MOTION_DIM)
         gain[:3] = 1.0 / config.motion_scale
         self.motion_gain: Tensor
@@ -124,6 +126,18 @@ class PointerGraspNet(nn.Module):
         out: Tensor = self.success(joined)
         return out.reshape(b, n)
 
+    def dense(self, i0: Tensor, pixels: Tensor) -> Tensor:
+        """i0: (B, 3, s, s) normalised; pixels: (B, K, 2) in [-1, 1] -> (B, K): the dense
+        readout of the I_0 patches there (training only; needs ``dense_readout``)."""
+        if self.dense_head is None:
+            raise ValueError("PointerGraspNet.dense: the config has dense_readout off")
+        b, k = pixels.shape[:2]
+        crops = patches(
+            i0.repeat_interleave(k, 0), pixels.reshape(b * k, 2), self.config.patch_size
+        )
+        out: Tensor = self.dense_head(self.patch_layers(crops))
+        return out.reshape(b, k)
+
     def head(self, features: PointerFeatures, motions: Tensor) -> Tensor:
         """motions: (B, N, 5) -> logits (B, N), at the predicted pixels."""
         return self.score(features, motions, self.locate(features, motions))
@@ -136,19 +150,32 @@ class PointerGraspNet(nn.Module):
         self, images: Tensor, motions: Tensor, teacher: Tensor
     ) -> tuple[Tensor, Tensor]: ...
 
+    @overload
     def forward(
-        self, images: Tensor, motions: Tensor, teacher: Tensor | None = None
-    ) -> Tensor | tuple[Tensor, Tensor]:
+        self, images: Tensor, motions: Tensor, teacher: Tensor, dense: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]: ...
+
+    def forward(
+        self,
+        images: Tensor,
+        motions: Tensor,
+        teacher: Tensor | None = None,
+        dense: Tensor | None = None,
+    ) -> Tensor | tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor]:
         """images: (B, 6, s, s), motions: (B, 5) -> logits (B,).
 
         With ``teacher`` (B, 2) (training): the success head reads the patch at the
         teacher's pixel where it is finite, at the predicted one elsewhere (the
         prediction detached there), and the result is ``(logits (B,), predicted
-        pixels (B, 2))``."""
+        pixels (B, 2))``; with ``dense`` pixels (B, K, 2) as well, their dense readout
+        (B, K) comes third (:meth:`dense`)."""
         features = self.trunk(images)
         v = motions.unsqueeze(1)
         pixels = self.locate(features, v)
         if teacher is None:
             return self.score(features, v, pixels).squeeze(1)
         forced = torch.where(teacher.isfinite(), teacher, pixels[:, 0].detach())
-        return self.score(features, v, forced.unsqueeze(1)).squeeze(1), pixels[:, 0]
+        logits = self.score(features, v, forced.unsqueeze(1)).squeeze(1)
+        if dense is None:
+            return logits, pixels[:, 0]
+        return logits, pixels[:, 0], self.dense(features[1], dense)

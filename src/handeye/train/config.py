@@ -16,7 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, model_validator
 
 from handeye.config import Config, ConfigError, describe_validation, merge, read_yaml
 from handeye.model.config import MODEL_PRESETS, ModelConfig
@@ -46,6 +46,11 @@ class TrainConfig(Config):
     #: pointer networks: the fraction of training samples whose success head reads the
     #: patch at the true pixel of p_T instead of the predicted one (teacher forcing)
     pointer_teacher: float = Field(default=0.5, ge=0, le=1)
+    #: pointer networks with ``model.dense_readout``: K pixels of each I_0 whose patch's
+    #: dense readout learns the distance from the table point under it to the nearest
+    #: object (simulator ground truth, a training aid), and that loss's weight
+    dense_points: int = Field(default=0, ge=0)
+    dense_weight: float = Field(default=1.0, ge=0)
     seed: int = 0
     # validation split: None = the highest robot id when there are >= 2 robots
     val_robots: list[int] | None = None
@@ -60,6 +65,14 @@ class TrainConfig(Config):
     checkpoint_every: int = Field(default=0, ge=0)  # steps between "last" saves; 0 = epochs
     log_every: int = Field(default=10, ge=1)  # steps between TensorBoard train scalars
     ece_bins: int = Field(default=10, ge=1)
+
+    @model_validator(mode="after")
+    def _dense(self) -> TrainConfig:
+        if self.dense_points and not (
+            self.model.architecture == "pointer" and self.model.dense_readout
+        ):
+            raise ValueError("dense_points: needs a pointer model with dense_readout: true")
+        return self
 
 
 TRAIN_PRESETS: dict[str, TrainConfig] = {

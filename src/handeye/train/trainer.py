@@ -143,12 +143,15 @@ def _device(d: _Dist, device: str | None) -> torch.device:
 class Batch:
     """Network inputs: images (B, 6, crop, crop) float, motions (B, 5), labels (B,), and
     for pointer networks the pixel of p_T (B, 2) in the crop's [-1, 1] coordinates (NaN
-    where the data has no calibration), else None."""
+    where the data has no calibration), else None; with dense targets their pixels
+    (B, K, 2) in the same coordinates and the targets (B, K)."""
 
     images: torch.Tensor
     motions: torch.Tensor
     labels: torch.Tensor
     pixels: torch.Tensor | None = None
+    dense_pixels: torch.Tensor | None = None
+    dense_targets: torch.Tensor | None = None
 
 
 def prepare_batch(
@@ -159,7 +162,8 @@ def prepare_batch(
 ) -> Batch:
     """Dataset items -> network inputs: random crops with ``generator`` (training), centre
     crops without (validation, as the predictor does), normalised, on ``device``. A fifth
-    item (the pixel of p_T, from ``GraspSamples(pixels=True)``) follows its crop."""
+    item (the pixel of p_T, from ``GraspSamples(pixels=True)``) follows its crop, and so do
+    a sixth and seventh (dense pixels and targets, ``GraspSamples(dense=K)``)."""
     i0, it, v, y = batch[:4]
     images = pair(i0, it)
     b, _, h, w = images.shape
@@ -168,12 +172,17 @@ def prepare_batch(
     else:  # the centre square, as center_crop takes it
         tops, lefts = [(h - crop) // 2] * b, [(w - crop) // 2] * b
     images = crop_at(images, tops, lefts, crop)
-    pixels = None
-    if len(batch) > 4:
-        corner = torch.tensor([lefts, tops], dtype=torch.float32).T  # (B, 2): x, y
-        pixels = ((batch[4] - corner) / crop * 2 - 1).to(device)
+    corner = torch.tensor([lefts, tops], dtype=torch.float32).T  # (B, 2): x, y
+    pixels = ((batch[4] - corner) / crop * 2 - 1).to(device) if len(batch) > 4 else None
+    dense = None
+    if len(batch) > 6:
+        dense = ((batch[5] - corner[:, None]) / crop * 2 - 1).to(device), batch[6].to(device)
     return Batch(
-        normalize(images.to(device, non_blocking=True)), v.to(device), y.to(device), pixels
+        normalize(images.to(device, non_blocking=True)),
+        v.to(device),
+        y.to(device),
+        pixels,
+        *(dense or (None, None)),
     )
 
 
@@ -185,6 +194,7 @@ def train_step(
     positive_weight: float = 1.0,
     pointer: tuple[float, float] = (1.0, 0.5),
     generator: torch.Generator | None = None,
+    dense_weight: float = 1.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One optimizer step on a prepared batch -> (success loss, logits (B,)), both
     detached.
@@ -195,25 +205,38 @@ def train_step(
     thresholds, while the rare successes pull w times harder.
 
     A batch with pixels trains a pointer network: ``pointer`` = (weight of the forward
-    model's squared pixel error, teacher-forcing fraction), see :class:`TrainConfig`."""
+    model's squared pixel error, teacher-forcing fraction), see :class:`TrainConfig`; one
+    with dense targets adds ``dense_weight`` times the dense readout's squared error."""
     x, v, y = batch.images, batch.motions, batch.labels
+    aux: torch.Tensor | float = 0.0  # the pointer's losses beside the success loss
     with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=amp):
         if batch.pixels is None:
-            logits, aux = model(x, v), None
+            logits = model(x, v)
         else:
             weight, teacher = pointer
             use = torch.rand(len(y), 1, generator=generator).to(x.device) < teacher
             forced = torch.where(use, batch.pixels, torch.full_like(batch.pixels, math.nan))
-            logits, predicted = model(x, v, forced)
+            if batch.dense_pixels is None or batch.dense_targets is None:
+                logits, predicted = model(x, v, forced)
+            else:
+                known = batch.dense_targets.isfinite() & batch.dense_pixels.isfinite().all(-1)
+                where = torch.where(known[..., None], batch.dense_pixels, 0.0)
+                logits, predicted, readout = model(x, v, forced, where)
+                aux = dense_weight * _masked_mean(readout.float() - batch.dense_targets, known)
             known = batch.pixels.isfinite().all(1)
-            err = (predicted.float() - batch.pixels).pow(2).sum(1)
-            aux = weight * torch.where(known, err, 0.0).sum() / known.sum().clamp(min=1)
+            aux = aux + weight * _masked_mean(predicted.float() - batch.pixels, known[:, None])
     w = torch.tensor(positive_weight, device=logits.device)  # w = 1: the plain loss
     loss = binary_cross_entropy_with_logits(logits.float() + w.log(), y, pos_weight=w)
     optimizer.zero_grad(set_to_none=True)
-    (loss if aux is None else loss + aux).backward()
+    (loss + aux).backward()
     optimizer.step()
     return loss.detach(), logits.detach()
+
+
+def _masked_mean(err: torch.Tensor, known: torch.Tensor) -> torch.Tensor:
+    """The sum of ``err``'s squares where ``known`` (broadcast to it) over the number of
+    known entries of ``known``: per known pixel row for a (B, 1) mask of (B, 2) errors."""
+    return torch.where(known, err, 0.0).pow(2).sum() / known.sum().clamp(min=1)
 
 
 def sample_labels(data: Dataset[Sample]) -> NDArray[np.float64]:
@@ -457,7 +480,14 @@ def fit(
                 batch = prepare_batch(items, config.model.crop_size, dev, crop_rng)
                 y = batch.labels
                 loss, logits = train_step(
-                    model, optimizer, batch, amp, weight, pointer, generator=crop_rng
+                    model,
+                    optimizer,
+                    batch,
+                    amp,
+                    weight,
+                    pointer,
+                    generator=crop_rng,
+                    dense_weight=config.dense_weight,
                 )
                 step += 1
                 step_in_epoch += 1
@@ -588,7 +618,14 @@ def train(
     frames = np.asarray(index.column("steps").to_numpy(), dtype=np.int64) + 1
     cache = int(frames.sum()) * h * w * 3 <= config.cache_mb * 2**20
     pixels = config.model.architecture == "pointer"  # the forward model's labels
-    samples = GraspSamples(data_dir, attempts=train_ids, cache=cache, pixels=pixels)
+    samples = GraspSamples(
+        data_dir,
+        attempts=train_ids,
+        cache=cache,
+        pixels=pixels,
+        dense=config.dense_points,
+        dense_margin=h - config.model.crop_size,  # inside every random crop
+    )
     train_set: Dataset[Sample] = samples
     if config.final_step_repeat > 1:  # each attempt's last step listed that many times
         extra = np.flatnonzero(samples.final_step()).tolist() * (config.final_step_repeat - 1)
