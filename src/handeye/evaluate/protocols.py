@@ -286,7 +286,7 @@ def run_jobs(
             import ray
 
             address = config.ray_address or None
-            with ray_session(address, num_cpus=config.workers, log_to_driver=True):
+            with ray_session(address, num_cpus=config.workers):  # no worker output here
                 remote = ray.remote(num_cpus=1)(_ray_job)
                 index = {remote.remote(jobs[i], config, checkpoint): i for i in todo}
                 pending = list(index)
