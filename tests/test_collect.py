@@ -90,7 +90,7 @@ def test_checkpoint_of_another_image_size_is_refused(tmp_path: Path) -> None:
 
     model = GraspNet(ModelConfig(image_size=20, crop_size=16, filters=8, fc_units=8))
     save_checkpoint(tmp_path / "run" / "best.pt", model)
-    with pytest.raises(CollectError, match=r"20x20 images but cell.camera is 32x32"):
+    with pytest.raises(ConfigError, match=r"cell.camera is 32x32 but the network takes 20x20"):
         collect(tiny_config(2, checkpoint=tmp_path / "run"), tmp_path / "out", progress=False)
     with pytest.raises(CheckpointError, match="not found"):
         collect(tiny_config(2, checkpoint=tmp_path / "none"), tmp_path / "out", progress=False)

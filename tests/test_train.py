@@ -137,7 +137,7 @@ def test_resume_continues_exactly(data: Path, tmp_path: Path) -> None:
 
 
 def test_refusals(data: Path, tmp_path: Path) -> None:
-    with pytest.raises(TrainError, match=r"images are 20x20 but the 'cpu' config expects 72x72"):
+    with pytest.raises(ConfigError, match=r"dataset is 20x20 but the network takes 72x72"):
         train(TRAIN_PRESETS["cpu"], data, tmp_path / "x", progress=False)
     with pytest.raises(TrainError, match="nothing to resume"):
         train(TINY, data, tmp_path / "empty", resume=True, progress=False)

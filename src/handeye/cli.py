@@ -63,6 +63,27 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+class _PresetNames:
+    """``choices`` for a ``--preset`` flag: the names of a preset table, read when first
+    needed (a value checked, help written), so that building the parser imports no
+    network or simulator code and the flag always offers what the table holds."""
+
+    def __init__(self, module: str, table: str) -> None:
+        self.module, self.table = module, table
+
+    def _names(self) -> list[str]:
+        import importlib
+
+        _import_pybullet_quietly()  # the tables' modules may import it
+        return list(getattr(importlib.import_module(self.module), self.table))
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._names()
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names())
+
+
 def _add_parser(sub: Any, name: str, help_: str, example: str) -> argparse.ArgumentParser:
     parser: argparse.ArgumentParser = sub.add_parser(
         name,
@@ -408,7 +429,10 @@ def _train(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("data", help="dataset directory (of Parquet shards)")
     p.add_argument("--out", required=True, help="run directory (checkpoints, config, TensorBoard)")
     p.add_argument(
-        "--preset", default="cpu", choices=["cpu", "cpu-fig3", "paper"], help="model + training"
+        "--preset",
+        default="cpu",
+        choices=_PresetNames("handeye.train.config", "TRAIN_PRESETS"),
+        help="model + training",
     )
     p.add_argument("--config", default=None, help="YAML with TrainConfig keys over the preset")
     p.add_argument("--epochs", type=positive_int, default=None, help="(default: the preset's)")
@@ -589,7 +613,9 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
     p.add_argument("--checkpoint", default=None, help="run dir or .pt: ε-greedy servo policy")
     p.add_argument("--epsilon", type=probability, default=None, help="ε of the servo policy (0.1)")
-    p.add_argument("--cell-preset", default="cpu", choices=["cpu", "paper"])
+    p.add_argument(
+        "--cell-preset", default="cpu", choices=_PresetNames("handeye.sim.config", "PRESETS")
+    )
     p.add_argument("--cell-config", default=None, help="cell config YAML over the preset")
     p.add_argument("--records-per-shard", type=positive_int, default=None, help="shard size (16)")
     p.add_argument(
@@ -772,7 +798,10 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
 )
 def _loop(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--out", required=True, help="directory for every round's data and models")
-    p.add_argument("--preset", default="cpu", choices=["cpu", "paper"])
+    p.add_argument(
+        "--preset", default="cpu", choices=_PresetNames("handeye.pipelines.loop", "LOOP_PRESETS")
+    )
+    p.add_argument("--config", default=None, help="YAML with LoopConfig keys over the preset")
     p.add_argument(
         "--attempts", type=positive_int, default=None, help="total attempts over all rounds"
     )
@@ -800,11 +829,12 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster")
 
     def run(a: argparse.Namespace) -> int:
-        from handeye.pipelines.loop import LOOP_PRESETS, loop_config, run_loop, schedule
+        from handeye.pipelines.loop import loop_config, run_loop, schedule
 
+        preset = loop_config(a.preset, a.config)
         over: dict[str, object] = {}
         if a.attempts is not None or a.interleave:
-            total = a.attempts or sum(r.attempts for r in LOOP_PRESETS[a.preset]["rounds"])
+            total = a.attempts or sum(r.attempts for r in preset.rounds)
             over["rounds"] = schedule(total, interleave=a.interleave)
         if a.warm_start:
             over["warm_start"] = True
@@ -816,14 +846,14 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
             over["refit_epochs"] = a.refit_epochs
         if a.robots is not None:
             over["robots"] = a.robots
-        train = LOOP_PRESETS[a.preset]["train"]
+        train = preset.train
         if a.epochs is not None:
             train = train.model_copy(update={"epochs": a.epochs})
         if a.seed:
             over["seed"] = a.seed
             train = train.model_copy(update={"seed": a.seed})
         over["train"] = train
-        run_loop(loop_config(a.preset, **over), a.out, ray_address=a.ray_address)
+        run_loop(loop_config(a.preset, a.config, **over), a.out, ray_address=a.ray_address)
         print(f"summary: {a.out}/summary.md")
         return 0
 
@@ -839,7 +869,10 @@ def _data_study(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("data", help="dataset directory (of Parquet shards)")
     p.add_argument("--out", required=True, help="directory for models, evaluations, table, plot")
     p.add_argument(
-        "--preset", default="cpu", choices=["cpu", "cpu-fig3", "paper"], help="model + training"
+        "--preset",
+        default="cpu",
+        choices=_PresetNames("handeye.evaluate.study", "STUDY_PRESETS"),
+        help="model + training",
     )
     p.add_argument("--config", default=None, help="YAML with StudyConfig keys over the preset")
     p.add_argument(
@@ -870,7 +903,11 @@ def _data_study(p: argparse.ArgumentParser) -> Handler:
 )
 def _reproduce(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--out", required=True, help="output directory; a rerun continues it")
-    p.add_argument("--preset", default="cpu", choices=["tiny", "cpu", "paper"])
+    p.add_argument(
+        "--preset",
+        default="cpu",
+        choices=_PresetNames("handeye.pipelines.reproduce", "REPRODUCE_PRESETS"),
+    )
     p.add_argument("--config", default=None, help="YAML with ReproduceConfig keys over the preset")
     p.add_argument("--workers", type=nonnegative_int, default=None, help="evaluation workers (Ray)")
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")

@@ -2,16 +2,18 @@
 
 Every config model derives from :class:`Config`, which rejects unknown keys and
 validates on construction, so a typo in a preset is an error that names the field.
-Presets live in ``configs/*.yaml`` at the repository root and inside the package.
+Named presets are Python tables next to each config (``TRAIN_PRESETS``, ``LOOP_PRESETS``,
+...); :func:`preset_config` builds any of them the same way: the preset, a YAML file's
+keys on top (nested blocks merged), then dotted overrides.
 """
 
 from __future__ import annotations
 
 import copy
 import json
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, TypeAlias, TypeVar
 
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
@@ -33,6 +35,11 @@ class Config(BaseModel):
 class ConfigError(ValueError, HandeyeError):
     """A config file or override that does not fit its schema."""
 
+
+#: the square image side of the ``cpu`` network presets (72 stored, 64 cropped) and the
+#: default camera; the ``paper`` presets' side (the paper's 512x512 crop of 640x512)
+CPU_IMAGE_SIZE = 72
+PAPER_IMAGE_SIZE = 512
 
 #: settings that change where work runs, never its results: a rerun may change them
 WHERE_IT_RUNS = {"workers", "ray_address"}
@@ -78,7 +85,7 @@ def load_config(cls: type[C], path: str | Path | None = None, **overrides: Any) 
     """Build ``cls`` from an optional YAML file, then apply keyword overrides on top.
 
     Overrides use ``a.b.c`` dotted keys for nested fields, e.g.
-    ``load_config(CellConfig, "configs/cpu.yaml", **{"camera.width": 128})``.
+    ``load_config(CellConfig, "cell.yaml", **{"camera.width": 128})``.
     """
     return config_over(cls, {}, path, overrides)
 
@@ -88,11 +95,13 @@ def config_over(
     base: Mapping[str, Any],
     path: str | Path | None = None,
     overrides: Mapping[str, Any] | None = None,
+    where: str | None = None,
 ) -> C:
     """:func:`load_config` over ``base`` (e.g. a preset's dump): the YAML file's keys on
-    top of it (nested blocks merged), then the dotted overrides."""
+    top of it (nested blocks merged), then the dotted overrides. Errors name the file, or
+    ``where`` without one."""
     data: dict[str, Any] = copy.deepcopy(dict(base))
-    where = ""
+    where = f"{where}: " if where else ""
     if path is not None:
         p = Path(path)
         where = f"{p}: "
@@ -107,6 +116,44 @@ def config_over(
         return cls.model_validate(data)
     except ValidationError as e:
         raise ConfigError(f"{where}invalid {cls.__name__}: {describe_validation(e)}") from None
+
+
+#: a preset: a config, a mapping of its keys (None: the defaults), or a function giving one
+Preset: TypeAlias = "Config | Mapping[str, Any] | Callable[[], Config] | None"
+
+
+def preset_config(
+    cls: type[C],
+    presets: Mapping[str, Preset],
+    preset: str,
+    path: str | Path | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    what: str | None = None,
+) -> C:
+    """The one preset mechanism: ``presets[preset]`` (validated as ``cls``), then the YAML
+    file at ``path`` on top (nested blocks merged), then dotted ``overrides``. An unknown
+    preset (``what`` names the table), a bad file or a bad key is a :class:`ConfigError`
+    that names it."""
+    if preset not in presets:
+        name = what or cls.__name__
+        raise ConfigError(f"{name} preset: unknown {preset!r}; expected one of {sorted(presets)}")
+    value = presets[preset]
+    if callable(value) and not isinstance(value, Config):
+        value = value()
+    base = value if isinstance(value, cls) else cls.model_validate(value or {})
+    where = None if path else f"preset {preset!r}"
+    return config_over(cls, base.model_dump(), path, overrides, where=where)
+
+
+def check_image_size(width: int, height: int, size: int, *, images: str, fix: str) -> None:
+    """Refuse ``width`` x ``height`` images (``images`` says whose: a camera, a dataset)
+    for a network that takes ``size`` x ``size`` ones, with a :class:`ConfigError` that
+    ends with ``fix``. Every check of a camera or dataset against a network is this one."""
+    if (width, height) != (size, size):
+        raise ConfigError(
+            f"{images} is {width}x{height} but the network takes {size}x{size} images "
+            f"(model.image_size); {fix}"
+        )
 
 
 def read_yaml(path: str | Path) -> dict[str, Any]:

@@ -38,7 +38,7 @@ import numpy as np
 from pydantic import Field
 
 from handeye import __version__
-from handeye.config import Config, ConfigError, load_config
+from handeye.config import Config, ConfigError, check_image_size, load_config
 from handeye.data.shards import episode_ids, list_shards, read_index, shard_config
 from handeye.errors import HandeyeError
 from handeye.ray_session import ray_session
@@ -352,11 +352,13 @@ def _resolve_checkpoint(config: CollectConfig) -> CollectConfig:
     path = resolve_checkpoint(config.checkpoint)
     size = load_checkpoint(path).config.image_size
     cam = config.cell.camera
-    if (cam.width, cam.height) != (size, size):
-        raise CollectError(
-            f"checkpoint {path}: the model takes {size}x{size} images but cell.camera is "
-            f"{cam.width}x{cam.height}; collect with a cell preset of that image size"
-        )
+    check_image_size(
+        cam.width,
+        cam.height,
+        size,
+        images=f"checkpoint {path}: cell.camera",
+        fix="collect with a cell preset of that image size",
+    )
     return config.model_copy(update={"checkpoint": str(path.resolve())})
 
 

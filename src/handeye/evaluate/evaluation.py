@@ -12,7 +12,7 @@ from pathlib import Path
 
 from handeye import __version__
 from handeye.baselines.policies import NEEDS_NETWORK
-from handeye.config import ConfigError
+from handeye.config import ConfigError, check_image_size
 from handeye.evaluate.config import EVALUATION_FORMAT_VERSION, EvaluationConfig
 from handeye.evaluate.protocols import (
     AttemptResult,
@@ -89,11 +89,13 @@ def evaluate(
         path = resolve_checkpoint(checkpoint)
         loaded = load_checkpoint(path)
         size, cam = loaded.config.image_size, config.cell.camera
-        if (cam.width, cam.height) != (size, size):
-            raise ConfigError(
-                f"{path}: the model expects {size}x{size} images but the cell renders "
-                f"{cam.width}x{cam.height}; set cell.camera.width/height to {size}"
-            )
+        check_image_size(
+            cam.width,
+            cam.height,
+            size,
+            images=f"{path}: cell.camera",
+            fix=f"set cell.camera.width/height to {size}",
+        )
         ckpt, version = str(path), loaded.version
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

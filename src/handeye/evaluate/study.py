@@ -12,7 +12,7 @@ the evaluation in progress.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,13 +22,22 @@ from rich.console import Console
 
 from handeye import __version__, report
 from handeye.baselines.policies import NEEDS_NETWORK
-from handeye.config import WHERE_IT_RUNS, Config, ConfigError, claim_directory, config_over
+from handeye.config import (
+    WHERE_IT_RUNS,
+    Config,
+    ConfigError,
+    Preset,
+    check_image_size,
+    claim_directory,
+    preset_config,
+)
 from handeye.data.dataset import Source, split_by_order
 from handeye.data.shards import read_index
 from handeye.evaluate.config import EVALUATION_FORMAT_VERSION, EvaluationConfig
 from handeye.evaluate.evaluation import evaluate
 from handeye.evaluate.protocols import JobRunner, Rate, table_columns
 from handeye.evaluate.report import csv_table, markdown_table
+from handeye.sim.config import square_camera
 from handeye.train.config import TRAIN_PRESETS, TrainConfig
 
 STUDY_FORMAT_VERSION = 1
@@ -73,28 +82,38 @@ class StudyConfig(Config):
                 f"evaluation.methods: {free} use no network, so the data cannot change them; "
                 f"expected some of {sorted(NEEDS_NETWORK)}"
             )
-        size, cam = self.train.model.image_size, self.evaluation.cell.camera
-        if (cam.width, cam.height) != (size, size):
-            raise ValueError(
-                f"evaluation.cell.camera: {cam.width}x{cam.height}, but train.model.image_size "
-                f"is {size}; the evaluated cell must render what the network was trained on"
-            )
+        cam = self.evaluation.cell.camera
+        check_image_size(
+            cam.width,
+            cam.height,
+            self.train.model.image_size,
+            images="evaluation.cell.camera",
+            fix="the evaluated cell must render what the network (train.model) trains on",
+        )
         return self
+
+
+def _study_preset(train: TrainConfig) -> Callable[[], StudyConfig]:
+    """The study of ``train``: the paper's Table 2, its camera at the network's size."""
+
+    def make() -> StudyConfig:
+        evaluation = _servo_without().model_dump()
+        evaluation["cell"]["camera"].update(square_camera(train.model.image_size))
+        return StudyConfig.model_validate({"train": train, "evaluation": evaluation})
+
+    return make
+
+
+#: one study per network preset (``train.TRAIN_PRESETS``)
+STUDY_PRESETS: dict[str, Preset] = {name: _study_preset(t) for name, t in TRAIN_PRESETS.items()}
 
 
 def study_config(
     preset: str = "cpu", path: str | Path | None = None, **overrides: Any
 ) -> StudyConfig:
-    """A study of the ``preset`` network (``cpu`` or ``paper``; the evaluated camera matches
-    its image size), a YAML file's keys on top, then ``a.b``-dotted overrides."""
-    if preset not in TRAIN_PRESETS:
-        raise ValueError(f"preset: expected one of {sorted(TRAIN_PRESETS)}, got {preset!r}")
-    train = TRAIN_PRESETS[preset]
-    size = train.model.image_size
-    evaluation = _servo_without().model_dump()
-    evaluation["cell"]["camera"].update(width=size, height=size)
-    base = {"train": train.model_dump(), "evaluation": evaluation}
-    return config_over(StudyConfig, base, path, overrides)
+    """A study of the ``preset`` network (the evaluated camera matches its image size), a
+    YAML file's keys on top, then ``a.b``-dotted overrides."""
+    return preset_config(StudyConfig, STUDY_PRESETS, preset, path, overrides, what="study")
 
 
 def fraction_name(fraction: float) -> str:

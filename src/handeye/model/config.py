@@ -35,7 +35,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from handeye.config import Config
+from handeye.config import CPU_IMAGE_SIZE, PAPER_IMAGE_SIZE, Config
 
 IN_CHANNELS = 6  # I_0 and I_t, RGB each, concatenated along channels
 MOTION_DIM = 5  # dx, dy, dz, sin(dyaw), cos(dyaw)
@@ -109,9 +109,9 @@ class ModelConfig(Config):
 
 
 MODEL_PRESETS: dict[str, ModelConfig] = {
-    "paper": ModelConfig(image_size=512, crop_size=472, pool_strides=(3, 3, 2)),
+    "paper": ModelConfig(image_size=PAPER_IMAGE_SIZE, crop_size=472, pool_strides=(3, 3, 2)),
     # the cpu preset's network (BENCHMARKS.md, "Learning": measured against cpu-fig3)
-    "cpu": ModelConfig(architecture="pointer", image_size=72, crop_size=64, filters=32),
+    "cpu": ModelConfig(architecture="pointer", image_size=CPU_IMAGE_SIZE, crop_size=64, filters=32),
     # Fig. 3 at the cpu preset's image size: what the pointer network replaced there
-    "cpu-fig3": ModelConfig(image_size=72, crop_size=64, pool_strides=(2, 2, 2)),
+    "cpu-fig3": ModelConfig(image_size=CPU_IMAGE_SIZE, crop_size=64, pool_strides=(2, 2, 2)),
 }

@@ -25,12 +25,12 @@ from rich.table import Table
 
 from handeye import report
 from handeye.collect.fleet import CollectConfig, collect
-from handeye.config import Config
+from handeye.config import Config, Preset, preset_config
 from handeye.data.shards import read_index
 from handeye.evaluate.stats import wilson_interval
 from handeye.ray_session import ray_session
 from handeye.rollout.episode import AttemptConfig
-from handeye.sim.config import CellConfig
+from handeye.sim.config import CellConfig, cell_config
 from handeye.train.config import TrainConfig, resolve_config
 from handeye.train.trainer import train_once
 
@@ -137,7 +137,7 @@ def _share(n: int, parts: int, r: int) -> int:
     return n // parts + (1 if r <= n % parts else 0)
 
 
-LOOP_PRESETS: dict[str, dict[str, Any]] = {
+LOOP_PRESETS: dict[str, Preset] = {
     # minutes on a 2-core CPU: 4 refits of 2 epochs over a few hundred attempts
     "cpu": {
         "robots": 4,
@@ -148,16 +148,18 @@ LOOP_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {
         "robots": 14,
         "rounds": schedule(800_000),
-        "cell": CellConfig(camera={"width": 512, "height": 512}),
+        "cell": cell_config("paper"),
         "train": resolve_config("paper"),
     },
 }
 
 
-def loop_config(preset: str = "cpu", **overrides: Any) -> LoopConfig:
-    if preset not in LOOP_PRESETS:
-        raise ValueError(f"loop preset: expected one of {sorted(LOOP_PRESETS)}, got {preset!r}")
-    return LoopConfig.model_validate({**LOOP_PRESETS[preset], **overrides})
+def loop_config(
+    preset: str = "cpu", path: str | Path | None = None, **overrides: Any
+) -> LoopConfig:
+    """A preset, a YAML file's keys on top (nested blocks merged), then ``a.b``-dotted
+    overrides (a whole ``train`` or ``cell`` config given replaces the preset's)."""
+    return preset_config(LoopConfig, LOOP_PRESETS, preset, path, overrides, what="loop")
 
 
 def run_loop(

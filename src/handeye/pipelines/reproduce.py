@@ -28,15 +28,22 @@ from pydantic import Field, model_validator
 from rich.console import Console
 
 from handeye import __version__, report
-from handeye.config import WHERE_IT_RUNS, Config, claim_directory, config_over, merge
+from handeye.config import (
+    WHERE_IT_RUNS,
+    Config,
+    check_image_size,
+    claim_directory,
+    merge,
+    preset_config,
+)
 from handeye.evaluate.config import EvaluationConfig, Protocol
 from handeye.evaluate.evaluation import evaluate
 from handeye.evaluate.study import PAPER_FRACTIONS, StudyConfig, data_study, fraction_name
 from handeye.model.config import ModelConfig
-from handeye.pipelines.loop import LOOP_PRESETS, LoopConfig, run_loop, schedule
+from handeye.pipelines.loop import LoopConfig, loop_config, run_loop, schedule
 from handeye.pipelines.servo import run_servo
 from handeye.ray_session import ray_session
-from handeye.sim.config import CellConfig
+from handeye.sim.config import CellConfig, square_camera
 from handeye.train.config import TrainConfig, resolve_config
 
 REPRODUCE_FORMAT_VERSION = 1
@@ -58,12 +65,14 @@ class ReproduceConfig(Config):
 
     @model_validator(mode="after")
     def _check(self) -> ReproduceConfig:
-        size, cam = self.loop.train.model.image_size, self.loop.cell.camera
-        if (cam.width, cam.height) != (size, size):
-            raise ValueError(
-                f"loop.cell.camera: {cam.width}x{cam.height}, but loop.train.model.image_size "
-                f"is {size}; the fleet must record what the network trains on"
-            )
+        cam = self.loop.cell.camera
+        check_image_size(
+            cam.width,
+            cam.height,
+            self.loop.train.model.image_size,
+            images="loop.cell.camera",
+            fix="the fleet must record what the network trains on (loop.train.model)",
+        )
         extra = sorted(set(self.study_protocols) - set(self.evaluation.protocols))
         if extra:
             raise ValueError(
@@ -95,7 +104,7 @@ def _tiny() -> ReproduceConfig:
     train = TrainConfig(
         name="tiny", model=model, epochs=1, batch_size=8, val_robots=[], val_objects=0.0
     )
-    camera = {"width": 32, "height": 32}
+    camera = square_camera(model.image_size)
     return ReproduceConfig(
         name="tiny",
         loop=LoopConfig(
@@ -142,10 +151,11 @@ def _cpu() -> ReproduceConfig:
 
 def _paper() -> ReproduceConfig:
     """The paper's values: 800,000 attempts by 14 robots, 512x512 images (a cluster)."""
-    camera = {"width": 512, "height": 512}
+    loop = loop_config("paper")
+    camera = square_camera(loop.train.model.image_size)
     return ReproduceConfig(
         name="paper",
-        loop=LoopConfig.model_validate(LOOP_PRESETS["paper"]),
+        loop=loop,
         evaluation=EvaluationConfig.model_validate({"workers": 14, "cell": {"camera": camera}}),
     )
 
@@ -161,10 +171,7 @@ def reproduce_config(
     preset: str = "cpu", path: str | Path | None = None, **overrides: Any
 ) -> ReproduceConfig:
     """A preset, a YAML file's keys on top (nested blocks merged), then dotted overrides."""
-    if preset not in REPRODUCE_PRESETS:
-        raise ValueError(f"preset: expected one of {sorted(REPRODUCE_PRESETS)}, got {preset!r}")
-    base = REPRODUCE_PRESETS[preset]().model_dump()
-    return config_over(ReproduceConfig, base, path, overrides)
+    return preset_config(ReproduceConfig, REPRODUCE_PRESETS, preset, path, overrides, "reproduce")
 
 
 # ---------------------------------------------------------------- the pipeline

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from handeye.config import ConfigError
+from handeye.config import check_image_size
 from handeye.model.predictor import GraspPredictor
 from handeye.progress import track
 from handeye.rollout.episode import AttemptConfig, run_attempt
@@ -37,11 +37,13 @@ def run_servo(
     predictor = GraspPredictor.from_checkpoint(checkpoint)
     cfg = cell_config or CellConfig()
     size = predictor.config.image_size
-    if (cfg.camera.width, cfg.camera.height) != (size, size):
-        raise ConfigError(
-            f"{checkpoint}: the model expects {size}x{size} images but the cell renders "
-            f"{cfg.camera.width}x{cfg.camera.height}; set camera.width/height to {size}"
-        )
+    check_image_size(
+        cfg.camera.width,
+        cfg.camera.height,
+        size,
+        images=f"{checkpoint}: camera",
+        fix=f"set camera.width/height to {size}",
+    )
     out.mkdir(parents=True, exist_ok=True)  # only once the inputs are known to fit
     cell = SimCell(robot_id, cfg)
     policy = ServoPolicy(predictor, servo_config or ServoConfig())

@@ -1,7 +1,7 @@
 """Typed configuration of a simulated cell and of the per-robot variation.
 
-The defaults are the CPU preset (small images); ``configs/cell-paper.yaml`` sets the
-paper's 512×512 camera. Every range is ``(low, high)`` and is sampled per robot from a
+The defaults are the CPU preset (small images); the ``paper`` preset (:data:`PRESETS`)
+sets the paper's 512×512 camera. Every range is ``(low, high)`` and is sampled per robot from a
 generator seeded by the robot id alone, so robot K looks the same in every process.
 """
 
@@ -12,7 +12,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator
 
-from handeye.config import Config, load_config
+from handeye.config import CPU_IMAGE_SIZE, PAPER_IMAGE_SIZE, Config, Preset, preset_config
 
 Range = tuple[float, float]
 
@@ -30,8 +30,8 @@ class CameraConfig(Config):
     ``paper`` cell preset renders 512x512 (the paper's crop of its 640x512 camera).
     """
 
-    width: int = Field(72, ge=16, le=1024)
-    height: int = Field(72, ge=16, le=1024)
+    width: int = Field(CPU_IMAGE_SIZE, ge=16, le=1024)
+    height: int = Field(CPU_IMAGE_SIZE, ge=16, le=1024)
     #: camera position: behind and above the robot base, looking over its shoulder
     position: tuple[float, float, float] = (0.05, 0.55, 0.50)
     #: the point the camera looks at, relative to the bin centre
@@ -39,6 +39,12 @@ class CameraConfig(Config):
     fov_deg: float = Field(32.0, gt=5.0, lt=120.0)
     near: float = 0.05
     far: float = 3.0
+
+
+def square_camera(size: int) -> dict[str, int]:
+    """The camera keys of ``size`` x ``size`` images: how a cell is made to render what a
+    network of ``model.image_size`` = ``size`` takes."""
+    return {"width": size, "height": size}
 
 
 class VariationConfig(Config):
@@ -149,22 +155,15 @@ class CellConfig(Config):
     out_of_view_height: float = Field(0.45, gt=0.2)
 
 
-PRESETS = {
+#: the cell presets: ``cpu`` renders what the ``cpu`` networks take, ``paper`` 512x512
+PRESETS: dict[str, Preset] = {
     "cpu": None,
-    "paper": {"camera": {"width": 512, "height": 512}},
+    "paper": {"camera": square_camera(PAPER_IMAGE_SIZE)},
 }
 
 
 def cell_config(
     preset: str = "cpu", path: str | Path | None = None, **overrides: object
 ) -> CellConfig:
-    """The cell config of a named preset, optionally from a YAML file, with overrides."""
-    if preset not in PRESETS:
-        raise ValueError(f"cell preset: expected one of {sorted(PRESETS)}, got {preset!r}")
-    base = PRESETS[preset] or {}
-    flat: dict[str, object] = {}
-    for section, values in base.items():
-        for k, v in values.items():
-            flat[f"{section}.{k}"] = v
-    flat.update(overrides)
-    return load_config(CellConfig, path, **flat)
+    """The cell config of a named preset, a YAML file's keys on top, then overrides."""
+    return preset_config(CellConfig, PRESETS, preset, path, overrides, what="cell")

@@ -16,9 +16,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, ValidationError
+from pydantic import Field
 
-from handeye.config import Config, ConfigError, describe_validation, merge, read_yaml
+from handeye.config import Config, preset_config
 from handeye.model.config import MODEL_PRESETS, ModelConfig
 
 TRAIN_FORMAT_VERSION = 1
@@ -79,23 +79,5 @@ def resolve_config(
 ) -> TrainConfig:
     """A preset, then a YAML file's keys on top (nested blocks merged), then ``a.b``-dotted
     ``overrides`` (``None`` values are ignored, so CLI flags left unset keep the preset)."""
-    if preset not in TRAIN_PRESETS:
-        raise ConfigError(f"preset: unknown {preset!r}; expected one of {sorted(TRAIN_PRESETS)}")
-    data = TRAIN_PRESETS[preset].model_dump()
-    where = f"preset {preset!r}"
-    if path is not None:
-        p = Path(path)
-        where = str(p)
-        data = merge(data, read_yaml(p))
-    for key, value in overrides.items():
-        if value is None:
-            continue
-        node = data
-        *parents, leaf = key.split(".")
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = value
-    try:
-        return TrainConfig.model_validate(data)
-    except ValidationError as e:
-        raise ConfigError(f"{where}: invalid TrainConfig: {describe_validation(e)}") from None
+    given = {k: v for k, v in overrides.items() if v is not None}
+    return preset_config(TrainConfig, TRAIN_PRESETS, preset, path, given, what="train")

@@ -38,6 +38,7 @@ from torch import nn
 from torch.nn.functional import binary_cross_entropy_with_logits
 from torch.utils.data import DataLoader, Dataset, Sampler, Subset
 
+from handeye.config import check_image_size
 from handeye.data.dataset import (
     GraspSamples,
     Sample,
@@ -576,12 +577,14 @@ def train(
     index = read_index(data_dir)
     h, w = image_size(index)
     s = config.model.image_size
-    if (h, w) != (s, s):
-        raise TrainError(
-            f"{data_dir}: images are {h}x{w} but the '{config.name}' config expects {s}x{s} "
-            f"(model.image_size, cropped to {config.model.crop_size}); collect at {s} px or "
-            "choose a preset/config whose model.image_size matches"
-        )
+    check_image_size(
+        w,
+        h,
+        s,
+        images=f"{data_dir}: the dataset",
+        fix=f"the '{config.name}' config crops {s} px to {config.model.crop_size}; collect "
+        f"at {s} px or choose a preset/config whose model.image_size matches",
+    )
     train_ids, val_ids, val_groups = train_val_split(index, config, train_attempts)
     if not train_ids:
         raise TrainError(f"{data_dir}: no training attempts left after holding out validation")

@@ -1,0 +1,101 @@
+"""The one preset mechanism, its one error type, and the one image-size check."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from handeye.config import (
+    CPU_IMAGE_SIZE,
+    PAPER_IMAGE_SIZE,
+    ConfigError,
+    check_image_size,
+    preset_config,
+)
+from handeye.errors import HandeyeError
+from handeye.sim.config import PRESETS, CellConfig, cell_config
+
+
+def test_every_preset_function_refuses_an_unknown_name_with_a_config_error() -> None:
+    from handeye.evaluate.study import study_config
+    from handeye.pipelines.loop import loop_config
+    from handeye.pipelines.reproduce import reproduce_config
+    from handeye.train.config import resolve_config
+
+    for build in (resolve_config, cell_config, loop_config, study_config, reproduce_config):
+        with pytest.raises(ConfigError, match=r"preset: unknown 'huge'; expected one of \["):
+            build("huge")
+    assert issubclass(ConfigError, HandeyeError)
+
+
+def test_a_yaml_file_goes_over_the_preset_and_overrides_over_the_file(tmp_path: Path) -> None:
+    from handeye.pipelines.loop import loop_config
+
+    path = tmp_path / "loop.yaml"
+    path.write_text("robots: 3\ntrain:\n  epochs: 7\ncell:\n  camera:\n    fov_deg: 30\n")
+    config = loop_config("cpu", path, **{"train.batch_size": 4})
+    preset = loop_config("cpu")
+    assert (config.robots, config.train.epochs, config.train.batch_size) == (3, 7, 4)
+    # nested blocks merge key by key: the rest of the preset's train config is kept
+    assert config.train.model == preset.train.model and config.rounds == preset.rounds
+    assert config.cell.camera.fov_deg == 30 and config.cell.camera.width == CPU_IMAGE_SIZE
+    cell = tmp_path / "cell.yaml"
+    cell.write_text("camera:\n  width: 64\n  height: 64\n")
+    assert cell_config("paper", cell).camera.width == 64  # the file is over the preset
+    with pytest.raises(ConfigError, match=r"cell\.yaml: invalid CellConfig: camera\.widht"):
+        cell.write_text("camera:\n  widht: 64\n")
+        cell_config("cpu", cell)
+    with pytest.raises(ConfigError, match=r"preset 'cpu': invalid LoopConfig: robots"):
+        loop_config("cpu", robots=0)
+
+
+def test_a_preset_may_be_a_config_a_mapping_none_or_a_function() -> None:
+    presets = {
+        "a": CellConfig(seed=1),
+        "b": {"seed": 2},
+        "c": None,
+        "d": lambda: CellConfig(seed=4),
+    }
+    seeds = [preset_config(CellConfig, presets, n).seed for n in "abcd"]
+    assert seeds == [1, 2, 0, 4]
+
+
+def test_the_image_side_is_defined_once() -> None:
+    from handeye.model.config import MODEL_PRESETS
+    from handeye.pipelines.reproduce import reproduce_config
+
+    assert MODEL_PRESETS["paper"].image_size == PAPER_IMAGE_SIZE
+    assert MODEL_PRESETS["cpu"].image_size == CellConfig().camera.width == CPU_IMAGE_SIZE
+    assert cell_config("paper").camera.height == PAPER_IMAGE_SIZE
+    for name in ("tiny", "cpu", "paper"):
+        cfg = reproduce_config(name)
+        size = cfg.loop.train.model.image_size
+        assert cfg.loop.cell.camera.width == cfg.evaluation.cell.camera.width == size
+
+
+def test_the_image_size_check_names_both_sides_and_the_fix() -> None:
+    check_image_size(72, 72, 72, images="cell.camera", fix="-")
+    with pytest.raises(ConfigError, match=r"cell.camera is 64x72 but the network takes 72x72 "):
+        check_image_size(64, 72, 72, images="cell.camera", fix="set it")
+
+
+def test_the_command_line_offers_the_preset_tables_names() -> None:
+    from handeye.cli import build_parser
+    from handeye.evaluate.study import STUDY_PRESETS
+    from handeye.pipelines.loop import LOOP_PRESETS
+    from handeye.pipelines.reproduce import REPRODUCE_PRESETS
+    from handeye.train.config import TRAIN_PRESETS
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    tables = {
+        ("train", "preset"): TRAIN_PRESETS,
+        ("collect", "cell_preset"): PRESETS,
+        ("loop", "preset"): LOOP_PRESETS,
+        ("data-study", "preset"): STUDY_PRESETS,
+        ("reproduce", "preset"): REPRODUCE_PRESETS,
+    }
+    for (command, dest), table in tables.items():
+        action = next(a for a in sub.choices[command]._actions if a.dest == dest)  # type: ignore[attr-defined]
+        assert list(action.choices) == list(table)
