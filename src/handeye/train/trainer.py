@@ -26,7 +26,7 @@ import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -53,6 +53,7 @@ from handeye.errors import HandeyeError
 from handeye.model.build import GraspModel, build_model
 from handeye.model.checkpoint import (
     CHECKPOINT_FORMAT_VERSION,
+    Checkpoint,
     load_checkpoint,
     resolve_checkpoint,
     save_checkpoint,
@@ -62,6 +63,9 @@ from handeye.model.pointer import PointerGraspNet
 from handeye.progress import Bar
 from handeye.train.config import TRAIN_FORMAT_VERSION, TrainConfig
 from handeye.train.metrics import classification_metrics, log_loss, roc_auc
+
+if TYPE_CHECKING:
+    from torch.utils.tensorboard import SummaryWriter
 
 # fields a resumed run may change: only how long it runs and how it reports
 RESUMABLE_CHANGES = frozenset({"epochs", "num_workers", "log_every", "checkpoint_every"})
@@ -319,6 +323,243 @@ def _check_resume(config: TrainConfig, stored: dict[str, Any] | None, path: Path
         )
 
 
+@dataclass
+class _Run:
+    """A run's state between optimizer steps: what ``last.pt`` records of it (weights,
+    optimizer, scheduler, RNGs, counters, best so far, history) and what writes it."""
+
+    config: TrainConfig
+    net: GraspModel
+    model: nn.Module  # ``net``, or its DDP wrapper
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler
+    crop_rng: torch.Generator
+    epoch: int = 0
+    step: int = 0
+    step_in_epoch: int = 0
+    best_loss: float | None = None
+    best_metrics: dict[str, float] = field(default_factory=dict)
+    history: list[dict[str, float]] = field(default_factory=list)
+
+    def save(self, path: Path) -> None:
+        """The checkpoint of this state (the format :func:`_setup` resumes from)."""
+        progress_state = {
+            "epoch": self.epoch,
+            "step_in_epoch": self.step_in_epoch,
+            "best_loss": self.best_loss,
+            "best_metrics": self.best_metrics,
+            "history": self.history,
+        }
+        save_checkpoint(
+            path,
+            self.net,
+            step=self.step,
+            train_config=self.config.to_json(),
+            train_state={
+                "progress": json.dumps(progress_state),
+                "optimizer": self.optimizer.state_dict(),
+                "scheduler": self.scheduler.state_dict(),
+                "crop_rng": self.crop_rng.get_state(),
+                "torch_rng": torch.get_rng_state(),
+            },
+        )
+
+
+def _resume_state(config: TrainConfig, last_path: Path) -> Checkpoint:
+    """The checkpoint a resumed run continues from, checked against ``config``."""
+    if not last_path.is_file():
+        raise TrainError(
+            f"{last_path}: nothing to resume (no last checkpoint in {last_path.parent})"
+        )
+    ckpt = load_checkpoint(last_path, expected=config.model)
+    _check_resume(config, ckpt.train_config, last_path)
+    missing = sorted(set(_TRAIN_STATE_KEYS) - set(ckpt.train_state))
+    if missing:
+        raise TrainError(f"{last_path}: train_state lacks {missing}; cannot resume from it")
+    return ckpt
+
+
+def _setup(
+    config: TrainConfig,
+    last_path: Path,
+    d: _Dist,
+    dev: torch.device,
+    resume: bool,
+    init: str | Path | None,
+) -> _Run:
+    """A new run's state (seeded; ``init``'s weights if given), or the resumed one's."""
+    torch.manual_seed(config.seed)
+    net = build_model(config.model)
+    if init is not None and not resume:
+        net.load_state_dict(
+            load_checkpoint(resolve_checkpoint(init), config.model).model.state_dict()
+        )
+    crop_rng = torch.Generator().manual_seed(config.seed * 1_000 + d.rank)
+    ckpt = _resume_state(config, last_path) if resume else None
+    if ckpt is not None:
+        net = ckpt.model
+    net.to(dev)
+    model: nn.Module = net
+    if d.world_size > 1:
+        ids = [d.local_rank] if dev.type == "cuda" else None
+        model = nn.parallel.DistributedDataParallel(net, device_ids=ids)
+    optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)
+    run = _Run(config, net, model, optimizer, scheduler, crop_rng)
+    if ckpt is not None:
+        ts = ckpt.train_state
+        optimizer.load_state_dict(ts["optimizer"])
+        scheduler.load_state_dict(ts["scheduler"])
+        crop_rng.set_state(ts["crop_rng"])
+        torch.set_rng_state(ts["torch_rng"])
+        s = json.loads(ts["progress"])
+        run.epoch, run.step, run.step_in_epoch = s["epoch"], ckpt.step, s["step_in_epoch"]
+        run.best_loss, run.best_metrics = s["best_loss"], s["best_metrics"]
+        run.history = s["history"]
+    return run
+
+
+def _open_run_dir(
+    out: Path, run: _Run, d: _Dist, weight: float, run_info: dict[str, Any] | None, resume: bool
+) -> SummaryWriter | None:
+    """Rank 0: ``config.json`` written and the TensorBoard writer (a resumed run's later
+    scalars purged); other ranks: None."""
+    if not d.main:
+        return None
+    out.mkdir(parents=True, exist_ok=True)
+    info = {
+        "format_version": TRAIN_FORMAT_VERSION,
+        "checkpoint_format_version": CHECKPOINT_FORMAT_VERSION,
+        "config": run.config.model_dump(mode="json"),
+        "world_size": d.world_size,
+        "positive_weight": weight,
+        **(run_info or {}),
+    }
+    (out / "config.json").write_text(json.dumps(info, indent=2, sort_keys=True))
+    from torch.utils.tensorboard import SummaryWriter  # slow to import: only when used
+
+    return SummaryWriter(str(out / "tb"), purge_step=run.step if resume else None)
+
+
+@dataclass
+class _Epoch:
+    """One pass's running sums (what its history row reports) and whether it stopped
+    at ``max_steps``."""
+
+    loss_sum: float = 0.0
+    hits: float = 0.0
+    seen: int = 0
+    stopped: bool = False
+
+
+@dataclass
+class _Loop:
+    """What every epoch of a run uses and does not change."""
+
+    train_set: Dataset[Sample]
+    sampler: ResumableSampler
+    dev: torch.device
+    d: _Dist
+    weight: float
+    writer: SummaryWriter | None
+    max_steps: int | None
+    last_path: Path
+
+
+def _train_epoch(run: _Run, loop: _Loop, bar: Bar) -> _Epoch:
+    """The rest of epoch ``run.epoch`` (from ``run.step_in_epoch``), a ``last.pt`` every
+    ``checkpoint_every`` steps; stops early at ``max_steps``."""
+    config, dev = run.config, loop.dev
+    loop.sampler.set_epoch(run.epoch, skip=run.step_in_epoch * config.batch_size)
+    loader = DataLoader(
+        loop.train_set,
+        batch_size=config.batch_size,
+        sampler=loop.sampler,
+        num_workers=config.num_workers,
+        pin_memory=dev.type == "cuda",
+    )
+    task = bar.add_task(
+        f"epoch {run.epoch + 1}/{config.epochs}",
+        total=math.ceil(loop.sampler.per_rank / config.batch_size),
+        completed=run.step_in_epoch,
+        info="",
+    )
+    amp = config.amp and dev.type == "cuda"
+    pointer = (config.pointer_weight, config.pointer_teacher)
+    run.model.train()
+    e = _Epoch()
+    for items in loader:
+        batch = prepare_batch(items, config.model.crop_size, dev, run.crop_rng)
+        y = batch.labels
+        loss, logits = train_step(
+            run.model, run.optimizer, batch, amp, loop.weight, pointer, generator=run.crop_rng
+        )
+        run.step += 1
+        run.step_in_epoch += 1
+        e.loss_sum += float(loss) * len(y)
+        e.hits += float(((logits > 0).float() == y).sum())
+        e.seen += len(y)
+        bar.update(task, advance=1, info=f"loss {e.loss_sum / e.seen:.4f}")
+        if loop.writer is not None and run.step % config.log_every == 0:
+            loop.writer.add_scalar("train/loss_step", float(loss), run.step)
+        if loop.max_steps is not None and run.step >= loop.max_steps:
+            e.stopped = True
+            break
+        if config.checkpoint_every and run.step % config.checkpoint_every == 0 and loop.d.main:
+            run.save(loop.last_path)
+    return e
+
+
+def _validate(
+    run: _Run,
+    e: _Epoch,
+    val_set: Dataset[Sample] | None,
+    dev: torch.device,
+    val_groups: Mapping[str, NDArray[np.bool_]] | None,
+    seconds: float,
+) -> tuple[dict[str, float], dict[str, float]]:
+    """(the epoch's history row, its validation metrics): counters, lr, the training
+    sums, ``val/``-prefixed metrics of ``val_set`` (none without one)."""
+    config = run.config
+    row = {
+        "epoch": float(run.epoch),
+        "step": float(run.step),
+        "seconds": seconds,  # wall, this run
+        "lr": run.optimizer.param_groups[0]["lr"],
+    }
+    if e.seen:
+        row |= {"train/loss": e.loss_sum / e.seen, "train/accuracy": e.hits / e.seen}
+    val = (
+        evaluate(run.net, val_set, config.batch_size, dev, config.ece_bins, val_groups)
+        if val_set
+        else {}
+    )
+    row |= {f"val/{k}": v for k, v in val.items()}
+    return row, val
+
+
+def _log_epoch(run: _Run, row: dict[str, float], writer: SummaryWriter, console: Console) -> None:
+    """The row's finite scalars to TensorBoard, its short form to the console."""
+    for k, value in row.items():
+        if k not in ("epoch", "step") and math.isfinite(value):
+            writer.add_scalar(k, value, run.step)
+    writer.flush()
+    console.print(
+        f"epoch {run.epoch}/{run.config.epochs} step {run.step}: "
+        + " ".join(f"{k} {v:.4f}" for k, v in row.items() if _shown(k))
+    )
+
+
+def _checkpoint(run: _Run, row: dict[str, float], val: dict[str, float], out: Path) -> None:
+    """``best.pt`` when the epoch's score (validation loss, else training loss) is the
+    lowest so far, then ``last.pt``."""
+    score = val.get("loss", row.get("train/loss", math.inf))
+    if run.best_loss is None or score < run.best_loss:
+        run.best_loss, run.best_metrics = score, val
+        run.save(out / "best.pt")
+    run.save(out / "last.pt")
+
+
 def fit(
     config: TrainConfig,
     train_set: Dataset[Sample],
@@ -352,173 +593,41 @@ def fit(
     if last_path.exists() and not resume:
         raise TrainError(f"{out}: already holds a run (last.pt); pass --resume or a new --out")
     weight = positive_weight(config, train_set)
-
-    torch.manual_seed(config.seed)
-    net = build_model(config.model)
-    if init is not None and not resume:
-        net.load_state_dict(
-            load_checkpoint(resolve_checkpoint(init), config.model).model.state_dict()
-        )
-    crop_rng = torch.Generator().manual_seed(config.seed * 1_000 + d.rank)
-    epoch, step, step_in_epoch = 0, 0, 0
-    best_loss: float | None = None
-    best_metrics: dict[str, float] = {}
-    history: list[dict[str, float]] = []
-    ckpt = None
-    if resume:
-        if not last_path.is_file():
-            raise TrainError(f"{last_path}: nothing to resume (no last checkpoint in {out})")
-        ckpt = load_checkpoint(last_path, expected=config.model)
-        _check_resume(config, ckpt.train_config, last_path)
-        missing = sorted(set(_TRAIN_STATE_KEYS) - set(ckpt.train_state))
-        if missing:
-            raise TrainError(f"{last_path}: train_state lacks {missing}; cannot resume from it")
-        net = ckpt.model
-        s = json.loads(ckpt.train_state["progress"])
-        epoch, step, step_in_epoch = s["epoch"], ckpt.step, s["step_in_epoch"]
-        best_loss, best_metrics, history = s["best_loss"], s["best_metrics"], s["history"]
-    net.to(dev)
-    model: nn.Module = net
-    if d.world_size > 1:
-        ids = [d.local_rank] if dev.type == "cuda" else None
-        model = nn.parallel.DistributedDataParallel(net, device_ids=ids)
-    optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)
-    if ckpt is not None:
-        ts = ckpt.train_state
-        optimizer.load_state_dict(ts["optimizer"])
-        scheduler.load_state_dict(ts["scheduler"])
-        crop_rng.set_state(ts["crop_rng"])
-        torch.set_rng_state(ts["torch_rng"])
-
-    writer = None
-    if d.main:
-        out.mkdir(parents=True, exist_ok=True)
-        info = {
-            "format_version": TRAIN_FORMAT_VERSION,
-            "checkpoint_format_version": CHECKPOINT_FORMAT_VERSION,
-            "config": config.model_dump(mode="json"),
-            "world_size": d.world_size,
-            "positive_weight": weight,
-            **(run_info or {}),
-        }
-        (out / "config.json").write_text(json.dumps(info, indent=2, sort_keys=True))
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(out / "tb"), purge_step=step if resume else None)
-
-    def save(path: Path) -> None:
-        progress_state = {
-            "epoch": epoch,
-            "step_in_epoch": step_in_epoch,
-            "best_loss": best_loss,
-            "best_metrics": best_metrics,
-            "history": history,
-        }
-        save_checkpoint(
-            path,
-            net,
-            step=step,
-            train_config=config.to_json(),
-            train_state={
-                "progress": json.dumps(progress_state),
-                "optimizer": optimizer.state_dict(),
-                "scheduler": scheduler.state_dict(),
-                "crop_rng": crop_rng.get_state(),
-                "torch_rng": torch.get_rng_state(),
-            },
-        )
-
+    run = _setup(config, last_path, d, dev, resume, init)
+    writer = _open_run_dir(out, run, d, weight, run_info, resume)
     sampler = ResumableSampler(n_train, config.seed, d.rank, d.world_size)
-    steps_per_epoch = math.ceil(sampler.per_rank / config.batch_size)
-    amp = config.amp and dev.type == "cuda"
-    pointer = (config.pointer_weight, config.pointer_teacher)
-    started, trained = time.perf_counter(), history[-1].get("seconds", 0.0) if history else 0.0
+    loop = _Loop(train_set, sampler, dev, d, weight, writer, max_steps, last_path)
+    started = time.perf_counter()
+    trained = run.history[-1].get("seconds", 0.0) if run.history else 0.0
     console = Console()
     stopped = False
     with _progress(progress and d.main) as bar:
-        while epoch < config.epochs and not stopped:
-            sampler.set_epoch(epoch, skip=step_in_epoch * config.batch_size)
-            loader = DataLoader(
-                train_set,
-                batch_size=config.batch_size,
-                sampler=sampler,
-                num_workers=config.num_workers,
-                pin_memory=dev.type == "cuda",
-            )
-            task = bar.add_task(
-                f"epoch {epoch + 1}/{config.epochs}",
-                total=steps_per_epoch,
-                completed=step_in_epoch,
-                info="",
-            )
-            model.train()
-            loss_sum, hits, seen = 0.0, 0.0, 0
-            for items in loader:
-                batch = prepare_batch(items, config.model.crop_size, dev, crop_rng)
-                y = batch.labels
-                loss, logits = train_step(
-                    model, optimizer, batch, amp, weight, pointer, generator=crop_rng
-                )
-                step += 1
-                step_in_epoch += 1
-                loss_sum += float(loss) * len(y)
-                hits += float(((logits > 0).float() == y).sum())
-                seen += len(y)
-                bar.update(task, advance=1, info=f"loss {loss_sum / seen:.4f}")
-                if writer is not None and step % config.log_every == 0:
-                    writer.add_scalar("train/loss_step", float(loss), step)
-                if max_steps is not None and step >= max_steps:
-                    stopped = True
-                    break
-                if config.checkpoint_every and step % config.checkpoint_every == 0 and d.main:
-                    save(last_path)
+        while run.epoch < config.epochs and not stopped:
+            e = _train_epoch(run, loop, bar)
+            stopped = e.stopped
             if stopped:
                 break
-            # ---- end of epoch: validate (rank 0), log, checkpoint
-            scheduler.step()
-            epoch += 1
-            step_in_epoch = 0
-            if d.main:
-                row = {
-                    "epoch": float(epoch),
-                    "step": float(step),
-                    "seconds": trained + time.perf_counter() - started,  # wall, this run
-                    "lr": optimizer.param_groups[0]["lr"],
-                }
-                if seen:
-                    row |= {"train/loss": loss_sum / seen, "train/accuracy": hits / seen}
-                val = (
-                    evaluate(net, val_set, config.batch_size, dev, config.ece_bins, val_groups)
-                    if val_set
-                    else {}
-                )
-                row |= {f"val/{k}": v for k, v in val.items()}
-                history.append(row)
-                assert writer is not None
-                for k, value in row.items():
-                    if k not in ("epoch", "step") and math.isfinite(value):
-                        writer.add_scalar(k, value, step)
-                writer.flush()
-                console.print(
-                    f"epoch {epoch}/{config.epochs} step {step}: "
-                    + " ".join(f"{k} {v:.4f}" for k, v in row.items() if _shown(k))
-                )
-                score = val.get("loss", row.get("train/loss", math.inf))
-                if best_loss is None or score < best_loss:
-                    best_loss, best_metrics = score, val
-                    save(best_path)
-                save(last_path)
+            run.scheduler.step()
+            run.epoch += 1
+            run.step_in_epoch = 0
+            if writer is not None:  # rank 0: validate, log, checkpoint
+                seconds = trained + time.perf_counter() - started
+                row, val = _validate(run, e, val_set, dev, val_groups, seconds)
+                run.history.append(row)
+                _log_epoch(run, row, writer, console)
+                _checkpoint(run, row, val, out)
             if d.world_size > 1:
                 dist.barrier()
     if d.main:
         if stopped:
-            save(last_path)
+            run.save(last_path)
         if not best_path.exists():  # stopped before the first epoch ended
-            save(best_path)
+            run.save(best_path)
         if writer is not None:
             writer.close()
-    return TrainResult(out, best_path, last_path, step, epoch, best_metrics, history)
+    return TrainResult(
+        out, best_path, last_path, run.step, run.epoch, run.best_metrics, run.history
+    )
 
 
 def train_val_split(
