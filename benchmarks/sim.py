@@ -6,7 +6,7 @@ preset's camera), random motor commands with T time steps (rendering I_0..I_T, t
 test's two images and depth included), the cell's upkeep between attempts. Reports
 attempts/s by CPU time (``time.process_time``, i.e. per core) and by wall time, physics
 steps per attempt (``SimCell.physics_steps``), and how the time splits between physics,
-rendering and the rest (IK, Python), measured by timing the cell's step and render calls.
+rendering and the rest (IK, Python), measured by the cell's probe (``SimCell.probe``).
 
 Reference: PyBullet's ``KukaDiverseObjectEnv`` takes about 1.08 s per random 8-step
 episode at 48x48 on one core.
@@ -18,30 +18,33 @@ episode at 48x48 on one core.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import platform
 import time
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Iterator
 
 import numpy as np
 
 from handeye.config import parse_overrides
 from handeye.rollout.episode import AttemptConfig, run_attempt
 from handeye.rollout.policy import RandomPolicy
-from handeye.sim.cell import SimCell
+from handeye.sim.cell import Probe, SimCell
 from handeye.sim.config import cell_config
 
 
-def _timed(fn: Callable[..., Any], total: list[float]) -> Callable[..., Any]:
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
+def _timer(totals: dict[str, float]) -> Probe:
+    """A cell probe that adds each call's CPU time to ``totals[phase]``."""
+
+    @contextlib.contextmanager
+    def probe(phase: str, n: int) -> Iterator[None]:
         t = time.process_time()
         try:
-            return fn(*args, **kwargs)
+            yield
         finally:
-            total[0] += time.process_time() - t
+            totals[phase] += time.process_time() - t
 
-    return wrapper
+    return probe
 
 
 def main() -> None:
@@ -65,9 +68,8 @@ def main() -> None:
         overrides["camera.width"] = overrides["camera.height"] = a.size
     config = cell_config("cpu", **overrides)
     cell = SimCell(a.robot, config)
-    physics, render = [0.0], [0.0]
-    cell._step = _timed(cell._step, physics)  # type: ignore[method-assign]
-    cell._camera_image = _timed(cell._camera_image, render)  # type: ignore[method-assign]
+    totals = {"physics": 0.0, "render": 0.0}
+    cell.probe = _timer(totals)
     rng = np.random.default_rng(0)
     attempt = AttemptConfig(steps=a.steps)
     policy = RandomPolicy()
@@ -79,7 +81,7 @@ def main() -> None:
 
     for _ in range(a.warmup):
         one()
-    physics[0] = render[0] = 0.0
+    totals.update(physics=0.0, render=0.0)
     steps0 = cell.physics_steps
     cpu0, wall0 = time.process_time(), time.perf_counter()
     labels = [one() for _ in range(a.attempts)]
@@ -98,9 +100,9 @@ def main() -> None:
         "s_per_attempt_cpu": round(cpu / a.attempts, 4),
         "physics_steps_per_attempt": round((cell.physics_steps - steps0) / a.attempts, 1),
         "time_split": {
-            "physics": round(physics[0] / cpu, 3),
-            "render": round(render[0] / cpu, 3),
-            "other": round(1 - (physics[0] + render[0]) / cpu, 3),
+            "physics": round(totals["physics"] / cpu, 3),
+            "render": round(totals["render"] / cpu, 3),
+            "other": round(1 - (totals["physics"] + totals["render"]) / cpu, 3),
         },
         "success_rate": round(float(np.mean(labels)), 3),
         "python": platform.python_version(),

@@ -2,8 +2,8 @@
 call that made them (move_to, lift, move_out_of_view, close/open_gripper, wait, upkeep).
 
 One cell (robot 0 unless ``--robot``), random commands with T time steps, the cell's
-upkeep between attempts; each ``SimCell._step`` is attributed to the nearest such call
-on the stack.
+upkeep between attempts; each batch of physics steps (seen by the cell's probe,
+``SimCell.probe``) is attributed to the nearest such call on the stack.
 
     .venv/bin/python benchmarks/sim_phases.py [--attempts 20] [--steps 5] [--robot 0]
 """
@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import inspect
 import json
 import time
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -25,6 +27,8 @@ from handeye.sim.config import CellConfig
 
 CALLS = ("move_to", "lift", "move_out_of_view", "close_gripper", "open_gripper", "wait",
          "_settle", "fill", "maintain", "repair")  # fmt: skip
+#: the frames between a physics step's caller and the probe: left out of the search
+_PLUMBING = ("counted", "__enter__", "helper", "_step")
 
 
 def main() -> None:
@@ -37,19 +41,23 @@ def main() -> None:
     cell = SimCell(a.robot, CellConfig())
     steps: collections.Counter[str] = collections.Counter()
     cpu: collections.Counter[str] = collections.Counter()
-    step = cell._step
 
-    def counted(n: int) -> None:
-        names = [f.function for f in inspect.stack()[1:12]]
+    @contextlib.contextmanager
+    def counted(phase: str, n: int) -> Iterator[None]:
+        if phase != "physics":
+            yield
+            return
+        # frames: this probe, contextmanager's __enter__ plumbing, SimCell._step, callers
+        names = [f.function for f in inspect.stack() if f.function not in _PLUMBING][:11]
         call = next((x for x in names if x in CALLS), "other")
         if call == "move_out_of_view":
             call += " (after the close)" if "close_lift_and_detect" in names else " (for I_0)"
         t = time.process_time()
-        step(n)
+        yield
         cpu[call] += time.process_time() - t
         steps[call] += n
 
-    cell._step = counted  # type: ignore[method-assign]
+    cell.probe = counted
     rng = np.random.default_rng(0)
     for _ in range(a.attempts):
         run_attempt(cell, RandomPolicy(), rng, AttemptConfig(steps=a.steps), cell.held_object)

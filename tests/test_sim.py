@@ -224,6 +224,33 @@ def test_leaving_the_parked_arm_out_of_the_render_changes_no_image(make_cell: An
 # ---------------------------------------------------------------- grasps and the detector
 
 
+def test_the_probe_sees_every_physics_step_and_every_render(make_cell: Any) -> None:
+    """Benchmarks measure a cell through its public probe, never by patching it."""
+    import contextlib
+    from collections import Counter
+
+    cell = make_cell(0)
+    seen: Counter[str] = Counter()
+
+    def probe(phase: str, n: int) -> contextlib.AbstractContextManager[object]:
+        seen[phase] += n
+        return contextlib.nullcontext()
+
+    cell.probe = probe
+    steps = cell.physics_steps
+    cell.move_out_of_view()
+    cell.wait(0.1)
+    cell.observe()
+    cell.observe()  # the first parked image decides whether to draw the parked arm
+    assert seen["physics"] == cell.physics_steps - steps > 0
+    renders = seen["render"]
+    assert renders >= 1
+    cell.observe()  # nothing drawn moved: the last image again, no render
+    assert seen["render"] == renders
+    cell.arm_pixels()
+    assert seen["render"] == renders + 1
+
+
 def test_a_scripted_top_down_grasp_succeeds_on_a_centred_object(make_cell: Any) -> None:
     """The cell's physics: a centred grasp lifts the object (ground truth; how well the
     detector reads it is the detector test's business)."""

@@ -8,8 +8,11 @@ between the fingertips (x, y, z) and the yaw of the line the fingers close along
 
 from __future__ import annotations
 
+import contextlib
 import math
 import zlib
+from collections.abc import Callable
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,6 +40,44 @@ _HOME = (0.0, 0.41, 0.0, -1.59, 0.0, 1.14, 0.0, 0.0)
 _ROBOT_BASE_Z = 0.0
 _TABLE_POS = (0.60, 0.0, -0.89)
 _BIN_POS = (0.74, 0.075, -0.26)
+
+# heights above the bin floor (m)
+_GRASP_HEIGHT = 0.008  # the workspace's lowest gripper point: the table height
+_MIN_GOAL_HEIGHT = 0.004  # no move aims lower
+_SAFE_HEIGHT = 0.18  # clear of the bin before travelling out of view
+_HELD_HEIGHT = 0.05  # an object touching the gripper and this high is held
+_FLOOR_RAY_HEIGHT = 0.01  # ray casts that find the floor's edges
+_REACH_RAY_HEIGHT = 0.04  # ... and how far the gripper may work over the lower slopes
+_SLOPE_RAY_HEIGHT = 0.1  # ... and, with the floor's, each wall's slope
+_SLOPE_RAY_SPAN = 0.09  # _SLOPE_RAY_HEIGHT - _FLOOR_RAY_HEIGHT
+_BOX_HALF_THICKNESS = 0.03  # of the boxes that stand in for the tray's mesh
+# objects: where they are dropped (first height, spacing per object, return height)
+_DROP_HEIGHT, _DROP_SPACING, _RETURN_HEIGHT = 0.12, 0.06, 0.15
+_DROP_MARGIN, _DROP_MIN_HALF = 0.08, 0.02  # drop points this far inside the floor's edge
+_IN_BIN_SLACK = 0.02  # an object this far past the floor's edge is still in the bin
+_CCD_RADIUS = 0.004  # continuous collision: fast drops do not tunnel
+# physics steps per check, and the speeds that count as stopped
+_WAIT_CHUNK, _CLOSE_CHUNK, _ARM_CHUNK, _SETTLE_CHUNK = 6, 4, 3, 24
+_REST_LINEAR, _REST_ANGULAR = 5e-3, 5e-2  # m/s, rad/s: the bin at rest
+_FINGERS_STOPPED = 0.05  # rad/s
+_SETTLE_MIN_STEPS, _SETTLE_MAX_STEPS, _SETTLED_SPEED = 96, 480, 0.02
+# the arm: joint errors (rad) reached, steady, stopped (rad/s); the goal's tolerance (m)
+_JOINTS_REACHED, _JOINTS_STEADY, _JOINTS_STOPPED = 2e-3, 1e-2, 1e-3
+_GOAL_TOLERANCE, _IK_CORRECTIONS, _IK_RESIDUAL = 0.002, 3, 1e-5
+_PARK_TOLERANCE = 0.02  # rad: the arm is in its park posture
+# TinyRenderer's lighting besides the per-robot light (direction, colour, ambient)
+_LIGHT_DIFFUSE, _LIGHT_SPECULAR = 0.6, 0.1
+
+
+#: what a cell calls around each batch of physics steps (``("physics", n)``) and each
+#: render (``("render", 1)``); the context manager it returns is entered for the call's
+#: length. Benchmarks set :attr:`SimCell.probe` to time and count these calls.
+Probe = Callable[[str, int], AbstractContextManager[object]]
+
+
+def no_probe(phase: str, n: int) -> AbstractContextManager[object]:
+    """The default :data:`Probe`: nothing measured."""
+    return contextlib.nullcontext()
 
 
 class SimulationError(RuntimeError, HandeyeError):
@@ -68,6 +109,7 @@ class SimCell:
         self._attempts = 0
         self._fill_seed = 0
         self.physics_steps = 0  # for benchmarks
+        self.probe: Probe = no_probe  # for benchmarks: physics and render calls
         self._client = BulletClient(connection_mode=p.DIRECT)
         self._build_world()
         self.fill(self.sample_object_names(self._rng), seed=int(self._rng.integers(2**31)))
@@ -84,7 +126,7 @@ class SimCell:
             numSolverIterations=cfg.control.solver_iterations,
             enableConeFriction=int(cfg.control.cone_friction),
         )
-        c.loadURDF("plane.urdf", (0, 0, _TABLE_POS[2] - 0.0))
+        c.loadURDF("plane.urdf", (0, 0, _TABLE_POS[2]))
         c.loadURDF("table/table.urdf", _TABLE_POS)
         v = self.variation
         bin_pos = (_BIN_POS[0] + v.bin_offset_xy[0], _BIN_POS[1] + v.bin_offset_xy[1], _BIN_POS[2])
@@ -192,15 +234,15 @@ class SimCell:
                 out.append(c.rayTest((centre[0], centre[1], z), end)[0][2])
             return np.array(out)
 
-        w = walls(self._bin_center, 0.01)
+        w = walls(self._bin_center, _FLOOR_RAY_HEIGHT)
         self._bin_center = self._bin_center + np.array([w[0] - w[1], w[2] - w[3]]) / 2
-        floor = walls(self._bin_center, 0.01)
+        floor = walls(self._bin_center, _FLOOR_RAY_HEIGHT)
         self._bin_half = np.array([min(floor[0], floor[1]), min(floor[2], floor[3])])
-        reach = walls(self._bin_center, 0.04)  # the gripper may work over the lower slopes
+        reach = walls(self._bin_center, _REACH_RAY_HEIGHT)
         margin = self.config.workspace_margin
         half = np.array([min(reach[0], reach[1]), min(reach[2], reach[3])]) - margin
         cx, cy = self._bin_center
-        grasp_z = self._floor + 0.008
+        grasp_z = self._floor + _GRASP_HEIGHT
         self._workspace = Workspace(
             low=(cx - half[0], cy - half[1], grasp_z),
             high=(cx + half[0], cy + half[1], grasp_z + self.config.workspace_height),
@@ -210,7 +252,7 @@ class SimCell:
         """Replace the tray's triangle-mesh collision by boxes fitted to it by ray casts
         (a floor and four sloped walls); the mesh stays as the visual. Box contacts are
         convex; a concave mesh's are per thin triangle."""
-        c, t = self._client, 0.03  # box half thickness
+        c, t = self._client, _BOX_HALF_THICKNESS
         yaw = p.getEulerFromQuaternion(orientation)[2]
         rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
         top = c.getAABB(self._bin)[1][2] - self._floor
@@ -222,19 +264,24 @@ class SimCell:
             return float(c.rayTest(start, end)[0][2])
 
         # the floor's half extents along the bin's own axes, then one box per wall
-        half = [max(distance(d, 0.01), distance(-d, 0.01)) for d in np.eye(2)]
+        half = [
+            max(distance(d, _FLOOR_RAY_HEIGHT), distance(-d, _FLOOR_RAY_HEIGHT)) for d in np.eye(2)
+        ]
         boxes: list[tuple[list[float], list[float], tuple[float, ...]]] = [
             ([half[0] + t, half[1] + t, t], [0.0, 0.0, -t], (0, 0, 0, 1))
         ]
         for axis in (0, 1):
             for sign in (1.0, -1.0):
                 d = sign * np.eye(2)[axis]
-                low, high = distance(d, 0.01), distance(d, 0.1)
-                slope = (high - low) / 0.09  # outwards per unit height
+                low, high = distance(d, _FLOOR_RAY_HEIGHT), distance(d, _SLOPE_RAY_HEIGHT)
+                slope = (high - low) / _SLOPE_RAY_SPAN  # outwards per unit height
                 tilt = math.atan(slope)
                 span = half[1 - axis] + slope * top + t
                 normal = np.array([math.cos(tilt), -math.sin(tilt)])  # outwards, in (d, z)
-                mid = np.array([low - 0.01 * slope + slope * top / 2, top / 2]) + t * normal
+                mid = (
+                    np.array([low - _FLOOR_RAY_HEIGHT * slope + slope * top / 2, top / 2])
+                    + t * normal
+                )
                 centre = [0.0, 0.0, float(mid[1])]
                 centre[axis] = sign * float(mid[0])
                 length = top / math.cos(tilt) / 2
@@ -311,7 +358,7 @@ class SimCell:
         if self._parked and (carrying or self._in_park_posture()):
             return
         here = self.pose()
-        safe = self._floor + 0.18
+        safe = self._floor + _SAFE_HEIGHT
         if here[2] < safe:
             self._drive(np.array([here[0], here[1], safe, here[3]]), noisy=False, spacing=spacing)
         if carrying:
@@ -337,7 +384,7 @@ class SimCell:
     def _in_park_posture(self) -> bool:
         d = self._arm_joints() - self._park
         d[-1] = wrap_angle(d[-1])
-        return bool(np.abs(d).max() < 0.02)
+        return bool(np.abs(d).max() < _PARK_TOLERANCE)
 
     def wait(self, seconds: float) -> None:
         """Let the world run for ``seconds``; once nothing moves any more the rest of the
@@ -345,8 +392,8 @@ class SimCell:
         not touch are put to sleep (Bullet would, after 2 s below a looser threshold): a
         sleeping object costs less to simulate, and is woken by the next contact."""
         n = max(1, round(seconds / self.config.control.time_step))
-        for _ in range(0, n, 6):
-            self._step(6)
+        for _ in range(0, n, _WAIT_CHUNK):
+            self._step(_WAIT_CHUNK)
             if self._at_rest():
                 for body in self._objects.values():
                     if not self._touches(body):
@@ -359,7 +406,7 @@ class SimCell:
         c = self._client
         for body in self._objects.values():
             lin, ang = c.getBaseVelocity(body)
-            if max(map(abs, lin)) > 5e-3 or max(map(abs, ang)) > 5e-2:
+            if max(map(abs, lin)) > _REST_LINEAR or max(map(abs, ang)) > _REST_ANGULAR:
                 return False
         return True
 
@@ -375,10 +422,10 @@ class SimCell:
         ``close_steps`` physics steps."""
         self._finger_target = 0.0
         self._apply_motors()
-        for _ in range(0, self.config.control.close_steps, 4):
-            self._step(4)
+        for _ in range(0, self.config.control.close_steps, _CLOSE_CHUNK):
+            self._step(_CLOSE_CHUNK)
             speeds = [s[1] for s in self._client.getJointStates(self._arm, list(_FINGERS))]
-            if max(map(abs, speeds)) < 0.05:
+            if max(map(abs, speeds)) < _FINGERS_STOPPED:
                 break
 
     def gripper_opening(self) -> float:
@@ -405,7 +452,7 @@ class SimCell:
         """Ground truth: an object touching the gripper and clear of the bin floor."""
         c = self._client
         for name, body in self._objects.items():
-            if c.getAABB(body)[0][2] > self._floor + 0.05 and self._touches(body):
+            if c.getAABB(body)[0][2] > self._floor + _HELD_HEIGHT and self._touches(body):
                 return name
         return None
 
@@ -428,7 +475,8 @@ class SimCell:
         for i, name in enumerate(names):
             if name not in by_name:
                 raise KeyError(f"fill: unknown object {name!r} (not in objects.set)")
-            self._objects[name] = self._drop_object(by_name[name], rng, height=0.12 + 0.06 * i)
+            height = _DROP_HEIGHT + _DROP_SPACING * i
+            self._objects[name] = self._drop_object(by_name[name], rng, height=height)
         self._settle()
 
     # ------------------------------------------------------------------ cell upkeep
@@ -471,7 +519,9 @@ class SimCell:
             for name in escaped:
                 body = self._objects[name]
                 self._client.resetBasePositionAndOrientation(
-                    body, self._random_drop_point(rng, 0.15), self._random_orientation(rng)
+                    body,
+                    self._random_drop_point(rng, _RETURN_HEIGHT),
+                    self._random_orientation(rng),
                 )
                 self._client.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0))
             self._settle()
@@ -540,8 +590,9 @@ class SimCell:
             )
 
     def _step(self, n: int) -> None:
-        for _ in range(n):
-            self._client.stepSimulation()
+        with self.probe("physics", n):
+            for _ in range(n):
+                self._client.stepSimulation()
         self.physics_steps += n
 
     def _ik(self, goal: FloatArray, iterations: int) -> NDArray[np.float64]:
@@ -558,7 +609,7 @@ class SimCell:
             jointRanges=self._ik_limits[2],
             restPoses=self._ik_limits[3],
             maxNumIterations=iterations,
-            residualThreshold=1e-5,
+            residualThreshold=_IK_RESIDUAL,
         )
         return np.array(q[: len(_ARM_JOINTS)])
 
@@ -576,7 +627,7 @@ class SimCell:
             goal[3] += (
                 self._rng.normal(0.0, v.actuation_noise_yaw) if v.actuation_noise_yaw else 0.0
             )
-        goal[2] = max(goal[2], self._floor + 0.004)
+        goal[2] = max(goal[2], self._floor + _MIN_GOAL_HEIGHT)
         start = self.pose()
         dyaw = float(wrap_angle(goal[3] - start[3]))
         yaw_per_waypoint = ctl.max_wrist_velocity * ctl.steps_per_waypoint * ctl.time_step
@@ -595,13 +646,13 @@ class SimCell:
             self._apply_motors()
             self._step(ctl.steps_per_waypoint)
         aim = goal
-        for _ in range(3):  # IK from the current joints leaves a residual: correct it
+        for _ in range(_IK_CORRECTIONS):  # IK from the current joints leaves a residual
             self._arm_targets = self._ik(aim, ctl.ik_iterations_goal)
             self._apply_motors()
             if not self._wait_for_arm():
                 break  # blocked (by an object or the bin): stay where the arm stopped
             error = goal[:3] - self.pose()[:3]
-            if np.linalg.norm(error) < 0.002:
+            if np.linalg.norm(error) < _GOAL_TOLERANCE:
                 break
             aim = aim.copy()
             aim[:3] += error
@@ -649,14 +700,14 @@ class SimCell:
         c, ctl = self._client, self.config.control
         joints = list(_ARM_JOINTS)
         errors: list[float] = []
-        for k in range(0, ctl.settle_steps, 3):
-            self._step(3)
+        for k in range(0, ctl.settle_steps, _ARM_CHUNK):
+            self._step(_ARM_CHUNK)
             states = c.getJointStates(self._arm, joints)
             errors.append(float(np.abs(np.array([s[0] for s in states]) - self._arm_targets).max()))
-            if errors[-1] < 2e-3:
+            if errors[-1] < _JOINTS_REACHED:
                 return True
-            if k >= 6 and max(abs(s[1]) for s in states) < 1e-3:
-                return errors[-1] < 1e-2
+            if k >= 2 * _ARM_CHUNK and max(abs(s[1]) for s in states) < _JOINTS_STOPPED:
+                return errors[-1] < _JOINTS_STEADY
             if len(errors) > 3 and errors[-1] >= errors[-4]:
                 return False  # no closer in 9 steps: pressing on something
         return True
@@ -674,6 +725,12 @@ class SimCell:
     def _camera_image(
         self, flags: int
     ) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.int32]]:
+        with self.probe("render", 1):
+            return self._camera_image_unprobed(flags)
+
+    def _camera_image_unprobed(
+        self, flags: int
+    ) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.int32]]:
         cam, v = self.config.camera, self.variation
         proj = self._client.computeProjectionMatrixFOV(
             v.fov_deg, cam.width / cam.height, cam.near, cam.far
@@ -687,8 +744,8 @@ class SimCell:
             lightDirection=v.light_direction,
             lightColor=v.light_color,
             lightAmbientCoeff=v.light_ambient,
-            lightDiffuseCoeff=0.6,
-            lightSpecularCoeff=0.1,
+            lightDiffuseCoeff=_LIGHT_DIFFUSE,
+            lightSpecularCoeff=_LIGHT_SPECULAR,
             shadow=int(v.shadow),
             flags=flags,
         )
@@ -770,7 +827,7 @@ class SimCell:
     def _random_drop_point(
         self, rng: np.random.Generator, height: float
     ) -> tuple[float, float, float]:
-        half = np.maximum(self._bin_half - 0.08, 0.02)
+        half = np.maximum(self._bin_half - _DROP_MARGIN, _DROP_MIN_HALF)
         x, y = self._bin_center + rng.uniform(-half, half)
         return (float(x), float(y), self._floor + height)
 
@@ -795,23 +852,23 @@ class SimCell:
             lateralFriction=info.friction,
             spinningFriction=self.config.control.contact_spinning_friction,
             frictionAnchor=1,
-            ccdSweptSphereRadius=0.004,  # continuous collision: fast drops do not tunnel
+            ccdSweptSphereRadius=_CCD_RADIUS,
             activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING,  # resting objects cost nothing
         )
         return int(body)
 
-    def _settle(self, max_steps: int = 480) -> None:
-        for i in range(0, max_steps, 24):
-            self._step(24)
-            if i >= 96 and all(
-                np.linalg.norm(self._client.getBaseVelocity(b)[0]) < 0.02
+    def _settle(self, max_steps: int = _SETTLE_MAX_STEPS) -> None:
+        for i in range(0, max_steps, _SETTLE_CHUNK):
+            self._step(_SETTLE_CHUNK)
+            if i >= _SETTLE_MIN_STEPS and all(
+                np.linalg.norm(self._client.getBaseVelocity(b)[0]) < _SETTLED_SPEED
                 for b in self._objects.values()
             ):
                 break
 
     def _in_bin(self, body: int) -> bool:
         pos = np.array(self._client.getBasePositionAndOrientation(body)[0])
-        inside = np.all(np.abs(pos[:2] - self._bin_center) <= self._bin_half + 0.02)
+        inside = np.all(np.abs(pos[:2] - self._bin_center) <= self._bin_half + _IN_BIN_SLACK)
         return bool(inside and self._floor - 0.05 < pos[2] < self._floor + 1.0)
 
     def _is_stable(self) -> bool:
