@@ -35,6 +35,23 @@ def test_cpu_preset_is_the_pointer_network_with_its_shapes() -> None:
     assert logits.shape == (3,) and pixels.shape == (3, 2)
 
 
+def test_patches_from_both_images_carry_six_channels() -> None:
+    x, v = torch.randn(2, 6, 32, 32), torch.randn(2, 5, 5)
+    changed = x.clone()
+    changed[:, 3:] += 1.0  # I_t alone changes
+    pixels = torch.zeros(2, 5, 2)  # read at fixed pixels: only the patch can differ
+    for images, follows in (("i0", False), ("both", True)):
+        torch.manual_seed(0)
+        model = build_model(SMALL.model_copy(update={"patch_images": images})).eval()
+        features = model.trunk(x)
+        assert features[1].shape == (2, 6 if follows else 3, 32, 32)
+        assert model.head(features, v).shape == (2, 5)
+        with torch.no_grad():
+            before = model.score(features, v, pixels)
+            after = model.score(model.trunk(changed), v, pixels)
+        assert torch.allclose(before, after) is not follows, images
+
+
 def test_batched_scoring_equals_one_at_a_time() -> None:
     """CEM scores 64 commands in one head call; each must score as it would alone."""
     torch.manual_seed(0)

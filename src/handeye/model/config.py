@@ -69,6 +69,10 @@ class ModelConfig(Config):
     motion_scale: float = Field(default=0.1, gt=0)
     #: pointer only: the side in pixels of the I_0 patch the success head reads
     patch_size: int = Field(default=24, gt=0)
+    #: pointer only: the images the success head's patch is cut from: ``i0`` (the bin
+    #: without the arm) or ``both`` (I_0 and I_t, 6 channels: I_t shows objects the arm
+    #: has pushed since I_0)
+    patch_images: Literal["i0", "both"] = "i0"
     #: pointer only: a linear readout of the patch features, trained on dense simulator
     #: targets (``TrainConfig.dense_points``); a training aid, unused at inference
     dense_readout: bool = False

@@ -12,7 +12,8 @@ network no easy way to point at the image location a motion ends at (BENCHMARKS.
     16x16 map). Trained on the pixel of p_T projected with the camera calibration
     recorded with simulated data: a *training label only*, never an input.
 ``score``
-    a success head that reads the ``patch_size`` patch of I_0 (the bin without the arm)
+    a success head that reads the ``patch_size`` patch of I_0 (the bin without the arm;
+    with ``patch_images="both"`` of I_0 and I_t, which shows what the arm has pushed)
     at that pixel, a spatial transformer (:func:`torch.nn.functional.grid_sample`),
     together with v's change of yaw.
 
@@ -31,7 +32,7 @@ from torch import Tensor, nn
 
 from handeye.model.config import IN_CHANNELS, MOTION_DIM, ModelConfig
 
-PointerFeatures = tuple[Tensor, Tensor]  # (map (B, C, s/4, s/4), I_0 (B, 3, s, s))
+PointerFeatures = tuple[Tensor, Tensor]  # (map (B, C, s/4, s/4), patch images (B, 3|6, s, s))
 
 
 def _block(c_in: int, c_out: int, stride: int) -> nn.Sequential:
@@ -51,14 +52,14 @@ def coordinates(b: int, h: int, w: int, like: Tensor) -> Tensor:
 
 
 def patches(images: Tensor, centers: Tensor, size: int) -> Tensor:
-    """images: (B, 3, S, S); centers: (B, 2) in [-1, 1] (x right, y down, the image's
-    edges at +-1) -> (B, 3, size, size): the axis-aligned patch of ``size`` pixels
+    """images: (B, C, S, S); centers: (B, 2) in [-1, 1] (x right, y down, the image's
+    edges at +-1) -> (B, C, size, size): the axis-aligned patch of ``size`` pixels
     centred there (the border repeated past the edges)."""
-    b, _, s, _ = images.shape
+    b, channels, s, _ = images.shape
     theta = torch.zeros(b, 2, 3, device=images.device, dtype=images.dtype)
     theta[:, 0, 0] = theta[:, 1, 1] = size / s
     theta[:, :, 2] = centers
-    grid = F.affine_grid(theta, [b, 3, size, size], align_corners=False)
+    grid = F.affine_grid(theta, [b, channels, size, size], align_corners=False)
     return F.grid_sample(images, grid, align_corners=False, padding_mode="border")
 
 
@@ -71,6 +72,7 @@ class PointerGraspNet(nn.Module):
             raise ValueError(f"PointerGraspNet: architecture must be 'pointer', got {config}")
         self.config = config
         c, s, p = config.filters, config.crop_size, config.patch_size
+        self.patch_frames = 2 if config.patch_images == "both" else 1
         self.image_layers = nn.Sequential(  # (B, 6 + 2, s, s) -> (B, c, s/4, s/4)
             _block(IN_CHANNELS + 2, c, 2), _block(c, c, 2), _block(c, c, 1)
         )
@@ -84,7 +86,7 @@ class PointerGraspNet(nn.Module):
             nn.Linear(config.fc_units, 2),
         )
         self.patch_layers = nn.Sequential(  # (B*N, 3, p, p) -> (B*N, c * (p/4)^2)
-            _block(3, c, 1), _block(c, c, 2), _block(c, c, 2), nn.Flatten()
+            _block(3 * self.patch_frames, c, 1), _block(c, c, 2), _block(c, c, 2), nn.Flatten()
         )
         self.success = nn.Sequential(
             nn.Linear(c * (p // 4) ** 2 + 2, config.fc_units),
@@ -99,10 +101,11 @@ class PointerGraspNet(nn.Module):
         self.register_buffer("motion_gain", gain, persistent=False)  # from the config
 
     def trunk(self, images: Tensor) -> PointerFeatures:
-        """images: (B, 6, s, s) normalised, I_0 first -> (the joint map, I_0)."""
+        """images: (B, 6, s, s) normalised, I_0 first -> (the joint map, the images the
+        patches come from: I_0, or I_0 and I_t with ``patch_images="both"``)."""
         b, _, h, w = images.shape
         x = torch.cat([images, coordinates(b, h, w, images)], 1)
-        return self.image_layers(x), images[:, :3]
+        return self.image_layers(x), images[:, : 3 * self.patch_frames]
 
     def locate(self, features: PointerFeatures, motions: Tensor) -> Tensor:
         """motions: (B, N, 5) encoded, metres -> (B, N, 2): the predicted pixel of the
@@ -117,7 +120,7 @@ class PointerGraspNet(nn.Module):
         return out.reshape(b, n, 2)
 
     def score(self, features: PointerFeatures, motions: Tensor, pixels: Tensor) -> Tensor:
-        """Logits (B, N) of the I_0 patches at ``pixels`` (B, N, 2) with each motion's yaw."""
+        """Logits (B, N) of the patches at ``pixels`` (B, N, 2) with each motion's yaw."""
         _, i0 = features
         b, n = motions.shape[:2]
         where = pixels.clamp(-1.2, 1.2).reshape(b * n, 2)

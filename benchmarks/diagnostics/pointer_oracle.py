@@ -1,0 +1,73 @@
+"""Diagnostic: is the pointer network limited by where it points or by what it sees there?
+
+Scores a pointer network's moving steps (t < T) twice on the same samples: with the
+success head reading I_0 at the pixel its forward model predicts (what the servo uses),
+and at the true pixel of p_T from the recorded calibration (an oracle forward model).
+If the oracle's AUC is much higher, a better forward model is the next step; if not, the
+success head is. Also the AUC with the patch at a random other sample's true pixel (the
+head's reading of the scene alone). Prints one JSON document.
+
+    .venv/bin/python benchmarks/diagnostics/pointer_oracle.py DATA --checkpoint RUN
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from handeye.data.dataset import GraspSamples
+from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
+from handeye.model.pointer import PointerGraspNet
+from handeye.train.metrics import roc_auc
+from handeye.train.trainer import prepare_batch
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("data", help="dataset directory (calibrated simulated records)")
+    ap.add_argument("--checkpoint", required=True, help="a pointer network's run or file")
+    ap.add_argument("--seed", type=int, default=0, help="the random pixels' seed")
+    a = ap.parse_args()
+    model = load_checkpoint(resolve_checkpoint(a.checkpoint)).model
+    if not isinstance(model, PointerGraspNet):
+        ap.error(f"--checkpoint: {a.checkpoint} is not a pointer network")
+    samples = GraspSamples(a.data, cache=True, pixels=True)
+    moving = np.flatnonzero(~samples.final_step())
+    loader = DataLoader(torch.utils.data.Subset(samples, moving.tolist()), batch_size=256)
+    rng = torch.Generator().manual_seed(a.seed)
+    scores: dict[str, list[np.ndarray]] = {"predicted": [], "true": [], "other": []}
+    labels = []
+    model.eval()
+    with torch.inference_mode():
+        for items in loader:
+            batch = prepare_batch(items, model.config.crop_size, torch.device("cpu"), None)
+            assert batch.pixels is not None
+            features = model.trunk(batch.images)
+            v = batch.motions[:, None]
+            known = batch.pixels.isfinite().all(1)
+            truth = torch.where(known[:, None], batch.pixels, model.locate(features, v)[:, 0])
+            other = truth[torch.randperm(len(truth), generator=rng)]
+            for name, pixels in (
+                ("predicted", model.locate(features, v)),
+                ("true", truth[:, None]),
+                ("other", other[:, None]),
+            ):
+                scores[name].append(torch.sigmoid(model.score(features, v, pixels)[:, 0]).numpy())
+            labels.append(batch.labels.numpy())
+    y = np.concatenate(labels)
+    result = {
+        "checkpoint": str(resolve_checkpoint(a.checkpoint)),
+        "data": a.data,
+        "moving_samples": len(y),
+        **{f"auc_moving_{k}_pixel": roc_auc(np.concatenate(v), y) for k, v in scores.items()},
+    }
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
