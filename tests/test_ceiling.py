@@ -38,6 +38,7 @@ def test_ceiling_script_scores_ground_truth(tmp_path: Path) -> None:
     assert result["attempts"] == 60 and result["without_truth"] == 0
     # synthetic success is exactly "the closing point lies within the blob's radius"
     assert result["auc_nearest_distance"] == pytest.approx(1.0)
+    assert result["auc_nearest_distance_at_i0"] == pytest.approx(1.0)  # nothing moves here
     assert 0.5 < result["auc_boosting_3_nearest"] <= 1.0
 
 

@@ -3,8 +3,9 @@
 The ceiling a grasp network works under: gradient boosting on the offsets of the 3
 objects nearest the closing pose, in the gripper's frame, in the last frame
 (:func:`handeye.data.truth.closing_offsets`), 5-fold cross-validated AUC; and the AUC of
-the nearest object's horizontal distance alone. Needs records collected with ground truth
-(every simulated collection keeps it). Prints one JSON document.
+the nearest object's horizontal distance alone, and that distance to where the objects
+lay in I_0 (what an image taken before the arm moved can show). Needs records collected
+with ground truth (every simulated collection keeps it). Prints one JSON document.
 
     .venv/bin/python benchmarks/diagnostics/ceiling.py DATA [--folds 5]
 """
@@ -20,7 +21,7 @@ from sklearn.ensemble import HistGradientBoostingClassifier
 from sklearn.model_selection import StratifiedKFold, cross_val_predict
 
 from handeye.data.shards import read_records
-from handeye.data.truth import closing_offsets
+from handeye.data.truth import closing_offsets, nearest_object_distances
 from handeye.train.metrics import roc_auc
 
 
@@ -30,7 +31,7 @@ def main() -> int:
     ap.add_argument("--folds", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
-    features, labels = [], []
+    features, labels, before = [], [], []
     skipped = 0
     for record in read_records(a.data, columns=[]):
         x = closing_offsets(record.final_pose, record.extra)
@@ -39,6 +40,8 @@ def main() -> int:
             continue
         features.append(x)
         labels.append(record.label)
+        at_i0 = nearest_object_distances(record.final_pose[None, :2], record.extra, frame=0)
+        before.append(np.nan if at_i0 is None else at_i0[0])
     if len(set(labels)) < 2 or min(np.bincount(labels)) < a.folds:
         print(
             f"{a.data}: too few attempts with ground truth of each outcome ({len(labels)} "
@@ -58,6 +61,8 @@ def main() -> int:
         "success_rate": float(y.mean()),
         "auc_boosting_3_nearest": roc_auc(p, y.astype(float)),
         "auc_nearest_distance": roc_auc(np.exp(-np.linalg.norm(x[:, :2], axis=1)), y.astype(float)),
+        # the same distance with the objects where I_0 shows them, before the arm moved any
+        "auc_nearest_distance_at_i0": roc_auc(np.exp(-np.array(before)), y.astype(float)),
     }
     print(json.dumps(result, indent=2))
     return 0
