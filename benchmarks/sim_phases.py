@@ -26,9 +26,9 @@ from handeye.sim.cell import SimCell
 from handeye.sim.config import CellConfig
 
 CALLS = ("move_to", "lift", "move_out_of_view", "close_gripper", "open_gripper", "wait",
-         "_settle", "fill", "maintain", "repair")  # fmt: skip
+         "settle", "fill", "maintain", "repair")  # fmt: skip
 #: the frames between a physics step's caller and the probe: left out of the search
-_PLUMBING = ("counted", "__enter__", "helper", "_step")
+_PLUMBING = ("counted", "__enter__", "helper", "step")
 
 
 def main() -> None:
@@ -47,7 +47,7 @@ def main() -> None:
         if phase != "physics":
             yield
             return
-        # frames: this probe, contextmanager's __enter__ plumbing, SimCell._step, callers
+        # frames: this probe, contextmanager's __enter__ plumbing, Physics.step, callers
         names = [f.function for f in inspect.stack() if f.function not in _PLUMBING][:11]
         call = next((x for x in names if x in CALLS), "other")
         if call == "move_out_of_view":

@@ -36,7 +36,7 @@ def reach_errors(cell: SimCell, n: int, seed: int) -> np.ndarray:
     for _ in range(n):
         target = cell.workspace.sample(rng)
         reached = cell.move_to(target)
-        if cell.client.getContactPoints(cell._arm):
+        if cell.client.getContactPoints(cell.arm.body):
             continue
         out.append(
             (
@@ -52,7 +52,7 @@ def grasp_pose(cell: SimCell, name: str) -> tuple[np.ndarray, float]:
     """A top-down grasp (4,) centred on an object's footprint, closing across its narrowest
     horizontal width (from the ground-truth mesh); returns the pose and that width."""
     c = cell.client
-    body = cell._objects[name]  # ground truth: tests only
+    body = cell.world.body(name)  # ground truth: tests only
     vertices = np.array(c.getMeshData(body)[1])
     pos, orn = c.getBasePositionAndOrientation(body)
     rot = np.array(c.getMatrixFromQuaternion(orn)).reshape(3, 3)
@@ -86,7 +86,7 @@ def scripted_grasp(cell: SimCell, target: np.ndarray) -> Detection:
 
 def test_scene_loads_with_robot_bin_objects_and_a_sane_workspace(small_cell: SimCell) -> None:
     cell = small_cell
-    assert cell.client.getNumJoints(cell._arm) >= 14  # 7 arm + gripper joints
+    assert cell.client.getNumJoints(cell.arm.body) >= 14  # 7 arm + gripper joints
     names = cell.object_names()
     assert len(names) == 5 and all(n.startswith("proc-") for n in names)
     ws = cell.workspace
@@ -132,21 +132,21 @@ def test_out_of_view_resets_the_arm_posture_and_unwinds_the_gripper_joint(make_c
     cell = make_cell(3, objects={"per_bin": 0})
     arm = list(range(8))
     cell.move_out_of_view()
-    park = np.array([s[0] for s in cell.client.getJointStates(cell._arm, arm)])
+    park = np.array([s[0] for s in cell.client.getJointStates(cell.arm.body, arm)])
     rng = np.random.default_rng(4)
     for round in range(4):
         for yaw in (3.0, -0.2, 2.8, -0.4, 2.6, -0.6, 2.4):  # winds the gripper joint
             target = cell.workspace.sample(rng)
             target[3] = yaw
             cell.move_to(target)
-        cell._drive(cell._park_pose, noisy=False)  # there in task space: the posture drifted
-        q = np.array([s[0] for s in cell.client.getJointStates(cell._arm, arm)])
+        cell.arm.drive(cell.arm.park_pose, noisy=False)  # there in task space: the posture drifted
+        q = np.array([s[0] for s in cell.client.getJointStates(cell.arm.body, arm)])
         assert np.abs(q - park)[:7].max() > 0.02 or abs(q[7] - park[7]) > 2 * np.pi
         if round % 2:
             cell.close_gripper()  # on nothing: nothing to carry slowly
         cell.move_out_of_view()
         cell.open_gripper()
-        q = np.array([s[0] for s in cell.client.getJointStates(cell._arm, arm)])
+        q = np.array([s[0] for s in cell.client.getJointStates(cell.arm.body, arm)])
         np.testing.assert_allclose(q[:7], park[:7], atol=0.02)
         assert abs(q[7]) <= 2 * np.pi + 0.1
         assert abs(((q[7] - park[7]) + np.pi) % (2 * np.pi) - np.pi) < 0.02
@@ -159,7 +159,7 @@ def test_an_image_of_an_unchanged_scene_is_reused_and_identical(make_cell: Any) 
     cell.move_out_of_view()
     first = cell.observe(depth=True)
     again = cell.observe(depth=True)
-    fresh, _ = cell._draw()
+    fresh, _ = cell.camera.draw(cell.arm.parked)
     np.testing.assert_array_equal(again.rgb, fresh)
     np.testing.assert_array_equal(again.rgb, first.rgb)
     assert again.depth is not None and first.depth is not None
@@ -208,13 +208,13 @@ def test_leaving_the_parked_arm_out_of_the_render_changes_no_image(make_cell: An
     """The renderer skips the parked arm once it has checked that this changes no pixel;
     an identical cell that never skips it sees the same images, parked and after."""
     fast, full = make_cell(1), make_cell(1)
-    full._hide_parked_arm = False
+    full.camera.hide_parked_arm = False
     centre = np.mean([fast.workspace.low, fast.workspace.high], 0)[:2]
     target = np.array([*centre, fast.table_height + 0.1, 0.5])
     for cell in (fast, full):
         cell.move_out_of_view()
     np.testing.assert_array_equal(fast.observe().rgb, full.observe().rgb)
-    assert fast._hide_parked_arm is True
+    assert fast.camera.hide_parked_arm is True
     for cell in (fast, full):
         cell.move_to(target)
     assert fast.arm_pixels() > 20
@@ -237,6 +237,7 @@ def test_the_probe_sees_every_physics_step_and_every_render(make_cell: Any) -> N
         return contextlib.nullcontext()
 
     cell.probe = probe
+    assert cell.physics.probe is probe  # one probe for the steps and the camera
     steps = cell.physics_steps
     cell.move_out_of_view()
     cell.wait(0.1)
@@ -332,11 +333,16 @@ def test_random_top_down_attempts_succeed_sometimes(
 
 def test_a_blow_up_is_detected_and_repaired(make_cell: Any) -> None:
     cell = make_cell(0)
+    pieces, steps = (cell.world, cell.arm, cell.camera), cell.physics_steps
     name = cell.object_names()[0]
-    cell.client.resetBaseVelocity(cell._objects[name], (1e4, 0, 0), (0, 0, 0))
+    cell.client.resetBaseVelocity(cell.world.body(name), (1e4, 0, 0), (0, 0, 0))
     cell.wait(0.05)
     done = cell.repair()
     assert "rebuilt" in done
+    # the world, arm and camera are built again; the physics keeps counting
+    rebuilt = (cell.world, cell.arm, cell.camera)
+    assert all(new is not old for new, old in zip(rebuilt, pieces, strict=True))
+    assert cell.physics.client is cell.client and cell.physics_steps > steps
     assert cell.object_names() != [] and cell.repair() == []
     for n in cell.object_names():
         assert np.all(np.isfinite(cell.object_position(n)))
@@ -346,7 +352,9 @@ def test_a_blow_up_is_detected_and_repaired(make_cell: Any) -> None:
 def test_an_object_thrown_out_of_the_bin_is_returned(make_cell: Any) -> None:
     cell = make_cell(0)
     name = cell.object_names()[0]
-    cell.client.resetBasePositionAndOrientation(cell._objects[name], (0.2, -0.8, 0.1), (0, 0, 0, 1))
+    cell.client.resetBasePositionAndOrientation(
+        cell.world.body(name), (0.2, -0.8, 0.1), (0, 0, 0, 1)
+    )
     assert cell.repair() == ["returned 1"]
     x, y, _ = cell.object_position(name)
     ws = cell.workspace
@@ -366,11 +374,11 @@ def test_an_object_at_rest_sleeps_and_the_gripper_still_pushes_it(make_cell: Any
     cell.move_to(start + np.array([0.0, 0.0, 0.15, 0.0]))  # clear of the object
     for _ in range(20):  # until a wait finds it at rest (it may rock for a while)
         cell.wait(0.5)
-        if cell._at_rest():
+        if cell.world.at_rest():
             break
-    cell._step(1)  # the first step after falling asleep still applies the last velocity
+    cell.physics.step(1)  # the first step after falling asleep still applies the last velocity
     rest = cell.object_position(name)
-    cell._step(30)
+    cell.physics.step(30)
     np.testing.assert_array_equal(cell.object_position(name), rest)  # asleep
     cell.move_to(start)
     cell.move_to(np.array([min(x + 0.12, ws.high[0]), y, low, 0.0]))

@@ -34,7 +34,7 @@ def measure(overrides: dict[str, Any], steps: int) -> dict[str, Any]:
     for _ in range(steps):
         client.stepSimulation()
     ms = (time.process_time() - start) / steps * 1e3
-    contacts = client.getContactPoints(cell._arm)
+    contacts = client.getContactPoints(cell.arm.body)
     deepest = min((c[8] for c in contacts), default=0.0)
     cell.close()
     return {"ms_per_step": round(ms, 3), "deepest_m": round(-deepest, 4), "contacts": len(contacts)}

@@ -1,0 +1,44 @@
+"""The physics steps of one cell's client, counted and probed, shared by its pieces."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable
+from contextlib import AbstractContextManager
+
+from pybullet_utils.bullet_client import BulletClient
+
+from handeye.errors import HandeyeError
+
+#: what a cell calls around each batch of physics steps (``("physics", n)``) and each
+#: render (``("render", 1)``); the context manager it returns is entered for the call's
+#: length. Benchmarks set :attr:`handeye.sim.cell.SimCell.probe` to time and count these
+#: calls.
+Probe = Callable[[str, int], AbstractContextManager[object]]
+
+
+def no_probe(phase: str, n: int) -> AbstractContextManager[object]:
+    """The default :data:`Probe`: nothing measured."""
+    return contextlib.nullcontext()
+
+
+class SimulationError(RuntimeError, HandeyeError):
+    """The simulation could not be brought back to a valid state."""
+
+
+class Physics:
+    """Steps a client's world: every batch of steps is counted and seen by the probe.
+
+    One per cell; it outlives the cell's rebuilds, so its count does too."""
+
+    def __init__(self, client: BulletClient) -> None:
+        self.client = client
+        self.steps = 0  # for benchmarks
+        self.probe: Probe = no_probe  # for benchmarks: physics and render calls
+
+    def step(self, n: int) -> None:
+        """Advance the world ``n`` fixed time steps."""
+        with self.probe("physics", n):
+            for _ in range(n):
+                self.client.stepSimulation()
+        self.steps += n
