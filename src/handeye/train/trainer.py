@@ -695,6 +695,35 @@ def attempts_by_order(data_dir: Source, fraction: float) -> list[str]:
     return split_by_order(read_index(data_dir), fraction)[0]
 
 
+def _sample_sets(
+    config: TrainConfig,
+    data_dir: Source,
+    train_ids: list[str],
+    val_ids: list[str],
+    cache: bool,
+    side: int,
+) -> tuple[Dataset[Sample], GraspSamples | None]:
+    """The training samples (with the pointer's labels and dense targets as the config
+    asks, last steps repeated) and the validation samples (None without any)."""
+    pixels = config.model.architecture == "pointer"  # the forward model's labels
+    samples = GraspSamples(
+        data_dir,
+        attempts=train_ids,
+        cache=cache,
+        pixels=pixels,
+        dense=config.dense_points,
+        dense_margin=side - config.model.crop_size,  # inside every random crop
+    )
+    train_set: Dataset[Sample] = samples
+    if config.final_step_repeat > 1:  # each attempt's last step listed that many times
+        extra = np.flatnonzero(samples.final_step()).tolist() * (config.final_step_repeat - 1)
+        train_set = Subset(samples, list(range(len(samples))) + extra)
+    val_set = (
+        GraspSamples(data_dir, attempts=val_ids, cache=cache, pixels=pixels) if val_ids else None
+    )
+    return train_set, val_set
+
+
 def train(
     config: TrainConfig,
     data_dir: Source,
@@ -729,22 +758,7 @@ def train(
         raise TrainError(f"{data_dir}: no training attempts left after holding out validation")
     frames = np.asarray(index.column("steps").to_numpy(), dtype=np.int64) + 1
     cache = int(frames.sum()) * h * w * 3 <= config.cache_mb * 2**20
-    pixels = config.model.architecture == "pointer"  # the forward model's labels
-    samples = GraspSamples(
-        data_dir,
-        attempts=train_ids,
-        cache=cache,
-        pixels=pixels,
-        dense=config.dense_points,
-        dense_margin=h - config.model.crop_size,  # inside every random crop
-    )
-    train_set: Dataset[Sample] = samples
-    if config.final_step_repeat > 1:  # each attempt's last step listed that many times
-        extra = np.flatnonzero(samples.final_step()).tolist() * (config.final_step_repeat - 1)
-        train_set = Subset(samples, list(range(len(samples))) + extra)
-    val_set = (
-        GraspSamples(data_dir, attempts=val_ids, cache=cache, pixels=pixels) if val_ids else None
-    )
+    train_set, val_set = _sample_sets(config, data_dir, train_ids, val_ids, cache, h)
     out = Path(out_dir)
     splits = {"train": train_ids, "val": val_ids}
     if resume and (out / "splits.json").is_file():
