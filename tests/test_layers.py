@@ -129,3 +129,15 @@ def test_a_unit_without_a_layer_is_caught(tree: Path) -> None:
     (tree / "extras").mkdir()
     (tree / "extras" / "__init__.py").write_text("")
     assert any("'handeye.extras' is in no layer" in p for p in check_layers(tree))
+
+
+def test_no_function_is_longer_than_a_screen() -> None:
+    """Functions stay under 80 lines (issue 19): long ones hide their steps."""
+    long = []
+    for path in sorted(SRC.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                lines = (node.end_lineno or node.lineno) - node.lineno + 1
+                if lines > 80:
+                    long.append(f"{path.relative_to(SRC)}:{node.lineno} {node.name} ({lines})")
+    assert not long, long
