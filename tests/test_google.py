@@ -22,7 +22,7 @@ from handeye.data.google import (
     MissingFeatureError,
     example_to_record,
     import_google,
-    motions,
+    reached_motions,
     read_features_csv,
     vec_quat_to_pose,
 )
@@ -261,7 +261,7 @@ EXACT_V = [
 
 def test_motions_match_hand_computed_values() -> None:
     reached = np.array([vec_quat(x, y) for x, y in zip(REACHED_XYZ, REACHED_YAW, strict=True)])
-    np.testing.assert_allclose(motions(reached), EXACT_V, atol=1e-6)
+    np.testing.assert_allclose(reached_motions(reached), EXACT_V, atol=1e-6)
 
 
 def test_record_pairs_images_with_poses_at_image_time(example: Example) -> None:

@@ -22,7 +22,7 @@ import torch
 from handeye.data.dataset import GraspSamples
 from handeye.model.checkpoint import load_checkpoint
 from handeye.train.score import ShuffledMotions
-from handeye.train.trainer import evaluate
+from handeye.train.trainer import validation_metrics
 
 
 def main() -> None:
@@ -42,12 +42,12 @@ def main() -> None:
     quartile = np.digitize(xy, edges)
     groups = {f"k{k}": from_end == k for k in range(int(steps.max()))}
     groups |= {f"move_q{q}": moving & (quartile == q) for q in range(4)}
-    m = evaluate(model, val, 256, torch.device("cpu"), groups=groups)
+    m = validation_metrics(model, val, 256, torch.device("cpu"), groups=groups)
     rng, source = np.random.default_rng(0), np.arange(len(val))
     for k in range(int(steps.max())):
         where = np.flatnonzero(from_end == k)
         source[where] = rng.permutation(where)
-    shuffled = evaluate(
+    shuffled = validation_metrics(
         model, ShuffledMotions(val, source), 256, torch.device("cpu"), groups=groups
     )
     print(

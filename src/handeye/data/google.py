@@ -18,7 +18,7 @@ record has T = K-1 steps::
 
 so ``v_t = p_T - p_t = closing_pose - poses[t-1]`` is the paper's exact v_t for every
 t = 1..T, the last image's included (its v_T is the final move, not "close now").
-:func:`motions` computes the same from the raw reached poses.
+:func:`reached_motions` computes the same from the raw reached poses.
 """
 
 from __future__ import annotations
@@ -281,7 +281,7 @@ def decode_image(data: bytes, size: int | None) -> NDArray[np.uint8]:
         return np.asarray(out, dtype=np.uint8)
 
 
-def decode_depth(data: bytes, size: int | None) -> NDArray[np.float32]:
+def decode_google_depth(data: bytes, size: int | None) -> NDArray[np.float32]:
     """24-bit depth PNG -> ``(S, S)`` float32 metres: (R*65536 + G*256 + B) / 256000.
 
     Cropped like :func:`decode_image`, resized by nearest neighbour (never averaging
@@ -319,7 +319,7 @@ def vec_quat_to_pose(vec_quat: NDArray[np.float64], axis: int | None = None) -> 
     return np.column_stack([vq[:, :3], yaw])
 
 
-def motions(reached: NDArray[np.float64]) -> NDArray[np.float32]:
+def reached_motions(reached: NDArray[np.float64]) -> NDArray[np.float32]:
     """The paper's v_t = p_T - p_t for the images that have a known pose: ``(K, 7)``
     reached poses of steps 0..K-1 -> ``(K-1, 5)`` encoded motions (dx, dy, dz, sin, cos)
     for images 1..K-1 (image N at reached pose N-1; p_T = reached pose K-1)."""
@@ -369,7 +369,7 @@ def example_to_record(ex: Example, size: int | None = DEFAULT_SIZE) -> EpisodeRe
 
     def depth(key: str) -> NDArray[np.float32]:
         try:
-            return decode_depth(ex.bytes(key), size)
+            return decode_google_depth(ex.bytes(key), size)
         except OSError as e:
             raise ex.error(key, f"undecodable depth PNG ({e})") from e
 
@@ -544,11 +544,11 @@ __all__ = [
     "ImportReport",
     "MissingFeatureError",
     "TFRecordError",
-    "decode_depth",
+    "decode_google_depth",
     "decode_image",
     "example_to_record",
     "import_google",
-    "motions",
+    "reached_motions",
     "read_features_csv",
     "vec_quat_to_pose",
 ]

@@ -134,8 +134,6 @@ class ControlConfig(Config):
     close_steps: int = Field(60, ge=1)
     #: physics steps spent opening (the fingers go on opening after)
     open_steps: int = Field(10, ge=1)
-    #: reach tolerance reported by tests and used by :meth:`SimCell.move_to` warnings
-    position_tolerance: float = Field(0.01, gt=0.0)
     #: objects faster than this (m/s) mean the simulation blew up
     max_object_speed: float = Field(8.0, gt=0.0)
 

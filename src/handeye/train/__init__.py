@@ -5,10 +5,10 @@ from handeye.train.trainer import (
     TrainError,
     TrainResult,
     attempts_by_order,
-    evaluate,
     fit,
     train,
     train_once,
+    validation_metrics,
 )
 
 __all__ = [
@@ -18,9 +18,9 @@ __all__ = [
     "TrainError",
     "TrainResult",
     "attempts_by_order",
-    "evaluate",
     "fit",
     "resolve_config",
     "train",
     "train_once",
+    "validation_metrics",
 ]

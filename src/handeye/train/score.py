@@ -19,7 +19,7 @@ from torch.utils.data import Dataset
 from handeye.data.dataset import GraspSamples, Sample, Source
 from handeye.data.shards import read_index
 from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
-from handeye.train.trainer import evaluate
+from handeye.train.trainer import validation_metrics
 
 
 class ShuffledMotions(Dataset[Sample]):
@@ -84,11 +84,11 @@ def score_many(
             cache = frames * size * size * 3 <= cache_mb * 2**20
             loaded[size, pointer] = GraspSamples(data, cache=cache, pixels=pointer)
         samples = loaded[size, pointer]
-        metrics = evaluate(model, samples, batch_size, dev)
+        metrics = validation_metrics(model, samples, batch_size, dev)
         moving = np.flatnonzero(~samples.final_step())
         order = np.arange(len(samples))
         order[moving] = np.random.default_rng(seed).permutation(moving)
-        shuffled = evaluate(model, ShuffledMotions(samples, order), batch_size, dev)
+        shuffled = validation_metrics(model, ShuffledMotions(samples, order), batch_size, dev)
         labels = samples.labels()
         results.append(
             {

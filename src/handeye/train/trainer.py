@@ -264,7 +264,7 @@ def positive_weight(config: TrainConfig, data: Dataset[Sample]) -> float:
     return (len(y) - pos) / pos if 0 < pos < len(y) else 1.0
 
 
-def evaluate(
+def validation_metrics(
     model: GraspModel,
     data: Dataset[Sample],
     batch_size: int,
@@ -560,7 +560,7 @@ def _validate(
     if e.seen:
         row |= {"train/loss": e.loss_sum / e.seen, "train/accuracy": e.hits / e.seen}
     val = (
-        evaluate(run.net, val_set, config.batch_size, dev, config.ece_bins, val_groups)
+        validation_metrics(run.net, val_set, config.batch_size, dev, config.ece_bins, val_groups)
         if val_set
         else {}
     )
