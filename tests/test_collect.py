@@ -53,8 +53,20 @@ def local_ray() -> Iterator[None]:
 # ---------------------------------------------------------------- no Ray needed
 
 
+def test_a_seeded_round_with_ids_from_before_the_seed_is_refused(tmp_path: Path) -> None:
+    from handeye.collect.fleet import _check_seeded_ids
+
+    config = tiny_config(4, seed=2)
+    with pytest.raises(CollectError, match="without its seed 2"):
+        _check_seeded_ids(tmp_path, config, {"r0-robot000-00000000"})
+    _check_seeded_ids(tmp_path, config, {"s2-r0-robot000-00000000"})  # today's ids
+    _check_seeded_ids(tmp_path, tiny_config(4), {"r0-robot000-00000000"})  # seed 0
+
+
 def test_ids_and_seeds_depend_only_on_round_robot_attempt() -> None:
     assert episode_id(1, 3, 17) == "r1-robot003-00000017"
+    # another seed gives other ids: datasets of two seeds can be trained on together
+    assert episode_id(1, 3, 17, seed=2) == "s2-r1-robot003-00000017"
     assert attempt_seed(0, 1, 3, 17) == attempt_seed(0, 1, 3, 17)
     seeds = {attempt_seed(0, r, k, i) for r in range(2) for k in range(3) for i in range(5)}
     assert len(seeds) == 30

@@ -146,9 +146,12 @@ def collect_config(
     return load_config(CollectConfig, None, **values, **overrides)
 
 
-def episode_id(round: int, robot: int, attempt: int) -> str:
-    """The id of attempt ``attempt`` (global index in its round) of ``robot``."""
-    return f"r{round}-robot{robot:03d}-{attempt:08d}"
+def episode_id(round: int, robot: int, attempt: int, seed: int = 0) -> str:
+    """The id of attempt ``attempt`` (global index in its round) of ``robot``; a nonzero
+    collection ``seed`` leads it, so that datasets collected with different seeds can be
+    trained on together."""
+    head = f"s{seed}-" if seed else ""
+    return f"{head}r{round}-robot{robot:03d}-{attempt:08d}"
 
 
 def attempt_seed(seed: int, round: int, robot: int, attempt: int) -> int:
@@ -252,7 +255,7 @@ class RobotWorker:
     def attempt(self, index: int) -> AttemptSummary:
         cfg, cell, k = self.config, self.cell, self.robot_id
         seed = attempt_seed(cfg.seed, cfg.round, k, index)
-        eid = episode_id(cfg.round, k, index)
+        eid = episode_id(cfg.round, k, index, cfg.seed)
         objects = cell.object_names()
         attempt = run_attempt(
             cell,
@@ -386,6 +389,17 @@ def _check_same_round(out: Path, config: CollectConfig) -> None:
         )
 
 
+def _check_seeded_ids(out: Path, config: CollectConfig, done: set[str]) -> None:
+    """A round collected with a nonzero seed before attempt ids carried it cannot be
+    continued: its ids would not be recognised, and its attempts would be made again."""
+    if config.seed and any(eid.startswith(f"r{config.round}-robot") for eid in done):
+        raise CollectError(
+            f"{out}: round {config.round} holds attempt ids without its seed {config.seed} "
+            "(collected before ids carried the seed); continue it with the version that "
+            "made it, or collect into another --out"
+        )
+
+
 # ---------------------------------------------------------------- the driver
 
 
@@ -408,10 +422,11 @@ def collect(
     config = _resolve_checkpoint(config)
     _check_same_round(out, config)
     done = episode_ids(out)
+    _check_seeded_ids(out, config, done)
     todo: dict[int, deque[int]] = {k: deque() for k in range(config.robots)}
     for i in range(config.attempts):
         k = i % config.robots
-        if episode_id(config.round, k, i) not in done:
+        if episode_id(config.round, k, i, config.seed) not in done:
             todo[k].append(i)
     queued = sum(len(q) for q in todo.values())
     result: dict[str, Any] = dict(out_dir=str(out), round=config.round, attempts=config.attempts)
@@ -604,7 +619,8 @@ class _Fleet:
         shards = _round_shards(self.out, self.config.round, k)
         on_disk = set(read_index(shards).column("episode_id").to_pylist()) if shards else set()
         r = self.config.round
-        lost = sorted(i for i in self.pending[k] if episode_id(r, k, i) not in on_disk)
+        seed = self.config.seed
+        lost = sorted(i for i in self.pending[k] if episode_id(r, k, i, seed) not in on_disk)
         self.durable |= self.pending[k] - set(lost)
         for i in lost:
             self.labels.pop(i, None)
