@@ -37,7 +37,7 @@ class Bar(Progress):
     def _line(self, task_id: TaskID) -> None:
         if not self.plain:
             return
-        task = self._tasks[task_id]
+        task = next(t for t in self.tasks if t.id == task_id)
         now = time.monotonic()
         if now - self._last < self.every and not task.finished:
             return

@@ -73,21 +73,23 @@ def score_many(
     index = read_index(data)
     frames = int(np.asarray(index.column("steps").to_numpy()).sum() + index.num_rows)
     dev = torch.device(device)
-    loaded: dict[tuple[int, bool], GraspSamples] = {}
+    # per image size and labels: the samples and one v_t shuffle of the moving steps
+    loaded: dict[tuple[int, bool], tuple[GraspSamples, NDArray[np.int64], int]] = {}
     results = []
     for checkpoint in checkpoints:
         path = resolve_checkpoint(checkpoint)
         model = load_checkpoint(path).model
-        size = model.config.image_size
-        pointer = model.config.architecture == "pointer"
-        if (size, pointer) not in loaded:
+        key = (model.config.image_size, model.config.architecture == "pointer")
+        if key not in loaded:
+            size, pointer = key
             cache = frames * size * size * 3 <= cache_mb * 2**20
-            loaded[size, pointer] = GraspSamples(data, cache=cache, pixels=pointer)
-        samples = loaded[size, pointer]
+            samples = GraspSamples(data, cache=cache, pixels=pointer)
+            moving = np.flatnonzero(~samples.final_step())
+            order = np.arange(len(samples))
+            order[moving] = np.random.default_rng(seed).permutation(moving)
+            loaded[key] = samples, order, len(moving)
+        samples, order, n_moving = loaded[key]
         metrics = validation_metrics(model, samples, batch_size, dev)
-        moving = np.flatnonzero(~samples.final_step())
-        order = np.arange(len(samples))
-        order[moving] = np.random.default_rng(seed).permutation(moving)
         shuffled = validation_metrics(model, ShuffledMotions(samples, order), batch_size, dev)
         labels = samples.labels()
         results.append(
@@ -96,7 +98,7 @@ def score_many(
                 "data": str(data),
                 "attempts": index.num_rows,
                 "samples": len(samples),
-                "moving_samples": len(moving),
+                "moving_samples": n_moving,
                 "success_rate": float(index.column("label").to_numpy().mean()),
                 "positive_rate": float(labels.mean()),
                 **{k: metrics[k] for k in ("auc", "auc_moving", "auc_final", "loss", "base_loss")},
