@@ -1,24 +1,37 @@
-"""Collection throughput of the fleet on this machine; prints one JSON line at the end.
+"""Collection throughput of the fleet on this machine, and where its time goes; prints
+one JSON line at the end.
 
 For 1 and 2 robot workers (Ray actors, one CPU each, the default ``cpu`` cell, random
 policy, T = ``--steps``), ``--per-worker`` attempts per worker through :func:`collect`
-into a fresh directory:
+into a fresh directory, with ``queued_calls`` = ``--queued`` (each value in turn: calls
+queued per robot, 1 being the fleet before the queue):
 
 - ``attempts_per_s``: steady state, from each robot's first reply (its start-up, a new
-  process building its cell, left out) to the last reply; ``overall_attempts_per_s``
-  includes the start-up.
+  process building its cell, left out) to the first robot's last reply (after it, fewer
+  robots than workers are left: the round's tail, reported apart); ``overall_attempts_per_s``
+  includes the start-up and the tail.
 - ``scaling``: attempts/s with 2 workers over 1 (ideal 2.0). Ray runs its workers at
   nice 15, so on a machine where other jobs hold the cores this falls short of 2.0
   without any fault of the fleet; hence also:
 - ``attempts_per_cpu_s``: attempts per CPU second of the robot workers (steady state),
   and ``cpu_scaling`` = 2 x that of 2 workers over that of 1: the scaling with two free
   cores, if the fleet adds no per-attempt cost (2.0 when it adds none).
+- ``where``: the machine's CPU time in the steady state (cores x seconds) split by who
+  used it, from ``/proc``: ``attempts`` (the robots inside their attempt calls, of which
+  ``writing`` encodes and writes shards), ``robots_outside_calls`` (the robot processes'
+  other threads and their idle loop), ``driver`` (this process), ``ray`` (the rest of the
+  Ray session it started: raylet, GCS, the dashboard and log processes), ``other``
+  (everything else on the machine, kernel included) and ``idle``; and ``robot_waits_s``,
+  the time robots spent between the end of one call and the start of the next (the
+  driver's round trip), per attempt.
+- ``tail_s``: seconds from the first robot's last reply to the last one's.
 - ``bytes_per_attempt``: shard bytes on disk per attempt (PNG frames and metadata).
 
 Cases run ``--rounds`` times, interleaved (other processes on the machine add noise); the
 best round of each is reported, with the load average before and after.
 
     .venv/bin/python benchmarks/collect.py [--per-worker 30] [--steps 5] [--rounds 2]
+        [--queued 1 2]
 """
 
 from __future__ import annotations
@@ -31,46 +44,128 @@ import tempfile
 import time
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Any
 
 import ray
 
 from handeye.collect import AttemptSummary, collect, collect_config
 
+TICK = os.sysconf("SC_CLK_TCK")
+
 
 def cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a process (Linux: /proc/PID/stat)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    """User + system CPU time of a process (Linux: /proc/PID/stat); 0 once it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / TICK
 
 
-def run_case(workers: int, per_worker: int, steps: int, root: Path) -> dict[str, float]:
-    times: list[float] = []
-    seen: set[int] = set()
-    first_round: list[int] = []  # index of the last robot start-up reply
-    cpu: dict[int, list[float]] = {}  # worker pid -> (CPU s at its first reply, at its last)
-    counts: dict[int, int] = {}
+def session_processes() -> set[int]:
+    """This process's descendants: the Ray session it started (GCS, raylet, dashboard and
+    log processes, workers), not another Ray session on the machine."""
+    parent = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                parent[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except OSError:
+                continue
+    mine, grew = {os.getpid()}, True
+    while grew:
+        more = {p for p, pp in parent.items() if pp in mine} - mine
+        mine |= more
+        grew = bool(more)
+    return mine - {os.getpid()}
+
+
+def machine_seconds() -> tuple[float, float]:
+    """(busy, idle) CPU seconds of the whole machine since boot (/proc/stat)."""
+    v = [int(x) for x in Path("/proc/stat").read_text().split("\n")[0].split()[1:]]
+    idle = v[3] + v[4]  # idle + iowait
+    return (sum(v[:8]) - idle) / TICK, idle / TICK
+
+
+class Window:
+    """CPU use by process group between two snapshots (the steady state)."""
+
+    def __init__(self) -> None:
+        self.procs = session_processes()
+        self.cpu = {pid: cpu_seconds(pid) for pid in self.procs | {os.getpid()}}
+        self.machine = machine_seconds()
+        self.t = time.perf_counter()
+
+    def split(self, end: Window, robots: set[int]) -> dict[str, float]:
+        used = {pid: end.cpu.get(pid, 0.0) - c for pid, c in self.cpu.items() if pid in end.cpu}
+        me = os.getpid()
+        ray_pids = self.procs - robots
+        groups = {
+            "robots": sum(used.get(p, 0.0) for p in robots),
+            "driver": used.get(me, 0.0),
+            "ray": sum(used[p] for p in ray_pids if p in used),
+        }
+        busy = end.machine[0] - self.machine[0]
+        groups["other"] = busy - sum(groups.values())
+        groups["idle"] = end.machine[1] - self.machine[1]
+        return groups
+
+
+def run_case(workers: int, queued: int, per_worker: int, steps: int, root: Path) -> dict[str, Any]:
+    replies: list[tuple[float, AttemptSummary]] = []
+    marks: dict[str, Window] = {}
+    left = {k: per_worker for k in range(workers)}
 
     def on_attempt(reply: AttemptSummary) -> None:
-        times.append(time.perf_counter())
-        if reply.robot_id not in seen:
-            seen.add(reply.robot_id)
-            first_round.append(len(times))
-        now = cpu_seconds(reply.pid)
-        cpu.setdefault(reply.pid, [now, now])[1] = now
-        counts[reply.pid] = counts.get(reply.pid, 0) + 1
+        replies.append((time.perf_counter(), reply))
+        left[reply.robot_id] -= 1
+        if "start" not in marks and len({r.robot_id for _, r in replies}) == workers:
+            marks["start"] = Window()  # every robot has started
+        if "start" in marks and "end" not in marks and left[reply.robot_id] == 0:
+            marks["end"] = Window()  # the first robot is done
 
-    config = collect_config(workers * per_worker, robots=workers, steps=steps, cpus_per_robot=1.0)
-    out = Path(tempfile.mkdtemp(prefix=f"w{workers}-", dir=root))
+    config = collect_config(
+        workers * per_worker, robots=workers, steps=steps, cpus_per_robot=1.0, queued_calls=queued
+    )
+    out = Path(tempfile.mkdtemp(prefix=f"w{workers}-q{queued}-", dir=root))
     summary = collect(config, out, progress=False, on_attempt=on_attempt)
-    k = first_round[-1]  # steady state: after every robot's first attempt
-    steady = sum(n - 1 for n in counts.values())
+    start, end = marks.get("start"), marks.get("end")
+    steady = [r for t, r in replies if start and end and start.t < t <= end.t]
+    if start is None or end is None or not steady:
+        raise SystemExit(f"--per-worker {per_worker}: too few to see every robot at work")
+    seconds = end.t - start.t
+    robots = {r.pid for _, r in replies}
+    where = start.split(end, robots)
+    capacity = sum(where.values())
+    in_calls = sum(r.cpu_seconds for r in steady)
+    shares = {
+        "attempts": in_calls,
+        "writing": sum(r.write_seconds for r in steady),  # wall time, inside attempts
+        "robots_outside_calls": where["robots"] - in_calls,
+        **{k: where[k] for k in ("driver", "ray", "other", "idle")},
+    }
     return {
-        "attempts_per_s": (len(times) - k) / (times[-1] - times[k - 1]),
-        "attempts_per_cpu_s": steady / sum(b - a for a, b in cpu.values()),
+        "attempts_per_s": len(steady) / seconds,
+        "attempts_per_cpu_s": len(steady) / where["robots"],
         "overall_attempts_per_s": summary.attempts_per_second,
+        "where": {k: round(v / capacity, 4) for k, v in shares.items()},
+        "robot_waits_s": _waits(replies, start.t, end.t) / len(steady),
+        "tail_s": max(0.0, replies[-1][0] - end.t),
         "bytes_per_attempt": summary.bytes_per_attempt,
         "success_rate": summary.success_rate,
     }
+
+
+def _waits(replies: list[tuple[float, AttemptSummary]], t0: float, t1: float) -> float:
+    """Seconds robots waited between calls in (t0, t1]: the time between two replies of a
+    robot less the second call's own time (what a queued call removes)."""
+    last: dict[int, float] = {}
+    total = 0.0
+    for t, r in replies:
+        if r.robot_id in last and t0 < t <= t1:
+            total += max(0.0, t - last[r.robot_id] - r.seconds)
+        last[r.robot_id] = t
+    return total
 
 
 def main() -> None:
@@ -78,20 +173,22 @@ def main() -> None:
     ap.add_argument("--per-worker", type=int, default=30, help="attempts per worker per case")
     ap.add_argument("--steps", type=int, default=5, help="T")
     ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--queued", type=int, nargs="+", default=[1, 2], help="queued_calls values")
     args = ap.parse_args()
 
     load_before = os.getloadavg()
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    results: dict[int, list[dict[str, float]]] = {1: [], 2: []}
+    cases = [(w, q) for q in args.queued for w in (1, 2)]
+    results: dict[tuple[int, int], list[dict[str, Any]]] = {c: [] for c in cases}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
-            for workers in (1, 2):
-                res = run_case(workers, args.per_worker, args.steps, Path(tmp))
-                results[workers].append(res)
-                print(f"round {r} workers {workers}: {json.dumps(res)}", flush=True)
+            for workers, queued in cases:
+                res = run_case(workers, queued, args.per_worker, args.steps, Path(tmp))
+                results[workers, queued].append(res)
+                print(f"round {r} workers {workers} queued {queued}: {json.dumps(res)}", flush=True)
     ray.shutdown()
-    best = {w: max(rs, key=lambda x: x["attempts_per_s"]) for w, rs in results.items()}
-    out = {
+    best = {c: max(rs, key=lambda x: x["attempts_per_s"]) for c, rs in results.items()}
+    out: dict[str, Any] = {
         "benchmark": "collect",
         "when": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "machine": f"{platform.machine()} {os.cpu_count()} CPUs",
@@ -99,17 +196,29 @@ def main() -> None:
         "load_after": [round(x, 2) for x in os.getloadavg()],
         "steps": args.steps,
         "per_worker": args.per_worker,
-        "attempts_per_s_1": round(best[1]["attempts_per_s"], 3),
-        "attempts_per_s_2": round(best[2]["attempts_per_s"], 3),
-        "overall_attempts_per_s_1": round(best[1]["overall_attempts_per_s"], 3),
-        "overall_attempts_per_s_2": round(best[2]["overall_attempts_per_s"], 3),
-        "scaling": round(best[2]["attempts_per_s"] / best[1]["attempts_per_s"], 3),
-        "attempts_per_cpu_s_1": round(best[1]["attempts_per_cpu_s"], 3),
-        "attempts_per_cpu_s_2": round(best[2]["attempts_per_cpu_s"], 3),
-        "cpu_scaling": round(2 * best[2]["attempts_per_cpu_s"] / best[1]["attempts_per_cpu_s"], 3),
-        "bytes_per_attempt": round(best[2]["bytes_per_attempt"]),
-        "success_rate": round(best[2]["success_rate"], 3),
     }
+    for q in args.queued:
+        one, two = best[1, q], best[2, q]
+        out[f"queued_{q}"] = {
+            "attempts_per_s_1": round(one["attempts_per_s"], 3),
+            "attempts_per_s_2": round(two["attempts_per_s"], 3),
+            "overall_attempts_per_s_1": round(one["overall_attempts_per_s"], 3),
+            "overall_attempts_per_s_2": round(two["overall_attempts_per_s"], 3),
+            "scaling": round(two["attempts_per_s"] / one["attempts_per_s"], 3),
+            "attempts_per_cpu_s_1": round(one["attempts_per_cpu_s"], 3),
+            "attempts_per_cpu_s_2": round(two["attempts_per_cpu_s"], 3),
+            "cpu_scaling": round(2 * two["attempts_per_cpu_s"] / one["attempts_per_cpu_s"], 3),
+            "where_1": one["where"],
+            "where_2": two["where"],
+            "robot_waits_s_1": round(one["robot_waits_s"], 4),
+            "robot_waits_s_2": round(two["robot_waits_s"], 4),
+            "tail_s_2": round(two["tail_s"], 2),
+            "bytes_per_attempt": round(two["bytes_per_attempt"]),
+            "success_rate": round(two["success_rate"], 3),
+        }
+    default = collect_config(0).queued_calls  # the fleet's own setting
+    if default in args.queued:
+        out["scaling"] = out[f"queued_{default}"]["scaling"]
     print(json.dumps(out))
 
 

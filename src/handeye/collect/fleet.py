@@ -96,6 +96,10 @@ class CollectConfig(Config):
     records_per_shard: int = Field(16, ge=1)
     #: how often one robot may fail (worker died, attempt raised) before collection stops
     max_restarts: int = Field(3, ge=0)
+    #: calls queued per robot: with 2, the next attempt waits in the robot's queue while
+    #: one runs, so that no robot idles for the round trip to the driver (replies are
+    #: still handled in order); more where that round trip is long (a cluster)
+    queued_calls: int = Field(2, ge=1)
     #: Ray CPUs reserved per robot actor; None: the cluster's CPUs shared evenly, at most 1
     cpus_per_robot: float | None = Field(None, gt=0.0)
 
@@ -168,7 +172,10 @@ def shard_prefix(round: int, robot: int) -> str:
 class AttemptSummary:
     """What a robot reports per attempt. ``written``: this attempt and every earlier one
     of this robot process are in shards on disk (``shards``: those written now);
-    ``upkeep``: what the cell's maintenance after the attempt did (swap, repairs)."""
+    ``upkeep``: what the cell's maintenance after the attempt did (swap, repairs).
+    ``seconds``/``cpu_seconds``: the call's wall and process CPU time in the robot's
+    process, ``write_seconds`` the part spent encoding and writing the record (what
+    ``benchmarks/collect.py`` splits the fleet's time by)."""
 
     attempt: int
     episode_id: str
@@ -178,6 +185,9 @@ class AttemptSummary:
     shards: list[str]
     pid: int
     upkeep: list[str] = field(default_factory=list)  # what the cell's maintenance did
+    seconds: float = 0.0
+    cpu_seconds: float = 0.0
+    write_seconds: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -253,6 +263,7 @@ class RobotWorker:
         return os.getpid()
 
     def attempt(self, index: int) -> AttemptSummary:
+        start, start_cpu = time.perf_counter(), time.process_time()
         cfg, cell, k = self.config, self.cell, self.robot_id
         seed = attempt_seed(cfg.seed, cfg.round, k, index)
         eid = episode_id(cfg.round, k, index, cfg.seed)
@@ -278,12 +289,23 @@ class RobotWorker:
             epsilon=cfg.epsilon if cfg.checkpoint is not None else 0.0,
             extra=cell.calibration().to_extra(),
         )
-        before = len(self.writer.paths)
+        before, write_start = len(self.writer.paths), time.perf_counter()
         self.writer.write(record)
+        write_seconds = time.perf_counter() - write_start
         written = [str(p) for p in self.writer.paths[before:]]
         upkeep = self._maintain(seed)
         return AttemptSummary(
-            index, eid, k, record.label, bool(written), written, os.getpid(), upkeep
+            index,
+            eid,
+            k,
+            record.label,
+            bool(written),
+            written,
+            os.getpid(),
+            upkeep,
+            seconds=time.perf_counter() - start,
+            cpu_seconds=time.process_time() - start_cpu,
+            write_seconds=write_seconds,
         )
 
     def _maintain(self, seed: int) -> list[str]:
@@ -478,8 +500,9 @@ _CLOSE = -1  # the attempt index of a robot's final close() call
 
 
 class _Fleet:
-    """The driver's bookkeeping: one call in flight per robot; ``pending[k]``: attempts
-    given to robot k's current process and not yet known to be on disk."""
+    """The driver's bookkeeping: ``calls[k]``: robot k's calls in flight, oldest first
+    (at most ``queued_calls``); ``pending[k]``: attempts given to robot k's current
+    process and not yet known to be on disk, in the order given."""
 
     def __init__(
         self,
@@ -497,8 +520,8 @@ class _Fleet:
         self.cpus = max(math.floor(share * 1e4) / 1e4, 1e-4)  # Ray's resource granularity
         self.actor_class: Any = ray.remote(num_cpus=self.cpus, max_restarts=0)(RobotWorker)
         self.actors: dict[int, ActorHandle] = {}
-        self.in_flight: dict[Any, tuple[int, int]] = {}
-        self.pending: dict[int, set[int]] = {k: set() for k in todo}
+        self.calls: dict[int, deque[tuple[Any, int]]] = {k: deque() for k in todo}
+        self.pending: dict[int, list[int]] = {k: [] for k in todo}
         self.labels: dict[int, int] = {}
         self.durable: set[int] = set()
         self.restarts: dict[int, int] = {k: 0 for k in todo}
@@ -544,7 +567,7 @@ class _Fleet:
                     if self.todo[k]:
                         self.actors[k] = self._spawn(k)
                         self._submit(k)
-                while self.in_flight:
+                while any(self.calls.values()):
                     self._receive()
                 finished = True
             finally:
@@ -554,30 +577,34 @@ class _Fleet:
         return self.actor_class.remote(k, self.config, str(self.out))
 
     def _submit(self, k: int) -> None:
-        actor = self.actors[k]
-        if self.todo[k]:
-            i = self.todo[k].popleft()
-            self.pending[k].add(i)
-            self.in_flight[actor.attempt.remote(i)] = (k, i)
-        else:
-            self.in_flight[actor.close.remote()] = (k, _CLOSE)
+        """Queue robot k's next calls: attempts while it has any, then its close()."""
+        actor, calls = self.actors[k], self.calls[k]
+        while len(calls) < self.config.queued_calls and not (calls and calls[-1][1] == _CLOSE):
+            if self.todo[k]:
+                i = self.todo[k].popleft()
+                self.pending[k].append(i)
+                calls.append((actor.attempt.remote(i), i))
+            else:
+                calls.append((actor.close.remote(), _CLOSE))
 
     def _receive(self) -> None:
-        """Wait for replies and handle every one that is ready (one wait per batch)."""
+        """Wait for replies and handle every one that is ready (one wait per batch), each
+        robot's in the order they were asked for."""
         import ray
 
-        refs = list(self.in_flight)
+        refs = [ref for calls in self.calls.values() for ref, _ in calls]
         ray.wait(refs, num_returns=1)
-        ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0)
-        for ref in ready:
-            self._handle(ref)
+        ready = set(ray.wait(refs, num_returns=len(refs), timeout=0)[0])
+        for k, calls in self.calls.items():
+            while calls and calls[0][0] in ready:
+                self._handle(k)
         self._show()
 
-    def _handle(self, ref: Any) -> None:
+    def _handle(self, k: int) -> None:
         import ray
         from ray.exceptions import RayActorError, RayTaskError
 
-        k, i = self.in_flight.pop(ref)
+        ref, i = self.calls[k].popleft()
         try:
             reply = ray.get(ref)
         except (RayActorError, RayTaskError) as e:
@@ -586,13 +613,13 @@ class _Fleet:
             return
         if i == _CLOSE:
             self.shards += reply
-            self._written(k)
+            self._written(k, len(self.pending[k]))
             ray.kill(self.actors.pop(k))
             return
         self.labels[i] = reply.label
         self.shards += reply.shards
-        if reply.written:
-            self._written(k)
+        if reply.written:  # attempt i and every one given before it
+            self._written(k, self.pending[k].index(i) + 1)
         for note in reply.upkeep:
             if note.startswith(NEW_CELL):
                 self.new_cells += 1
@@ -601,9 +628,10 @@ class _Fleet:
         if self.on_attempt is not None:
             self.on_attempt(reply)
 
-    def _written(self, k: int) -> None:
-        self.durable |= self.pending[k]
-        self.pending[k] = set()
+    def _written(self, k: int, n: int) -> None:
+        """The first ``n`` pending attempts of robot k are on disk."""
+        self.durable.update(self.pending[k][:n])
+        del self.pending[k][:n]
 
     def _restart(self, k: int, error: Exception) -> None:
         """Replace robot k's process; re-queue what it had not written to disk."""
@@ -620,12 +648,13 @@ class _Fleet:
         on_disk = set(read_index(shards).column("episode_id").to_pylist()) if shards else set()
         r = self.config.round
         seed = self.config.seed
-        lost = sorted(i for i in self.pending[k] if episode_id(r, k, i, seed) not in on_disk)
-        self.durable |= self.pending[k] - set(lost)
+        lost = [i for i in self.pending[k] if episode_id(r, k, i, seed) not in on_disk]
+        self.durable |= set(self.pending[k]) - set(lost)
         for i in lost:
             self.labels.pop(i, None)
         self.todo[k].extendleft(reversed(lost))
-        self.pending[k] = set()
+        self.pending[k] = []
+        self.calls[k].clear()  # the dead process's later calls: their attempts re-queued
         self.actors[k] = self._spawn(k)
         why = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         self.bar.console.print(
