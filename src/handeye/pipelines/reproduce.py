@@ -40,7 +40,7 @@ from handeye.evaluate.config import EvaluationConfig, Protocol
 from handeye.evaluate.evaluation import evaluate
 from handeye.evaluate.study import PAPER_FRACTIONS, StudyConfig, data_study, fraction_name
 from handeye.model.config import ModelConfig
-from handeye.pipelines.loop import LoopConfig, loop_config, run_loop, schedule
+from handeye.pipelines.loop import LoopConfig, RoundSpec, loop_config, run_loop, schedule
 from handeye.pipelines.servo import run_servo
 from handeye.ray_session import ray_session
 from handeye.sim.config import CellConfig, square_camera
@@ -132,19 +132,32 @@ def _tiny() -> ReproduceConfig:
 
 
 def _cpu() -> ReproduceConfig:
-    """A 2-core machine in under 2 hours: 4,000 attempts over the paper's 4 refits, the
-    paper's evaluation sizes (100 with, 4 x 30 without replacement).
+    """A 2-core machine in under 2 hours: a random round of 12,000 attempts, then the
+    paper's 4 refits with 500 servo attempts each; the paper's evaluation sizes (100 with,
+    4 x 30 without replacement).
 
     Where it differs from the paper's recipe, each measured (BENCHMARKS.md, "Learning"):
     the pointer network instead of Fig. 3 (``handeye.model.pointer``); the random round
     closes in on one point with T = 3 (short moves down to the table, like the servo's)
-    instead of uniform jumps with T = 2; and every robot's data is trained on (validation
-    holds out 2% of the objects), as the paper evaluated on the robots that collected."""
-    train = resolve_config("cpu", epochs=5, val_robots=[], val_objects=0.02)
-    rounds = schedule(4000, first_steps=3, first_approach=0.5)
+    instead of uniform jumps with T = 2; 86% of the attempts random instead of half (the
+    network's validation AUC still rises from 4,000 to 16,000 random attempts, the servo
+    rounds cost the most time per attempt); each refit starts from the previous network
+    and takes one epoch (the first fit takes 5); and every robot's data is trained on
+    (validation holds out 2% of the objects), as the paper evaluated on the robots that
+    collected."""
+    # cache_mb: the 14,000 attempts' 72 px frames, about 1 GB, stay decoded in memory
+    train = resolve_config("cpu", epochs=5, val_robots=[], val_objects=0.02, cache_mb=3072)
+    servo_rounds = schedule(4000, first_steps=3)[1:]  # 4 x 500, T = 5, 6, 8, 10
+    first = RoundSpec(attempts=12000, steps=3, policy="random", random_approach=0.5)
     return ReproduceConfig(
         name="cpu",
-        loop=LoopConfig(robots=4, rounds=rounds, train=train),
+        loop=LoopConfig(
+            robots=4,
+            rounds=[first, *servo_rounds],
+            warm_start=True,
+            refit_epochs=1,
+            train=train,
+        ),
         evaluation=EvaluationConfig(workers=2),
     )
 
