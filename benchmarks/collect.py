@@ -24,11 +24,15 @@ queued per robot, 1 being the fleet before the queue):
   (everything else on the machine, kernel included) and ``idle``; and ``robot_waits_s``,
   the time robots spent between the end of one call and the start of the next (the
   driver's round trip), per attempt.
-- ``tail_s``: seconds from the first robot's last reply to the last one's.
+- ``tail_s``: seconds from the first robot's last reply to the last one's, and
+  ``scaling_to_last_reply``: the scaling with the steady state running to the last reply
+  (this benchmark's window before 2026-12-17 19:30), tail included: a robot that is done
+  waits for the others, as at the end of every round (seconds in a long collection).
 - ``bytes_per_attempt``: shard bytes on disk per attempt (PNG frames and metadata).
 
-Cases run ``--rounds`` times, interleaved (other processes on the machine add noise); the
-best round of each is reported, with the load average before and after.
+Cases run ``--rounds`` times, interleaved; each figure is the median over rounds, each
+ratio taken within a round (the machine's speed drifts between rounds), with the load
+average before and after.
 
     .venv/bin/python benchmarks/collect.py [--per-worker 30] [--steps 5] [--rounds 2]
         [--queued 1 2]
@@ -46,6 +50,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import ray
 
 from handeye.collect import AttemptSummary, collect, collect_config
@@ -144,8 +149,10 @@ def run_case(workers: int, queued: int, per_worker: int, steps: int, root: Path)
         "robots_outside_calls": where["robots"] - in_calls,
         **{k: where[k] for k in ("driver", "ray", "other", "idle")},
     }
+    to_last = [t for t, _ in replies if t > start.t]
     return {
         "attempts_per_s": len(steady) / seconds,
+        "attempts_per_s_to_last_reply": len(to_last) / (to_last[-1] - start.t),
         "attempts_per_cpu_s": len(steady) / where["robots"],
         "overall_attempts_per_s": summary.attempts_per_second,
         "where": {k: round(v / capacity, 4) for k, v in shares.items()},
@@ -168,6 +175,34 @@ def _waits(replies: list[tuple[float, AttemptSummary]], t0: float, t1: float) ->
     return total
 
 
+def summarise(ones: list[dict[str, Any]], twos: list[dict[str, Any]]) -> dict[str, Any]:
+    """Medians over rounds; each ratio is taken within one round (1 then 2 workers, a
+    minute apart), as this machine's speed drifts by more than the effects measured."""
+
+    def median(xs: list[float]) -> float:
+        return round(float(np.median(xs)), 3)
+
+    def ratio(key: str, scale: float = 1.0) -> float:
+        return median([scale * two[key] / one[key] for one, two in zip(ones, twos, strict=True)])
+
+    return {
+        "attempts_per_s_1": median([r["attempts_per_s"] for r in ones]),
+        "attempts_per_s_2": median([r["attempts_per_s"] for r in twos]),
+        "scaling": ratio("attempts_per_s"),
+        "scaling_by_round": [
+            round(t["attempts_per_s"] / o["attempts_per_s"], 3)
+            for o, t in zip(ones, twos, strict=True)
+        ],
+        "scaling_to_last_reply": ratio("attempts_per_s_to_last_reply"),
+        "cpu_scaling": ratio("attempts_per_cpu_s", 2.0),
+        "where_2": {k: median([r["where"][k] for r in twos]) for k in twos[0]["where"]},
+        "robot_waits_s_2": round(float(np.median([r["robot_waits_s"] for r in twos])), 4),
+        "tail_s_2": median([r["tail_s"] for r in twos]),
+        "bytes_per_attempt": round(twos[0]["bytes_per_attempt"]),
+        "success_rate": round(twos[0]["success_rate"], 3),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--per-worker", type=int, default=30, help="attempts per worker per case")
@@ -187,7 +222,6 @@ def main() -> None:
                 results[workers, queued].append(res)
                 print(f"round {r} workers {workers} queued {queued}: {json.dumps(res)}", flush=True)
     ray.shutdown()
-    best = {c: max(rs, key=lambda x: x["attempts_per_s"]) for c, rs in results.items()}
     out: dict[str, Any] = {
         "benchmark": "collect",
         "when": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -198,24 +232,7 @@ def main() -> None:
         "per_worker": args.per_worker,
     }
     for q in args.queued:
-        one, two = best[1, q], best[2, q]
-        out[f"queued_{q}"] = {
-            "attempts_per_s_1": round(one["attempts_per_s"], 3),
-            "attempts_per_s_2": round(two["attempts_per_s"], 3),
-            "overall_attempts_per_s_1": round(one["overall_attempts_per_s"], 3),
-            "overall_attempts_per_s_2": round(two["overall_attempts_per_s"], 3),
-            "scaling": round(two["attempts_per_s"] / one["attempts_per_s"], 3),
-            "attempts_per_cpu_s_1": round(one["attempts_per_cpu_s"], 3),
-            "attempts_per_cpu_s_2": round(two["attempts_per_cpu_s"], 3),
-            "cpu_scaling": round(2 * two["attempts_per_cpu_s"] / one["attempts_per_cpu_s"], 3),
-            "where_1": one["where"],
-            "where_2": two["where"],
-            "robot_waits_s_1": round(one["robot_waits_s"], 4),
-            "robot_waits_s_2": round(two["robot_waits_s"], 4),
-            "tail_s_2": round(two["tail_s"], 2),
-            "bytes_per_attempt": round(two["bytes_per_attempt"]),
-            "success_rate": round(two["success_rate"], 3),
-        }
+        out[f"queued_{q}"] = summarise(results[1, q], results[2, q])
     default = collect_config(0).queued_calls  # the fleet's own setting
     if default in args.queued:
         out["scaling"] = out[f"queued_{default}"]["scaling"]

@@ -312,3 +312,23 @@ def test_evaluate_into_a_folder_of_other_settings_is_refused(
     line = refused([*small_evaluation(tmp_path), "--out", str(out)], capsys, f"--out {out}")
     assert "other settings" in line and "seed" in line and "robots" in line
     assert (out / "table1.md").read_text() == "the earlier table"
+
+
+def test_evaluate_into_a_folder_of_another_network_at_the_same_path_is_refused(
+    tmp_path: Path,
+) -> None:
+    from handeye.cli import _claim_evaluation
+    from handeye.config import ConfigError
+    from handeye.model.checkpoint import save_checkpoint
+    from handeye.model.config import ModelConfig
+    from handeye.model.network import GraspNet
+
+    cfg = ModelConfig(image_size=32, crop_size=28, filters=8, fc_units=8, pool_strides=(2, 2, 2))
+    path = save_checkpoint(tmp_path / "model.pt", GraspNet(cfg))
+    config = {"methods": ["servo"], "seed": 0}
+    out = tmp_path / "out"
+    out.mkdir()
+    report = {"config": config, "checkpoint": str(path), "model_version": "an earlier network"}
+    (out / "evaluation.json").write_text(json.dumps(report))
+    with pytest.raises(ConfigError, match="--checkpoint differ"):
+        _claim_evaluation(out, config, str(path))

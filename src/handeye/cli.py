@@ -710,7 +710,7 @@ def _claim_evaluation(out: Path, config: dict[str, Any], checkpoint: str | None)
     """Refuse an ``--out`` that holds an evaluation of other settings (its tables would be
     overwritten); say so on stderr when a rerun goes on with finished sessions there."""
     from handeye.config import WHERE_IT_RUNS, ConfigError
-    from handeye.model.checkpoint import resolve_checkpoint
+    from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
 
     def what(c: dict[str, Any]) -> dict[str, Any]:
         return {k: v for k, v in c.items() if k not in WHERE_IT_RUNS}
@@ -723,7 +723,11 @@ def _claim_evaluation(out: Path, config: dict[str, Any], checkpoint: str | None)
             raise ConfigError(f"{report}: not readable JSON ({e}); use another --out") from None
         ckpt = None if checkpoint is None else str(resolve_checkpoint(checkpoint))
         needs = any(m in ("servo", "open-loop") for m in config.get("methods", []))
-        same_ckpt = not needs or earlier.get("checkpoint") == ckpt
+        # the same file may hold another network since (a new shipped model)
+        version = None if ckpt is None else load_checkpoint(ckpt).version
+        same_ckpt = not needs or (
+            earlier.get("checkpoint") == ckpt and earlier.get("model_version") == version
+        )
         if what(earlier.get("config", {})) != what(config) or not same_ckpt:
             diff = sorted(
                 k for k in set(config) | set(earlier.get("config", {}))

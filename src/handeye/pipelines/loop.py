@@ -4,9 +4,9 @@ Round 0 collects with random motor commands and T = 2. Before each servo round t
 network is refit to all data so far, and the fleet collects with the latest network
 (ε-greedy servo, ε = 0.1) while T grows towards 10; about half of all attempts are
 random. After the last round the network is fitted once more to everything: that is the
-loop's final model. Options, off in every preset: random rounds after the first (closing
-in, ``schedule(..., interleave=f)``) and refits that start from the previous network
-(``warm_start``). Every round's data (one dataset directory, rounds told apart by the
+loop's final model. Options, off in every loop preset: random rounds after the first
+(closing in, ``schedule(..., interleave=f)``) and refits that start from the previous
+network (``warm_start``; the ``cpu`` reproduce preset uses it). Every round's data (one dataset directory, rounds told apart by the
 record's ``round``), model and metrics are kept; ``summary.md``/``summary.json`` put them
 in one table, and ``summary.png`` plots the success rate by round and policy. Running the
 same command again continues where it stopped.
