@@ -10,6 +10,7 @@ import torch
 from fakes import FakeRobot
 from PIL import Image
 
+from handeye.geometry import encode_motion
 from handeye.model import GraspNet, GraspPredictor, ModelConfig
 from handeye.model.predictor import Inference
 from handeye.robot import Robot
@@ -29,15 +30,19 @@ IMG = np.zeros((8, 8, 3), np.uint8)
 
 
 class ConstScorer:
-    """g(I_t, ∅) = ``close``; g(I_t, v) = ``move`` for every other command."""
+    """g(I_t, ∅) = ``close`` (∅ as it is or projected to the table: no horizontal move,
+    no turn); g(I_t, v) = ``move`` for every other command."""
 
     def __init__(self, close: float, move: float) -> None:
         self.close, self.move = close, move
+        self.seen: list[np.ndarray] = []
 
     def score(self, i0: np.ndarray, it: np.ndarray, motions: np.ndarray) -> np.ndarray:
         assert motions.shape[1:] == (5,) and motions.dtype == np.float32
+        self.seen.append(motions)
         out = np.full(len(motions), self.move)
-        out[np.all(motions == CLOSE_NOW[0], axis=1)] = self.close
+        still = np.all(motions[:, [0, 1, 3, 4]] == CLOSE_NOW[0, [0, 1, 3, 4]], axis=1)
+        out[still & (motions[:, 2] <= 0)] = self.close
         return out
 
 
@@ -66,6 +71,21 @@ def test_close_branch_descends_and_closes() -> None:
     assert attempt.steps == 2
     assert attempt.poses[-1][2] == pytest.approx(robot.table_height)
     assert "close" in [k for k, _ in robot.history]
+
+
+@pytest.mark.parametrize("scored_as", ["descent", "no_motion"])
+def test_close_now_is_scored_as_the_descent_to_the_table_or_as_no_motion(
+    scored_as: str,
+) -> None:
+    scorer = ConstScorer(close=0.95, move=1.0)
+    robot, step = decide(scorer, close_scored_as=scored_as)
+    close_now = scorer.seen[-1]  # after CEM's batches, the one "close now" command
+    assert close_now.shape == (1, 5)
+    expected = encode_motion(np.array([[0.0, 0.0, robot.table_height - 0.2, 0.0]]))
+    if scored_as == "no_motion":
+        expected = CLOSE_NOW
+    np.testing.assert_allclose(close_now, expected, atol=1e-6)
+    assert step.branch == "close"
 
 
 def test_close_target_stays_in_the_workspace_when_the_pose_drifted_out() -> None:

@@ -1,8 +1,9 @@
 """The servoing mechanism f(I_t) of the paper's Algorithm 1, and the loop that runs it.
 
 One decision (:func:`servo_step`): infer v* by CEM with the network g, then compare
-"close now" against v*: ``p = g(I_t, ∅) / g(I_t, v*)`` where ∅ is no motion, encoded
-(0, 0, 0, 0, 1).
+"close now" against v*: ``p = g(I_t, ∅) / g(I_t, v*)`` where ∅, no motion, is projected
+to the table height as every command is: the move straight down to the table
+(``ServoConfig.close_scored_as``; ``"no_motion"`` scores (0, 0, 0, 0, 1) instead).
 
 - ``p > close_ratio`` (0.9): close the gripper;
 - ``p <= raise_ratio`` (0.5): execute v*'s horizontal and yaw part with the gripper raised
@@ -59,6 +60,12 @@ class ServoConfig(Config):
     """Raised height range above the table (metres), drawn uniformly."""
     region: RegionBox | None = None
     """Where grasps are allowed (final x, y); None: anywhere in the workspace."""
+    close_scored_as: Literal["descent", "no_motion"] = "descent"
+    """What g scores as "close now": ``descent``, the paper's ∅ projected to the table
+    height as every command is (the move straight down that closing executes, a command
+    like those the network was trained on); ``no_motion``, ∅ as it is, (0, 0, 0, 0, 1),
+    which a network trained on attempts that always close on the table has seen only
+    there (measured against each other in BENCHMARKS.md, "Learning")."""
 
     @model_validator(mode="after")
     def _ordered(self) -> ServoConfig:
@@ -110,7 +117,9 @@ def servo_step(
         return np.asarray(scorer.score(i0, it, encode_motion(motions)))
 
     res = cem(score, p0, workspace, table_height, rng, config.cem, allowed)
-    p_close = float(np.asarray(scorer.score(i0, it, CLOSE_NOW)).reshape(-1)[0])
+    down = closing_pose(p0, workspace, table_height) - p0
+    close_now = CLOSE_NOW if config.close_scored_as == "no_motion" else encode_motion(down[None])
+    p_close = float(np.asarray(scorer.score(i0, it, close_now)).reshape(-1)[0])
     p_best = res.best_score
     p = p_close / max(p_best, 1e-12)
     target = apply_motion(p0, res.best_motion)
