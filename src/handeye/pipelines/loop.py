@@ -6,10 +6,11 @@ network is refit to all data so far, and the fleet collects with the latest netw
 random. After the last round the network is fitted once more to everything: that is the
 loop's final model. Options, off in every loop preset: random rounds after the first
 (closing in, ``schedule(..., interleave=f)``) and refits that start from the previous
-network (``warm_start``; the ``cpu`` reproduce preset uses it). Every round's data (one dataset directory, rounds told apart by the
-record's ``round``), model and metrics are kept; ``summary.md``/``summary.json`` put them
-in one table, and ``summary.png`` plots the success rate by round and policy. Running the
-same command again continues where it stopped.
+network (``warm_start``; the ``cpu`` reproduce preset uses it). Every round's data (one
+dataset directory, rounds told apart by the record's ``round``), model and metrics are
+kept; ``summary.md``/``summary.json`` put them in one table, and ``summary.png`` plots
+the success rate by round and policy. Running the same command again continues where it
+stopped.
 """
 
 from __future__ import annotations
