@@ -58,13 +58,18 @@ from handeye.collect import AttemptSummary, collect, collect_config
 TICK = os.sysconf("SC_CLK_TCK")
 
 
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a process (Linux: /proc/PID/stat); 0 once it is gone."""
+def stat_fields(pid: int) -> list[str] | None:
+    """The fields of /proc/PID/stat after the command name (Linux); None once it is gone."""
     try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
-        return 0.0
-    return (int(fields[11]) + int(fields[12])) / TICK
+        return None
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process; 0 once it is gone."""
+    fields = stat_fields(pid)
+    return 0.0 if fields is None else (int(fields[11]) + int(fields[12])) / TICK
 
 
 def session_processes() -> set[int]:
@@ -72,11 +77,8 @@ def session_processes() -> set[int]:
     log processes, workers), not another Ray session on the machine."""
     parent = {}
     for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                parent[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except OSError:
-                continue
+        if d.name.isdigit() and (fields := stat_fields(int(d.name))) is not None:
+            parent[int(d.name)] = int(fields[1])
     mine, grew = {os.getpid()}, True
     while grew:
         more = {p for p, pp in parent.items() if pp in mine} - mine
@@ -145,7 +147,7 @@ def run_case(workers: int, queued: int, per_worker: int, steps: int, root: Path)
     in_calls = sum(r.cpu_seconds for r in steady)
     shares = {
         "attempts": in_calls,
-        "writing": sum(r.write_seconds for r in steady),  # wall time, inside attempts
+        "writing": sum(r.write_seconds for r in steady),  # wall seconds, inside attempts
         "robots_outside_calls": where["robots"] - in_calls,
         **{k: where[k] for k in ("driver", "ray", "other", "idle")},
     }

@@ -117,8 +117,9 @@ def servo_step(
         return np.asarray(scorer.score(i0, it, encode_motion(motions)))
 
     res = cem(score, p0, workspace, table_height, rng, config.cem, allowed)
-    down = closing_pose(p0, workspace, table_height) - p0
-    close_now = CLOSE_NOW if config.close_scored_as == "no_motion" else encode_motion(down[None])
+    closing = closing_pose(p0, workspace, table_height)
+    descent = encode_motion((closing - p0)[None])
+    close_now = CLOSE_NOW if config.close_scored_as == "no_motion" else descent
     p_close = float(np.asarray(scorer.score(i0, it, close_now)).reshape(-1)[0])
     p_best = res.best_score
     p = p_close / max(p_best, 1e-12)
@@ -126,7 +127,7 @@ def servo_step(
     branch: Branch
     if p > config.close_ratio:
         branch = "close"
-        target = closing_pose(p0, workspace, table_height)
+        target = closing
     elif p <= config.raise_ratio:
         branch = "raise"
         z = table_height + rng.uniform(*config.raise_height)
