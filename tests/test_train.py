@@ -114,13 +114,15 @@ def _weights(path: Path) -> dict[str, torch.Tensor]:
     return load_checkpoint(path).model.state_dict()
 
 
-def test_resume_continues_exactly(data: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("ema_decay", [0.0, 0.9])
+def test_resume_continues_exactly(data: Path, tmp_path: Path, ema_decay: float) -> None:
     # 20 train attempts x 2 steps = 40 samples: 3 steps per epoch, so 5 steps cross an
     # epoch boundary (validation, lr decay) and stop mid-epoch
-    full = train(TINY, data, tmp_path / "full", max_steps=5, progress=False)
-    part = train(TINY, data, tmp_path / "part", max_steps=4, progress=False)
+    config = TINY.model_copy(update={"ema_decay": ema_decay})
+    full = train(config, data, tmp_path / "full", max_steps=5, progress=False)
+    part = train(config, data, tmp_path / "part", max_steps=4, progress=False)
     assert part.step == 4 and load_checkpoint(part.last).step == 4
-    resumed = train(TINY, data, tmp_path / "part", resume=True, max_steps=5, progress=False)
+    resumed = train(config, data, tmp_path / "part", resume=True, max_steps=5, progress=False)
     assert resumed.step == full.step == 5
     a, b = _weights(full.last), _weights(resumed.last)
     for k in a:
@@ -132,8 +134,23 @@ def test_resume_continues_exactly(data: Path, tmp_path: Path) -> None:
     assert results(resumed.history) == results(full.history)  # all but the wall time
     assert all(row["seconds"] > 0 for row in resumed.history)
     # the run goes on to the end of its epochs from there
-    done = train(TINY, data, tmp_path / "part", resume=True, progress=False)
+    done = train(config, data, tmp_path / "part", resume=True, progress=False)
     assert done.epoch == 2 and done.step == 6
+
+
+def test_the_saved_weights_are_the_moving_average(data: Path, tmp_path: Path) -> None:
+    w1, w2 = (
+        _weights(train(TINY, data, tmp_path / f"plain{n}", max_steps=n, progress=False).last)
+        for n in (1, 2)
+    )
+    config = TINY.model_copy(update={"ema_decay": 0.9})
+    last = load_checkpoint(train(config, data, tmp_path / "ema", max_steps=2, progress=False).last)
+    saved, trained = last.model.state_dict(), last.train_state["weights"]
+    for k, v in w2.items():
+        assert torch.equal(trained[k], v), k  # the training weights go on unaveraged
+        if v.is_floating_point():  # the first step's weights, then the average moves
+            torch.testing.assert_close(saved[k], 0.9 * w1[k] + 0.1 * v)
+    assert not torch.equal(saved["motor.0.weight"], w2["motor.0.weight"])
 
 
 def test_refusals(data: Path, tmp_path: Path) -> None:

@@ -34,6 +34,11 @@ class TrainConfig(Config):
     lr: float = Field(default=1e-3, gt=0)
     lr_decay: float = Field(default=0.9, gt=0, le=1)  # multiplies lr after every epoch
     weight_decay: float = Field(default=0.0, ge=0)
+    #: 0: off; else the weights validated and saved (``best.pt``, ``last.pt``'s model)
+    #: are an exponential moving average of the training weights (and batch-norm
+    #: statistics), updated every step with this decay; the training weights themselves
+    #: go on unaveraged (``last.pt`` keeps them to resume from)
+    ema_decay: float = Field(default=0.0, ge=0, lt=1)
     #: the successes' weight in the loss (the logit stays calibrated, see ``train_step``);
     #: "balanced" = failures / successes in the training set
     positive_weight: Annotated[float, Field(gt=0)] | Literal["balanced"] = 1.0

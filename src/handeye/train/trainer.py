@@ -26,7 +26,7 @@ import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import torch
@@ -36,6 +36,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeRemainingColumn
 from torch import nn
 from torch.nn.functional import binary_cross_entropy_with_logits
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torch.utils.data import DataLoader, Dataset, Sampler, Subset
 
 from handeye.config import check_image_size
@@ -357,12 +358,21 @@ class _Run:
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.LRScheduler
     crop_rng: torch.Generator
+    #: the moving average of ``net``'s weights (``ema_decay``), or None
+    average: AveragedModel | None = None
     epoch: int = 0
     step: int = 0
     step_in_epoch: int = 0
     best_loss: float | None = None
     best_metrics: dict[str, float] = field(default_factory=dict)
     history: list[dict[str, float]] = field(default_factory=list)
+
+    @property
+    def evaluated(self) -> GraspModel:
+        """The weights that are validated and saved: the average's, else the net's."""
+        if self.average is None:
+            return self.net
+        return cast(GraspModel, self.average.module)
 
     def save(self, path: Path) -> None:
         """The checkpoint of this state (the format :func:`_setup` resumes from)."""
@@ -373,18 +383,21 @@ class _Run:
             "best_metrics": self.best_metrics,
             "history": self.history,
         }
+        state = {
+            "progress": json.dumps(progress_state),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "crop_rng": self.crop_rng.get_state(),
+            "torch_rng": torch.get_rng_state(),
+        }
+        if self.average is not None:  # the checkpoint's model is the average
+            state["weights"] = self.net.state_dict()
         save_checkpoint(
             path,
-            self.net,
+            self.evaluated,
             step=self.step,
             train_config=self.config.to_json(),
-            train_state={
-                "progress": json.dumps(progress_state),
-                "optimizer": self.optimizer.state_dict(),
-                "scheduler": self.scheduler.state_dict(),
-                "crop_rng": self.crop_rng.get_state(),
-                "torch_rng": torch.get_rng_state(),
-            },
+            train_state=state,
         )
 
 
@@ -422,13 +435,21 @@ def _setup(
     if ckpt is not None:
         net = ckpt.model
     net.to(dev)
+    average = None
+    if config.ema_decay:
+        average = AveragedModel(
+            net, multi_avg_fn=get_ema_multi_avg_fn(config.ema_decay), use_buffers=True
+        )
+        if ckpt is not None:  # the checkpoint holds the average; the net trains on
+            net.load_state_dict(ckpt.train_state["weights"])
+            average.n_averaged.fill_(1)
     model: nn.Module = net
     if d.world_size > 1:
         ids = [d.local_rank] if dev.type == "cuda" else None
         model = nn.parallel.DistributedDataParallel(net, device_ids=ids)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)
-    run = _Run(config, net, model, optimizer, scheduler, crop_rng)
+    run = _Run(config, net, model, optimizer, scheduler, crop_rng, average)
     if ckpt is not None:
         ts = ckpt.train_state
         optimizer.load_state_dict(ts["optimizer"])
@@ -524,6 +545,8 @@ def _train_epoch(run: _Run, loop: _Loop, bar: Bar) -> _Epoch:
             generator=run.crop_rng,
             dense_weight=config.dense_weight,
         )
+        if run.average is not None:
+            run.average.update_parameters(run.net)
         run.step += 1
         run.step_in_epoch += 1
         e.loss_sum += float(loss) * len(y)
@@ -560,7 +583,9 @@ def _validate(
     if e.seen:
         row |= {"train/loss": e.loss_sum / e.seen, "train/accuracy": e.hits / e.seen}
     val = (
-        validation_metrics(run.net, val_set, config.batch_size, dev, config.ece_bins, val_groups)
+        validation_metrics(
+            run.evaluated, val_set, config.batch_size, dev, config.ece_bins, val_groups
+        )
         if val_set
         else {}
     )
