@@ -1,18 +1,26 @@
 """Speed of the simulated cell: random grasp attempts per second on one core; prints one
 JSON line at the end.
 
-One process, one cell (robot 0 unless ``--robot``, five training objects, the CPU
-preset's camera), random motor commands with T time steps (rendering I_0..I_T, the drop
-test's two images and depth included), the cell's upkeep between attempts. Reports
+One process, one cell at a time (robot 0 unless ``--robots``, five training objects, the
+CPU preset's camera), random motor commands with T time steps (rendering I_0..I_T, the
+drop test's two images and depth included), the cell's upkeep between attempts. Reports
 attempts/s by CPU time (``time.process_time``, i.e. per core) and by wall time, physics
 steps per attempt (``SimCell.physics_steps``), and how the time splits between physics,
 rendering and the rest (IK, Python), measured by the cell's probe (``SimCell.probe``).
 
+With ``--against KEY=VALUE ...`` every robot also runs a baseline cell (the default cell
+with those overrides, e.g. the cell before a change) on the same seeds, in the order
+baseline, new, new, baseline (the machine's speed drifts), and the line adds the ratio
+new / baseline of the mean rates, their success rates and how the images differ: the
+share of pixels of I_0..I_T that differ, and differ by more than 16 levels, over the
+attempts whose physics steps are the same in both (the same trajectory).
+
 Reference: PyBullet's ``KukaDiverseObjectEnv`` takes about 1.08 s per random 8-step
 episode at 48x48 on one core.
 
-    .venv/bin/python benchmarks/sim.py [--attempts 50] [--warmup 5] [--steps 5] [--robot 0]
-        [--set control.solver_iterations=10 ...]
+    .venv/bin/python benchmarks/sim.py [--attempts 50] [--warmup 5] [--steps 5]
+        [--robots 0 [1 ...]] [--set control.solver_iterations=10 ...]
+        [--against control.solver_iterations=20 ...]
 """
 
 from __future__ import annotations
@@ -23,14 +31,16 @@ import json
 import platform
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 
 from handeye.config import parse_overrides
 from handeye.rollout.episode import AttemptConfig, run_attempt
 from handeye.rollout.policy import RandomPolicy
 from handeye.sim.cell import Probe, SimCell
-from handeye.sim.config import cell_config
+from handeye.sim.config import CellConfig, cell_config
 
 
 def _timer(totals: dict[str, float]) -> Probe:
@@ -47,13 +57,93 @@ def _timer(totals: dict[str, float]) -> Probe:
     return probe
 
 
+@dataclass
+class Pass:
+    """One cell's timed attempts: CPU and wall seconds, physics steps and labels per
+    attempt, the probe's totals, the images of each attempt."""
+
+    cpu: float = 0.0
+    wall: float = 0.0
+    steps: list[int] = field(default_factory=list)
+    labels: list[int] = field(default_factory=list)
+    totals: dict[str, float] = field(default_factory=lambda: {"physics": 0.0, "render": 0.0})
+    images: list[list[NDArray[np.uint8]]] = field(default_factory=list)
+    shadow: bool = False
+
+
+def run_pass(robot: int, config: CellConfig, a: argparse.Namespace) -> Pass:
+    """``a.warmup`` then ``a.attempts`` random attempts on a fresh cell of ``robot``."""
+    cell = SimCell(robot, config)
+    rng = np.random.default_rng(robot)
+    attempt, policy = AttemptConfig(steps=a.steps), RandomPolicy()
+    out = Pass(shadow=cell.variation.shadow)
+    cell.probe = _timer(out.totals)
+    for _ in range(a.warmup):
+        run_attempt(cell, policy, rng, attempt)
+        cell.maintain()
+    out.totals.update(physics=0.0, render=0.0)
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    for _ in range(a.attempts):
+        steps0 = cell.physics_steps
+        done = run_attempt(cell, policy, rng, attempt)
+        cell.maintain()
+        out.steps.append(cell.physics_steps - steps0)
+        out.labels.append(int(done.detection.success))
+        out.images.append(done.images)
+    out.cpu, out.wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    cell.close()
+    return out
+
+
+def summary(passes: list[Pass], attempts: int) -> dict[str, object]:
+    """Rates and splits of one config's passes on one robot (or several)."""
+    cpu = sum(x.cpu for x in passes)
+    n = attempts * len(passes)
+    physics = sum(x.totals["physics"] for x in passes)
+    render = sum(x.totals["render"] for x in passes)
+    return {
+        "attempts_per_s_cpu": round(n / cpu, 3),
+        "attempts_per_s_wall": round(n / sum(x.wall for x in passes), 3),
+        "s_per_attempt_cpu": round(cpu / n, 4),
+        "physics_steps_per_attempt": round(float(np.mean([x.steps for x in passes])), 1),
+        "time_split": {
+            "physics": round(physics / cpu, 3),
+            "render": round(render / cpu, 3),
+            "other": round(1 - (physics + render) / cpu, 3),
+        },
+        "success_rate": round(float(np.mean([x.labels for x in passes])), 3),
+    }
+
+
+def mean_rate(passes: list[Pass], attempts: int) -> float:
+    """The mean over passes (robots) of their attempts per CPU second."""
+    return float(np.mean([attempts / x.cpu for x in passes]))
+
+
+def image_difference(a: Pass, b: Pass) -> dict[str, float | int]:
+    """How the images of the attempts with the same physics steps in both passes differ."""
+    same = [k for k, (x, y) in enumerate(zip(a.steps, b.steps, strict=True)) if x == y]
+    diffs = [
+        np.abs(x.astype(np.int16) - y.astype(np.int16)).max(axis=-1)
+        for k in same
+        for x, y in zip(a.images[k], b.images[k], strict=True)
+    ]
+    if not diffs:
+        return {"attempts_compared": 0}
+    return {
+        "attempts_compared": len(same),
+        "pixels_differing": round(float(np.mean([(d > 0).mean() for d in diffs])), 4),
+        "pixels_differing_over_16": round(float(np.mean([(d > 16).mean() for d in diffs])), 4),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--attempts", type=int, default=50)
     ap.add_argument("--warmup", type=int, default=5)
     ap.add_argument("--steps", type=int, default=5, help="T, time steps per attempt")
     ap.add_argument("--size", type=int, default=None, help="camera side (default: preset)")
-    ap.add_argument("--robot", type=int, default=0, help="robot id (its camera, lights, ...)")
+    ap.add_argument("--robots", type=int, nargs="+", default=[0], help="robot ids")
     ap.add_argument(
         "--set",
         action="append",
@@ -61,53 +151,61 @@ def main() -> None:
         metavar="KEY=VALUE",
         help="a cell config override, e.g. control.solver_iterations=10 (repeatable)",
     )
+    ap.add_argument(
+        "--against",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="run a baseline cell with this override too, e.g. control.cone_friction=true",
+    )
     a = ap.parse_args()
 
     overrides = parse_overrides(a.set)
     if a.size is not None:
         overrides["camera.width"] = overrides["camera.height"] = a.size
     config = cell_config("cpu", **overrides)
-    cell = SimCell(a.robot, config)
-    totals = {"physics": 0.0, "render": 0.0}
-    cell.probe = _timer(totals)
-    rng = np.random.default_rng(0)
-    attempt = AttemptConfig(steps=a.steps)
-    policy = RandomPolicy()
-
-    def one() -> int:
-        label = int(run_attempt(cell, policy, rng, attempt).detection.success)
-        cell.maintain()
-        return label
-
-    for _ in range(a.warmup):
-        one()
-    totals.update(physics=0.0, render=0.0)
-    steps0 = cell.physics_steps
-    cpu0, wall0 = time.process_time(), time.perf_counter()
-    labels = [one() for _ in range(a.attempts)]
-    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-    cell.close()
-    result = {
+    baseline = cell_config("cpu", **{**overrides, **parse_overrides(a.against)})
+    per_robot: dict[str, object] = {}
+    new_passes: list[Pass] = []
+    old_passes: list[Pass] = []
+    for robot in a.robots:
+        if not a.against:
+            new_passes.append(run_pass(robot, config, a))
+            per_robot[str(robot)] = {"shadow": new_passes[-1].shadow,
+                                     **summary(new_passes[-1:], a.attempts)}  # fmt: skip
+            continue
+        old1, new1, new2, old2 = (
+            run_pass(robot, c, a) for c in (baseline, config, config, baseline)
+        )
+        new_passes += [new1, new2]
+        old_passes += [old1, old2]
+        new, old = summary([new1, new2], a.attempts), summary([old1, old2], a.attempts)
+        per_robot[str(robot)] = {
+            "shadow": new1.shadow,
+            "new": new,
+            "baseline": old,
+            "ratio": round(new["attempts_per_s_cpu"] / old["attempts_per_s_cpu"], 3),  # type: ignore[operator]
+            "images": image_difference(old1, new1),
+        }
+    result: dict[str, object] = {
         "benchmark": "sim",
         "attempts": a.attempts,
         "T": a.steps,
-        "robot": a.robot,
+        "robots": a.robots,
         "overrides": overrides,
-        "shadows": cell.variation.shadow,
         "image": [config.camera.width, config.camera.height],
-        "attempts_per_s_cpu": round(a.attempts / cpu, 3),
-        "attempts_per_s_wall": round(a.attempts / wall, 3),
-        "s_per_attempt_cpu": round(cpu / a.attempts, 4),
-        "physics_steps_per_attempt": round((cell.physics_steps - steps0) / a.attempts, 1),
-        "time_split": {
-            "physics": round(totals["physics"] / cpu, 3),
-            "render": round(totals["render"] / cpu, 3),
-            "other": round(1 - (totals["physics"] + totals["render"]) / cpu, 3),
-        },
-        "success_rate": round(float(np.mean(labels)), 3),
-        "python": platform.python_version(),
-        "machine": platform.machine(),
+        **summary(new_passes, a.attempts),
     }
+    if a.against:
+        result["baseline"] = {"overrides": parse_overrides(a.against),
+                              **summary(old_passes, a.attempts)}  # fmt: skip
+        new_rate, old_rate = mean_rate(new_passes, a.attempts), mean_rate(old_passes, a.attempts)
+        result["mean_rate_cpu"] = round(new_rate, 3)
+        result["baseline_mean_rate_cpu"] = round(old_rate, 3)
+        result["ratio"] = round(new_rate / old_rate, 3)
+    result["per_robot"] = per_robot
+    result["python"] = platform.python_version()
+    result["machine"] = platform.machine()
     print(json.dumps(result))
 
 
