@@ -1,0 +1,94 @@
+"""Where a camera image's time goes: milliseconds per TinyRenderer image of one cell, by
+image size, with and without its shadow pass, and with each body left out in turn;
+prints one JSON line.
+
+One cell per robot (``--robots``, default 0 and 1: no shadows and shadows) with the
+gripper at the workspace's centre 10 cm above the table, in view; each figure is the
+median of ``--repeats`` rounds of ``--images`` renders (``time.process_time``). A body
+is left out by making it transparent, as the cell leaves out the parked arm: the image
+pass then skips it, the shadow pass does not.
+
+    .venv/bin/python benchmarks/render.py [--robots 0 1] [--images 20] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from collections.abc import Callable
+
+import numpy as np
+import pybullet as p
+
+from handeye.sim.cell import SimCell
+from handeye.sim.config import cell_config
+
+
+def ms_per_image(render: Callable[[], object], images: int, repeats: int) -> float:
+    rounds = []
+    for _ in range(repeats):
+        t = time.process_time()
+        for _ in range(images):
+            render()
+        rounds.append((time.process_time() - t) / images * 1000)
+    return round(float(np.median(rounds)), 2)
+
+
+def robot_figures(robot: int, a: argparse.Namespace) -> dict[str, object]:
+    cell = SimCell(robot, cell_config("cpu"))
+    c, cam = cell.client, cell.camera
+    centre = np.mean([cell.workspace.low, cell.workspace.high], 0)[:2]
+    cell.move_to(np.array([*centre, cell.table_height + 0.1, 0.0]))
+    flags = p.ER_NO_SEGMENTATION_MASK
+
+    def timed(render: Callable[[], object]) -> float:
+        return ms_per_image(render, a.images, a.repeats)
+
+    out: dict[str, object] = {
+        "shadow": cam.variation.shadow,
+        "image": timed(lambda: cam.image(flags)),
+    }
+    config = cam.config
+    sizes = {}
+    for side in (16, 36, 72, 144):
+        cam.config = config.model_copy(update={"width": side, "height": side})
+        sizes[str(side)] = timed(lambda: cam.image(flags))
+    cam.config = config
+    out["by_size"] = sizes
+    shadow = cam.variation.shadow
+    for key, value in (("without_shadow", False), ("with_shadow", True)):
+        cam.variation = dataclasses.replace(cam.variation, shadow=value)
+        out[key] = timed(lambda: cam.image(flags))
+    cam.variation = dataclasses.replace(cam.variation, shadow=shadow)
+    left_out = {}
+    for k in range(c.getNumBodies()):
+        body = c.getBodyUniqueId(k)
+        shapes = c.getVisualShapeData(body)
+        for d in shapes:
+            c.changeVisualShape(body, d[1], rgbaColor=(*d[7][:3], 0.0))
+        name = c.getBodyInfo(body)[1].decode() or f"body {body}"
+        left_out[name] = timed(lambda: cam.image(flags))
+        for d in shapes:
+            c.changeVisualShape(body, d[1], rgbaColor=d[7])
+    out["each_body_left_out"] = left_out
+    cell.close()
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robots", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--images", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=3)
+    a = ap.parse_args()
+    result = {
+        "benchmark": "render",
+        "per_robot": {str(r): robot_figures(r, a) for r in a.robots},
+    }
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
