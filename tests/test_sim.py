@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -219,6 +220,32 @@ def test_leaving_the_parked_arm_out_of_the_render_changes_no_image(make_cell: An
         cell.move_to(target)
     assert fast.arm_pixels() > 20
     np.testing.assert_array_equal(fast.observe().rgb, full.observe().rgb)
+
+
+def test_the_decimated_arm_moves_as_the_original_and_looks_nearly_the_same(
+    make_cell: Any,
+) -> None:
+    """The ``decimated`` arm meshes change what is drawn, not what collides: the same
+    collision shapes, the same poses after the same moves, and the images differ only
+    along the arm's outline."""
+    new, old = make_cell(1, arm_meshes="decimated"), make_cell(1, arm_meshes="original")
+
+    def collision(cell: SimCell) -> list[tuple[Any, ...]]:
+        links = range(-1, cell.client.getNumJoints(cell.arm.body))
+        data = [d for k in links for d in cell.client.getCollisionShapeData(cell.arm.body, k)]
+        return [(*d[:4], os.path.normpath(d[4].decode()), *d[5:]) for d in data]
+
+    assert collision(new) == collision(old)
+    visuals = [{d[4].decode() for d in c.client.getVisualShapeData(c.arm.body)} for c in (new, old)]
+    assert visuals[0] != visuals[1] and any("assets" in f for f in visuals[0])
+    centre = np.mean([new.workspace.low, new.workspace.high], 0)[:2]
+    target = np.array([*centre, new.table_height + 0.1, 0.5])
+    poses = [c.move_to(target) for c in (new, old)]
+    np.testing.assert_array_equal(poses[0], poses[1])
+    assert new.arm_pixels() > 20
+    a, b = (c.observe().rgb.astype(np.int16) for c in (new, old))
+    changed = np.abs(a - b).max(-1) > 16
+    assert 0 < changed.mean() < 0.02
 
 
 # ---------------------------------------------------------------- grasps and the detector

@@ -9,10 +9,14 @@ fingers close along, in the world frame (the robot's base frame).
 from __future__ import annotations
 
 import math
+import re
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pybullet as p
+import pybullet_data
 from numpy.typing import NDArray
 from pybullet_utils.bullet_client import BulletClient
 
@@ -23,6 +27,9 @@ from handeye.sim.variation import RobotVariation
 from handeye.sim.world import BinGeometry
 
 # Kuka iiwa with gripper (pybullet_data/kuka_iiwa/kuka_with_gripper2.sdf)
+ARM_SDF = "kuka_iiwa/kuka_with_gripper2.sdf"
+#: the arm's visual link meshes decimated (scripts/make_arm_meshes.py)
+DECIMATED_MESHES = Path(__file__).parent / "assets" / "kuka_iiwa"
 ARM_JOINTS = tuple(range(8))  # 7 arm joints + the gripper's yaw joint
 GRIPPER_LINK = 7
 FINGERS = (8, 11)  # left, right finger joints: -a / +a opens by a
@@ -62,7 +69,7 @@ def load_arm(client: BulletClient, config: CellConfig, variation: RobotVariation
     """Load the arm at home with open fingers, its finger pads' friction set, and measure
     it."""
     c = client
-    body = c.loadSDF("kuka_iiwa/kuka_with_gripper2.sdf")[0]
+    body = _load_sdf(c, config.arm_meshes)
     c.resetBasePositionAndOrientation(body, (0, 0, ROBOT_BASE_Z), (0, 0, 0, 1))
     for j, q in zip(ARM_JOINTS, HOME, strict=True):
         c.resetJointState(body, j, q)
@@ -82,6 +89,25 @@ def load_arm(client: BulletClient, config: CellConfig, variation: RobotVariation
     limits = _null_space(c, body)
     tcp_local, closed_distance = _measure_gripper(c, body)
     return ArmModel(body, limits, tcp_local, closed_distance)
+
+
+def _load_sdf(client: BulletClient, meshes: str) -> int:
+    """Load the arm's SDF; with ``decimated`` meshes, its links' visual meshes are
+    :data:`DECIMATED_MESHES`' (the collision meshes stay pybullet_data's)."""
+    if meshes == "original":
+        return int(client.loadSDF(ARM_SDF)[0])
+    source = Path(pybullet_data.getDataPath()) / ARM_SDF
+
+    def absolute(m: re.Match[str]) -> str:
+        uri = m.group(1).lstrip("/")
+        base = DECIMATED_MESHES if re.fullmatch(r"meshes/link_\d\.obj", uri) else source.parent
+        return f"<uri>{base / uri}</uri>"
+
+    text = re.sub(r"<uri>([^<]*)</uri>", absolute, source.read_text())
+    with tempfile.TemporaryDirectory() as tmp:  # loadSDF reads a file
+        path = Path(tmp) / source.name
+        path.write_text(text)
+        return int(client.loadSDF(str(path))[0])
 
 
 def _null_space(client: BulletClient, body: int) -> IKLimits:

@@ -146,6 +146,10 @@ class CellConfig(Config):
     variation: VariationConfig = VariationConfig()
     objects: ObjectsConfig = ObjectsConfig()
     control: ControlConfig = ControlConfig()
+    #: the arm's visual meshes: pybullet_data's ("original", 14,758 triangles) or those
+    #: decimated to a tenth ("decimated", 1,465; scripts/make_arm_meshes.py), cheaper to
+    #: render (TinyRenderer draws every triangle); the collision meshes are the same
+    arm_meshes: Literal["original", "decimated"] = "decimated"
     #: workspace margin inside the bin floor's edges, and its height above the floor (m)
     workspace_margin: float = Field(0.02, ge=0.0)
     workspace_height: float = Field(0.30, gt=0.05)
@@ -156,7 +160,7 @@ class CellConfig(Config):
 #: the cell presets: ``cpu`` renders what the ``cpu`` networks take, ``paper`` 512x512
 PRESETS: dict[str, Preset] = {
     "cpu": None,
-    "paper": {"camera": square_camera(PAPER_IMAGE_SIZE)},
+    "paper": {"camera": square_camera(PAPER_IMAGE_SIZE), "arm_meshes": "original"},
 }
 
 
