@@ -132,28 +132,32 @@ def _tiny() -> ReproduceConfig:
 
 
 def _cpu() -> ReproduceConfig:
-    """A 2-core machine in under 2 hours: a random round of 12,000 attempts, then the
+    """A 2-core machine in under 2 hours: a random round of 16,000 attempts, then the
     paper's 4 refits with 500 servo attempts each; the paper's evaluation sizes (100 with,
     4 x 30 without replacement).
 
     Where it differs from the paper's recipe, each measured (BENCHMARKS.md, "Learning"):
-    the pointer network instead of Fig. 3 (``handeye.model.pointer``); the random round
-    closes in on one point with T = 3 (short moves down to the table, like the servo's)
-    instead of uniform jumps with T = 2; 86% of the attempts random instead of half (the
-    network's validation AUC still rises from 4,000 to 16,000 random attempts, the servo
-    rounds cost the most time per attempt); each refit starts from the previous network
-    and takes one epoch (the first fit takes 5); and every robot's data is trained on
-    (validation holds out 2% of the objects), as the paper evaluated on the robots that
-    collected."""
-    # cache_mb: the 14,000 attempts' 72 px frames, about 1 GB, stay decoded in memory
-    train = resolve_config("cpu", epochs=5, val_robots=[], val_objects=0.02, cache_mb=3072)
+    the pointer network instead of Fig. 3 (``handeye.model.pointer``); 14,000 of the
+    random attempts close in on one point with T = 3 (short moves down to the table, like
+    the servo's) and 2,000 make the default policy's uniform jumps with T = 3, instead of
+    uniform jumps with T = 2 throughout; 89% of the attempts random instead of half (the
+    network's AUC still rises from 4,000 to 16,000 random attempts, the servo rounds cost
+    the most time per attempt); the saved weights are a moving average of the trained
+    ones (``train.ema_decay``); each refit starts from the previous network and takes one
+    epoch (the first fit takes 5); and every robot's data is trained on (validation holds
+    out 2% of the objects), as the paper evaluated on the robots that collected."""
+    # cache_mb: the 18,000 attempts' 72 px frames, about 1.3 GB, stay decoded in memory
+    train = resolve_config(
+        "cpu", epochs=5, val_robots=[], val_objects=0.02, cache_mb=3072, ema_decay=0.999
+    )
     servo_rounds = schedule(4000, first_steps=3)[1:]  # 4 x 500, T = 5, 6, 8, 10
-    first = RoundSpec(attempts=12000, steps=3, policy="random", random_approach=0.5)
+    closing_in = RoundSpec(attempts=14000, steps=3, policy="random", random_approach=0.5)
+    uniform = RoundSpec(attempts=2000, steps=3, policy="random")
     return ReproduceConfig(
         name="cpu",
         loop=LoopConfig(
             robots=4,
-            rounds=[first, *servo_rounds],
+            rounds=[closing_in, uniform, *servo_rounds],
             warm_start=True,
             refit_epochs=1,
             train=train,
