@@ -13,14 +13,16 @@ with those overrides, e.g. the cell before a change) on the same seeds, in the o
 baseline, new, new, baseline (the machine's speed drifts), and the line adds the ratio
 new / baseline of the mean rates, their success rates and how the images differ: the
 share of pixels of I_0..I_T that differ, and differ by more than 16 levels, over the
-attempts whose physics steps are the same in both (the same trajectory).
+attempts whose physics steps are the same in both (the same trajectory). With
+``--baseline-src DIR`` the baseline is the code of another checkout (e.g. ``git worktree
+add /tmp/old COMMIT``), run in a child process that imports ``DIR/src/handeye``.
 
 Reference: PyBullet's ``KukaDiverseObjectEnv`` takes about 1.08 s per random 8-step
 episode at 48x48 on one core.
 
     .venv/bin/python benchmarks/sim.py [--attempts 50] [--warmup 5] [--steps 5]
         [--robots 0 [1 ...]] [--set control.solver_iterations=10 ...]
-        [--against control.solver_iterations=20 ...]
+        [--against control.solver_iterations=20 ...] [--baseline-src /tmp/old]
 """
 
 from __future__ import annotations
@@ -28,10 +30,16 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
+import pickle
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -93,6 +101,20 @@ def run_pass(robot: int, config: CellConfig, a: argparse.Namespace) -> Pass:
     out.cpu, out.wall = time.process_time() - cpu0, time.perf_counter() - wall0
     cell.close()
     return out
+
+
+def run_pass_from(src: Path | None, robot: int, config: CellConfig, a: argparse.Namespace) -> Pass:
+    """:func:`run_pass` here, or with ``src``: in a child process on that checkout's code."""
+    if src is None:
+        return run_pass(robot, config, a)
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "pass.pkl"
+        argv = [sys.executable, __file__, *sys.argv[1:], "--emit-pass", str(robot), str(out)]
+        env = {**os.environ, "PYTHONPATH": str(src / "src")}
+        subprocess.run(argv, env=env, check=True, stdout=subprocess.DEVNULL)
+        with out.open("rb") as f:
+            result: Pass = pickle.load(f)
+        return result
 
 
 def summary(passes: list[Pass], attempts: int) -> dict[str, object]:
@@ -158,6 +180,14 @@ def main() -> None:
         metavar="KEY=VALUE",
         help="run a baseline cell with this override too, e.g. control.cone_friction=true",
     )
+    ap.add_argument(
+        "--baseline-src",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="run the baseline on this checkout's code (a source tree with src/handeye)",
+    )
+    ap.add_argument("--emit-pass", nargs=2, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
 
     overrides = parse_overrides(a.set)
@@ -165,18 +195,26 @@ def main() -> None:
         overrides["camera.width"] = overrides["camera.height"] = a.size
     config = cell_config("cpu", **overrides)
     baseline = cell_config("cpu", **{**overrides, **parse_overrides(a.against)})
+    if a.emit_pass:  # the child of run_pass_from: one baseline pass, pickled
+        robot, path = int(a.emit_pass[0]), Path(a.emit_pass[1])
+        with path.open("wb") as f:
+            pickle.dump(run_pass(robot, baseline, a), f)
+        return
+    compared = bool(a.against) or a.baseline_src is not None
     per_robot: dict[str, object] = {}
     new_passes: list[Pass] = []
     old_passes: list[Pass] = []
     for robot in a.robots:
-        if not a.against:
+        if not compared:
             new_passes.append(run_pass(robot, config, a))
             per_robot[str(robot)] = {"shadow": new_passes[-1].shadow,
                                      **summary(new_passes[-1:], a.attempts)}  # fmt: skip
             continue
         old1, new1, new2, old2 = (
-            run_pass(robot, c, a) for c in (baseline, config, config, baseline)
-        )
+            run_pass_from(src, robot, c, a)
+            for src, c in ((a.baseline_src, baseline), (None, config), (None, config),
+                           (a.baseline_src, baseline))
+        )  # fmt: skip
         new_passes += [new1, new2]
         old_passes += [old1, old2]
         new, old = summary([new1, new2], a.attempts), summary([old1, old2], a.attempts)
@@ -196,8 +234,9 @@ def main() -> None:
         "image": [config.camera.width, config.camera.height],
         **summary(new_passes, a.attempts),
     }
-    if a.against:
+    if compared:
         result["baseline"] = {"overrides": parse_overrides(a.against),
+                              "src": str(a.baseline_src) if a.baseline_src else None,
                               **summary(old_passes, a.attempts)}  # fmt: skip
         new_rate, old_rate = mean_rate(new_passes, a.attempts), mean_rate(old_passes, a.attempts)
         result["mean_rate_cpu"] = round(new_rate, 3)
