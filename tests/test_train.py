@@ -114,11 +114,13 @@ def _weights(path: Path) -> dict[str, torch.Tensor]:
     return load_checkpoint(path).model.state_dict()
 
 
-@pytest.mark.parametrize("ema_decay", [0.0, 0.9])
-def test_resume_continues_exactly(data: Path, tmp_path: Path, ema_decay: float) -> None:
+@pytest.mark.parametrize(("ema_decay", "ema_warmup"), [(0.0, False), (0.9, False), (0.9, True)])
+def test_resume_continues_exactly(
+    data: Path, tmp_path: Path, ema_decay: float, ema_warmup: bool
+) -> None:
     # 20 train attempts x 2 steps = 40 samples: 3 steps per epoch, so 5 steps cross an
     # epoch boundary (validation, lr decay) and stop mid-epoch
-    config = TINY.model_copy(update={"ema_decay": ema_decay})
+    config = TINY.model_copy(update={"ema_decay": ema_decay, "ema_warmup": ema_warmup})
     full = train(config, data, tmp_path / "full", max_steps=5, progress=False)
     part = train(config, data, tmp_path / "part", max_steps=4, progress=False)
     assert part.step == 4 and load_checkpoint(part.last).step == 4
@@ -138,18 +140,22 @@ def test_resume_continues_exactly(data: Path, tmp_path: Path, ema_decay: float) 
     assert done.epoch == 2 and done.step == 6
 
 
-def test_the_saved_weights_are_the_moving_average(data: Path, tmp_path: Path) -> None:
+# the second update's decay: ema_decay, or with the warm-up min(0.9, (1 + 1) / (10 + 1))
+@pytest.mark.parametrize(("ema_warmup", "decay"), [(False, 0.9), (True, 2 / 11)])
+def test_the_saved_weights_are_the_moving_average(
+    data: Path, tmp_path: Path, ema_warmup: bool, decay: float
+) -> None:
     w1, w2 = (
         _weights(train(TINY, data, tmp_path / f"plain{n}", max_steps=n, progress=False).last)
         for n in (1, 2)
     )
-    config = TINY.model_copy(update={"ema_decay": 0.9})
+    config = TINY.model_copy(update={"ema_decay": 0.9, "ema_warmup": ema_warmup})
     last = load_checkpoint(train(config, data, tmp_path / "ema", max_steps=2, progress=False).last)
     saved, trained = last.model.state_dict(), last.train_state["weights"]
     for k, v in w2.items():
         assert torch.equal(trained[k], v), k  # the training weights go on unaveraged
         if v.is_floating_point():  # the first step's weights, then the average moves
-            torch.testing.assert_close(saved[k], 0.9 * w1[k] + 0.1 * v)
+            torch.testing.assert_close(saved[k], decay * w1[k] + (1 - decay) * v)
     assert not torch.equal(saved["motor.0.weight"], w2["motor.0.weight"])
 
 

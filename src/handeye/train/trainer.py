@@ -23,7 +23,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -415,6 +415,18 @@ def _resume_state(config: TrainConfig, last_path: Path) -> Checkpoint:
     return ckpt
 
 
+def _ema(config: TrainConfig) -> Callable[..., None]:
+    """The moving average's update of ``config`` (``ema_decay``, ``ema_warmup``)."""
+    if not config.ema_warmup:
+        return cast(Callable[..., None], get_ema_multi_avg_fn(config.ema_decay))
+
+    def update(averaged: list[torch.Tensor], current: list[torch.Tensor], n: torch.Tensor) -> None:
+        decay = min(config.ema_decay, (1 + float(n)) / (10 + float(n)))
+        get_ema_multi_avg_fn(decay)(averaged, current, n)
+
+    return update
+
+
 def _setup(
     config: TrainConfig,
     last_path: Path,
@@ -437,12 +449,10 @@ def _setup(
     net.to(dev)
     average = None
     if config.ema_decay:
-        average = AveragedModel(
-            net, multi_avg_fn=get_ema_multi_avg_fn(config.ema_decay), use_buffers=True
-        )
+        average = AveragedModel(net, multi_avg_fn=_ema(config), use_buffers=True)
         if ckpt is not None:  # the checkpoint holds the average; the net trains on
             net.load_state_dict(ckpt.train_state["weights"])
-            average.n_averaged.fill_(1)
+            average.n_averaged.fill_(max(1, ckpt.step))  # the updates so far (warm-up)
     model: nn.Module = net
     if d.world_size > 1:
         ids = [d.local_rank] if dev.type == "cuda" else None
