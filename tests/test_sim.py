@@ -222,6 +222,37 @@ def test_leaving_the_parked_arm_out_of_the_render_changes_no_image(make_cell: An
     np.testing.assert_array_equal(fast.observe().rgb, full.observe().rgb)
 
 
+def test_an_unshadowed_image_is_what_moves_over_the_scenery_and_the_full_render(
+    make_cell: Any,
+) -> None:
+    """Without shadows the camera draws only what moves, over the scenery's image drawn
+    once, by depth: pixel for pixel the full render, gripper in view, on the table among
+    the objects, and parked."""
+    import pybullet as p
+
+    flags = p.ER_NO_SEGMENTATION_MASK
+    robots = 0
+    for robot in range(14):
+        cell = make_cell(robot, camera={"width": 72, "height": 72})
+        if cell.variation.shadow:
+            continue
+        robots += 1
+        rng = np.random.default_rng(robot)
+        for k in range(5):
+            parked = k == 4
+            if parked:
+                cell.move_out_of_view()
+            else:
+                x, y = rng.uniform(cell.workspace.low, cell.workspace.high)[:2]
+                z = cell.table_height + (0.0 if k % 2 else 0.1)
+                cell.move_to(np.array([x, y, z, rng.uniform(-np.pi, np.pi)]))
+            rgb, z = cell.camera.draw(parked)
+            full_rgb, full_z, _ = cell.camera.image(flags)
+            np.testing.assert_array_equal(rgb, full_rgb, err_msg=f"robot {robot}, pose {k}")
+            np.testing.assert_array_equal(z, full_z, err_msg=f"robot {robot}, pose {k}")
+    assert robots >= 3  # robots 0, 2, 3 and 9 have no shadows
+
+
 def test_the_decimated_arm_moves_as_the_original_and_looks_nearly_the_same(
     make_cell: Any,
 ) -> None:

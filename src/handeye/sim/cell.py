@@ -54,13 +54,15 @@ class SimCell:
         the bin measured by ray casts, the arm's park posture above it, the bin's box
         collision, an empty bin and the camera."""
         c, cfg = self._client, self.config
-        tray = load_scene(c, cfg, self.variation)
+        scene = load_scene(c, cfg, self.variation)
         model = load_arm(c, cfg, self.variation)
-        bin = measure_bin(c, tray, cfg)
+        bin = measure_bin(c, scene.tray, cfg)
         self.arm = Arm(self.physics, cfg, self.variation, model, bin, self._rng)
-        box_bin_collision(c, bin, tray.orientation)
+        box_bin_collision(c, bin, scene.tray.orientation)
         self.world = World(self.physics, cfg, bin, self._library, model.body)
-        self.camera = Camera(self.physics, cfg.camera, self.variation, bin, model.body)
+        self.camera = Camera(
+            self.physics, cfg.camera, self.variation, bin, model.body, scene.bodies
+        )
 
     # ------------------------------------------------------------------ benchmarks
 

@@ -1,11 +1,13 @@
 """The cell's over-the-shoulder camera: TinyRenderer images and depth, the camera
 calibration, and the render cache (the last image again while nothing drawn has moved,
-the parked arm left out once that is seen to change no pixel)."""
+the parked arm left out once that is seen to change no pixel, and without shadows the
+scenery drawn once: each image draws what moves and lays it over that by depth)."""
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Iterator, Mapping
 
 import numpy as np
 import pybullet as p
@@ -27,7 +29,8 @@ class Camera:
     """A robot's camera (its variation's pose, field of view and lights, aimed at the
     bin) in the cell's client, and the cache of its last image.
 
-    ``arm``: the arm's body, whose parked links the camera may leave out."""
+    ``arm``: the arm's body, whose parked links the camera may leave out; ``scenery``:
+    the bodies that never move (the tray, the table, the ground)."""
 
     def __init__(
         self,
@@ -36,6 +39,7 @@ class Camera:
         variation: RobotVariation,
         bin: BinGeometry,
         arm: int,
+        scenery: Iterable[int] = (),
     ) -> None:
         self._physics = physics
         self._client = physics.client
@@ -43,10 +47,12 @@ class Camera:
         self.variation = variation
         self._bin = bin
         self._arm = arm
-        self._arm_colors = [(d[1], d[7]) for d in self._client.getVisualShapeData(arm)]
+        self._scenery = tuple(scenery)
         #: whether renders leave the parked arm out: decided on the first parked image
         self.hide_parked_arm: bool | None = None
         self._last_image: tuple[object, NDArray[np.uint8], NDArray[np.float32]] | None = None
+        #: the scenery alone (RGB, z-buffer), drawn once, under every unshadowed image
+        self._background: tuple[NDArray[np.uint8], NDArray[np.float32]] | None = None
 
     def view_matrix(self) -> list[float]:
         v = self.variation
@@ -132,26 +138,51 @@ class Camera:
     def draw(self, parked: bool) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
         """A fresh RGB image and z-buffer, uncached; the parked arm left out once this
         camera's first parked image shows that doing so changes no pixel (the renderer
-        draws every triangle, seen or not)."""
-        flags = p.ER_NO_SEGMENTATION_MASK
+        draws every triangle, seen or not). Without shadows only what moves is drawn,
+        over the scenery's own image where it is nearer: the same pixels, as nothing
+        else falls on the scenery (``tests/test_sim.py`` compares them on every such
+        robot)."""
         hide = parked and self.hide_parked_arm is not False
-        if hide:
-            self._show_arm(False)
-        try:
-            rgb, zbuf, _ = self.image(flags)
-        finally:
-            if hide:
-                self._show_arm(True)
+        left_out = [self._arm] if hide else []
+        rgb, zbuf = self._moving_over_scenery(left_out)
         if hide and self.hide_parked_arm is None:
-            shown, zbuf, _ = self.image(flags)
+            shown, zbuf = self._moving_over_scenery([])
             self.hide_parked_arm = bool(np.array_equal(shown, rgb))
             rgb = shown
         return rgb, zbuf
 
-    def _show_arm(self, shown: bool) -> None:
-        for link, rgba in self._arm_colors:
-            color = rgba if shown else (*rgba[:3], 0.0)
-            self._client.changeVisualShape(self._arm, link, rgbaColor=color)
+    def _moving_over_scenery(
+        self, left_out: list[int]
+    ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+        flags = p.ER_NO_SEGMENTATION_MASK
+        if self.variation.shadow or not self._scenery:
+            with self._left_out(left_out):
+                rgb, zbuf, _ = self.image(flags)
+            return rgb, zbuf
+        if self._background is None:
+            c = self._client
+            moving = [c.getBodyUniqueId(k) for k in range(c.getNumBodies())]
+            with self._left_out(b for b in moving if b not in self._scenery):
+                self._background = self.image(flags)[:2]
+        with self._left_out([*left_out, *self._scenery]):
+            rgb, zbuf, _ = self.image(flags)
+        back_rgb, back_z = self._background
+        nearer = zbuf < back_z
+        return np.where(nearer[..., None], rgb, back_rgb), np.where(nearer, zbuf, back_z)
+
+    @contextlib.contextmanager
+    def _left_out(self, bodies: Iterable[int]) -> Iterator[None]:
+        """Leave ``bodies`` out of the renders inside (transparent: the image pass skips
+        them)."""
+        c = self._client
+        shapes = [(b, d[1], d[7]) for b in bodies for d in c.getVisualShapeData(b)]
+        for body, link, rgba in shapes:
+            c.changeVisualShape(body, link, rgbaColor=(*rgba[:3], 0.0))
+        try:
+            yield
+        finally:
+            for body, link, rgba in shapes:
+                c.changeVisualShape(body, link, rgbaColor=rgba)
 
     def arm_pixels(self) -> int:
         """How many pixels of a fresh image show the moving arm. The fixed base (link -1)

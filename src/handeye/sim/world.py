@@ -59,6 +59,15 @@ class Tray:
 
 
 @dataclass(frozen=True)
+class Scene:
+    """What :func:`load_scene` loaded: the tray, and the bodies of the scene, none of
+    which moves (the tray, the table, the ground)."""
+
+    tray: Tray
+    bodies: tuple[int, ...]
+
+
+@dataclass(frozen=True)
 class ObjectInfo:
     """A loaded object's fixed properties (the same object every time it is loaded)."""
 
@@ -106,9 +115,9 @@ class ObjectLibrary:
         return info
 
 
-def load_scene(client: BulletClient, config: CellConfig, variation: RobotVariation) -> Tray:
-    """Reset ``client``'s world and load the ground, the table and the tray (placed by
-    the robot's variation)."""
+def load_scene(client: BulletClient, config: CellConfig, variation: RobotVariation) -> Scene:
+    """Reset ``client``'s world and load the tray (placed by the robot's variation), the
+    table and the ground."""
     c, ctl = client, config.control
     c.resetSimulation()
     c.setAdditionalSearchPath(pybullet_data.getDataPath())
@@ -118,12 +127,15 @@ def load_scene(client: BulletClient, config: CellConfig, variation: RobotVariati
         numSolverIterations=ctl.solver_iterations,
         enableConeFriction=int(ctl.cone_friction),
     )
-    c.loadURDF("plane.urdf", (0, 0, TABLE_POS[2]))
-    c.loadURDF("table/table.urdf", TABLE_POS)
     v = variation
     pos = (BIN_POS[0] + v.bin_offset_xy[0], BIN_POS[1] + v.bin_offset_xy[1], BIN_POS[2])
     orn = p.getQuaternionFromEuler((0, 0, math.pi + math.radians(v.bin_yaw_deg)))
-    return Tray(int(c.loadURDF("tray/tray.urdf", pos, orn, useFixedBase=True)), pos, orn)
+    tray = Tray(int(c.loadURDF("tray/tray.urdf", pos, orn, useFixedBase=True)), pos, orn)
+    # TinyRenderer draws the bodies in the order they were loaded and shades a fragment
+    # only if it passes the depth test: the nearest first leaves the most unshaded
+    table = c.loadURDF("table/table.urdf", TABLE_POS)
+    ground = c.loadURDF("plane.urdf", (0, 0, TABLE_POS[2]))
+    return Scene(tray, (tray.body, int(table), int(ground)))
 
 
 @dataclass(frozen=True)
