@@ -143,12 +143,19 @@ def _cpu() -> ReproduceConfig:
     uniform jumps with T = 2 throughout; 89% of the attempts random instead of half (the
     network's AUC still rises from 4,000 to 16,000 random attempts, the servo rounds cost
     the most time per attempt); the saved weights are a moving average of the trained
-    ones (``train.ema_decay``); each refit starts from the previous network and takes one
-    epoch (the first fit takes 5); and every robot's data is trained on (validation holds
-    out 2% of the objects), as the paper evaluated on the robots that collected."""
+    ones, warmed up (``train.ema_decay``, ``train.ema_warmup``); each refit starts from
+    the previous network and takes one epoch (the first fit takes 5); and every robot's
+    data is trained on (validation holds out 2% of the objects), as the paper evaluated
+    on the robots that collected."""
     # cache_mb: the 18,000 attempts' 72 px frames, about 1.3 GB, stay decoded in memory
     train = resolve_config(
-        "cpu", epochs=5, val_robots=[], val_objects=0.02, cache_mb=3072, ema_decay=0.999
+        "cpu",
+        epochs=5,
+        val_robots=[],
+        val_objects=0.02,
+        cache_mb=3072,
+        ema_decay=0.999,
+        ema_warmup=True,
     )
     servo_rounds = schedule(4000, first_steps=3)[1:]  # 4 x 500, T = 5, 6, 8, 10
     closing_in = RoundSpec(attempts=14000, steps=3, policy="random", random_approach=0.5)
