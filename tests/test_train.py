@@ -159,6 +159,27 @@ def test_the_saved_weights_are_the_moving_average(
     assert not torch.equal(saved["motor.0.weight"], w2["motor.0.weight"])
 
 
+def test_a_fit_from_trained_weights_averages_without_the_warm_up(
+    data: Path, tmp_path: Path
+) -> None:
+    start = train(TINY, data, tmp_path / "start", max_steps=1, progress=False).last
+    a, b = (
+        _weights(
+            train(
+                TINY.model_copy(update={"ema_decay": 0.9, "ema_warmup": warmup}),
+                data,
+                tmp_path / f"warmup-{warmup}",
+                init=start,
+                max_steps=2,
+                progress=False,
+            ).last
+        )
+        for warmup in (False, True)
+    )
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
 def test_refusals(data: Path, tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"dataset is 20x20 but the network takes 72x72"):
         train(TRAIN_PRESETS["cpu"], data, tmp_path / "x", progress=False)

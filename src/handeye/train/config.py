@@ -39,9 +39,11 @@ class TrainConfig(Config):
     #: statistics), updated every step with this decay; the training weights themselves
     #: go on unaveraged (``last.pt`` keeps them to resume from)
     ema_decay: float = Field(default=0.0, ge=0, lt=1)
-    #: with ``ema_decay``: after n updates the decay is min(ema_decay, (1 + n) / (10 + n))
-    #: (TensorFlow's ExponentialMovingAverage with num_updates), so that a run of few
-    #: steps averages its own trained weights rather than keeping its initial ones
+    #: with ``ema_decay``, on a fit from scratch: after n updates the decay is
+    #: min(ema_decay, (1 + n) / (10 + n)) (TensorFlow's ExponentialMovingAverage with
+    #: num_updates), so that a run of few steps averages its own trained weights rather
+    #: than keeping its untrained start; a fit from ``init``'s trained weights averages
+    #: with them at ``ema_decay`` from the first step
     ema_warmup: bool = False
     #: the successes' weight in the loss (the logit stays calibrated, see ``train_step``);
     #: "balanced" = failures / successes in the training set

@@ -360,6 +360,8 @@ class _Run:
     crop_rng: torch.Generator
     #: the moving average of ``net``'s weights (``ema_decay``), or None
     average: AveragedModel | None = None
+    #: the run started from another run's weights (``init``), not from scratch
+    from_init: bool = False
     epoch: int = 0
     step: int = 0
     step_in_epoch: int = 0
@@ -382,6 +384,7 @@ class _Run:
             "best_loss": self.best_loss,
             "best_metrics": self.best_metrics,
             "history": self.history,
+            "from_init": self.from_init,
         }
         state = {
             "progress": json.dumps(progress_state),
@@ -415,9 +418,9 @@ def _resume_state(config: TrainConfig, last_path: Path) -> Checkpoint:
     return ckpt
 
 
-def _ema(config: TrainConfig) -> Callable[..., None]:
-    """The moving average's update of ``config`` (``ema_decay``, ``ema_warmup``)."""
-    if not config.ema_warmup:
+def _ema(config: TrainConfig, warmup: bool) -> Callable[..., None]:
+    """The moving average's update: ``config.ema_decay``, warmed up if ``warmup``."""
+    if not warmup:
         return cast(Callable[..., None], get_ema_multi_avg_fn(config.ema_decay))
 
     def update(averaged: list[torch.Tensor], current: list[torch.Tensor], n: torch.Tensor) -> None:
@@ -444,12 +447,16 @@ def _setup(
         )
     crop_rng = torch.Generator().manual_seed(config.seed * 1_000 + d.rank)
     ckpt = _resume_state(config, last_path) if resume else None
+    from_init = init is not None
     if ckpt is not None:
         net = ckpt.model
+        from_init = bool(json.loads(ckpt.train_state["progress"]).get("from_init", False))
     net.to(dev)
     average = None
     if config.ema_decay:
-        average = AveragedModel(net, multi_avg_fn=_ema(config), use_buffers=True)
+        # the warm-up is for untrained weights: from --init's the average starts at once
+        warmup = config.ema_warmup and not from_init
+        average = AveragedModel(net, multi_avg_fn=_ema(config, warmup), use_buffers=True)
         if ckpt is not None:  # the checkpoint holds the average; the net trains on
             net.load_state_dict(ckpt.train_state["weights"])
             average.n_averaged.fill_(max(1, ckpt.step))  # the updates so far (warm-up)
@@ -459,7 +466,7 @@ def _setup(
         model = nn.parallel.DistributedDataParallel(net, device_ids=ids)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)
-    run = _Run(config, net, model, optimizer, scheduler, crop_rng, average)
+    run = _Run(config, net, model, optimizer, scheduler, crop_rng, average, from_init)
     if ckpt is not None:
         ts = ckpt.train_state
         optimizer.load_state_dict(ts["optimizer"])
