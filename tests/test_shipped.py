@@ -20,6 +20,9 @@ def test_shipped_model_matches_its_record_and_loads() -> None:
     # it is the final model of `handeye reproduce --preset cpu`, trained on all its data
     preset = REPRODUCE_PRESETS["cpu"]()
     assert record["data"]["attempts"] == sum(r.attempts for r in preset.loop.rounds)
+    # with the preset's recipe (the final fit is a refit: loop.refit_epochs epochs)
+    expected = {**preset.loop.train.model_dump(mode="json"), "epochs": preset.loop.refit_epochs}
+    assert {k: record["run"]["config"].get(k) for k in expected} == expected
     commands = [c.split()[:4] for c in record["commands"]]
     assert commands[0] == ["handeye", "reproduce", "--preset", "cpu"]
     assert commands[-1][:2] == ["handeye", "export"]
