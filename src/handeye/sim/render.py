@@ -39,7 +39,7 @@ class Camera:
         variation: RobotVariation,
         bin: BinGeometry,
         arm: int,
-        scenery: Iterable[int] = (),
+        scenery: Iterable[int],
     ) -> None:
         self._physics = physics
         self._client = physics.client
@@ -48,6 +48,9 @@ class Camera:
         self._bin = bin
         self._arm = arm
         self._scenery = tuple(scenery)
+        #: body -> its visual shapes' (link, colour): the arm's and the scenery's never
+        #: change, so they are read once
+        self._colors = {b: self._visual_colors(b) for b in (arm, *self._scenery)}
         #: whether renders leave the parked arm out: decided on the first parked image
         self.hide_parked_arm: bool | None = None
         self._last_image: tuple[object, NDArray[np.uint8], NDArray[np.float32]] | None = None
@@ -154,8 +157,10 @@ class Camera:
     def _moving_over_scenery(
         self, left_out: list[int]
     ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+        """A render without ``left_out``; without shadows, of what moves only, laid over
+        the scenery's image (drawn on the first call) where it is nearer."""
         flags = p.ER_NO_SEGMENTATION_MASK
-        if self.variation.shadow or not self._scenery:
+        if self.variation.shadow:
             with self._left_out(left_out):
                 rgb, zbuf, _ = self.image(flags)
             return rgb, zbuf
@@ -175,7 +180,11 @@ class Camera:
         """Leave ``bodies`` out of the renders inside (transparent: the image pass skips
         them)."""
         c = self._client
-        shapes = [(b, d[1], d[7]) for b in bodies for d in c.getVisualShapeData(b)]
+        shapes = [
+            (b, link, rgba)
+            for b in bodies
+            for link, rgba in (self._colors[b] if b in self._colors else self._visual_colors(b))
+        ]
         for body, link, rgba in shapes:
             c.changeVisualShape(body, link, rgbaColor=(*rgba[:3], 0.0))
         try:
@@ -183,6 +192,9 @@ class Camera:
         finally:
             for body, link, rgba in shapes:
                 c.changeVisualShape(body, link, rgbaColor=rgba)
+
+    def _visual_colors(self, body: int) -> list[tuple[int, tuple[float, ...]]]:
+        return [(d[1], d[7]) for d in self._client.getVisualShapeData(body)]
 
     def arm_pixels(self) -> int:
         """How many pixels of a fresh image show the moving arm. The fixed base (link -1)
