@@ -1,21 +1,27 @@
 """Collection throughput of the fleet on this machine, and where its time goes; prints
 one JSON line at the end.
 
-For 1 and 2 robot workers (Ray actors, one CPU each, the default ``cpu`` cell, random
-policy, T = ``--steps``), ``--per-worker`` attempts per worker through :func:`collect`
-into a fresh directory, with ``queued_calls`` = ``--queued`` (each value in turn: calls
-queued per robot, 1 being the fleet before the queue):
+For 1 robot worker (robot 0, then robot 1) and 2 (robots 0 and 1), Ray actors of one
+CPU each, the default ``cpu`` cell, random policy, T = ``--steps``: ``--per-worker``
+attempts per worker through :func:`collect` into a fresh directory, with
+``queued_calls`` = ``--queued`` (each value in turn: calls queued per robot, 1 being
+the fleet before the queue):
 
 - ``attempts_per_s``: steady state, from each robot's first reply (its start-up, a new
   process building its cell, left out) to the first robot's last reply (after it, fewer
   robots than workers are left: the round's tail, reported apart); ``overall_attempts_per_s``
   includes the start-up and the tail.
-- ``scaling``: attempts/s with 2 workers over 1 (ideal 2.0). Ray runs its workers at
-  nice 15, so on a machine where other jobs hold the cores this falls short of 2.0
-  without any fault of the fleet; hence also:
+- ``scaling``: attempts/s of 2 workers (robots 0 and 1) over the mean of 1 worker
+  running robot 0 and 1 worker running robot 1 (``--first-robot 1``; ideal 2.0): the
+  two robots differ in cost (robot 1 draws shadows, robot 0 does not), so one worker of
+  robot 0 alone would credit the fleet with robot 1's cost (``scaling_robot0``, this
+  benchmark's figure before 2026-12-18). Ray runs its workers at nice 15, so on a
+  machine where other jobs hold the cores this falls short of 2.0 without any fault of
+  the fleet; hence also:
 - ``attempts_per_cpu_s``: attempts per CPU second of the robot workers (steady state),
-  and ``cpu_scaling`` = 2 x that of 2 workers over that of 1: the scaling with two free
-  cores, if the fleet adds no per-attempt cost (2.0 when it adds none).
+  and ``cpu_scaling`` = 2 x that of 2 workers over the mean of the two single robots':
+  the scaling with two free cores, if the fleet adds no per-attempt cost (2.0 when it
+  adds none).
 - ``where``: the machine's CPU time in the steady state (cores x seconds) split by who
   used it, from ``/proc``: ``attempts`` (the robots inside their attempt calls, of which
   ``writing`` encodes and writes shards), ``robots_outside_calls`` (the robot processes'
@@ -118,10 +124,13 @@ class Window:
         return groups
 
 
-def run_case(workers: int, queued: int, per_worker: int, steps: int, root: Path) -> dict[str, Any]:
+def run_case(
+    workers: int, first: int, queued: int, per_worker: int, steps: int, root: Path
+) -> dict[str, Any]:
+    """``workers`` robots from id ``first``."""
     replies: list[tuple[float, AttemptSummary]] = []
     marks: dict[str, Window] = {}
-    left = {k: per_worker for k in range(workers)}
+    left = {first + k: per_worker for k in range(workers)}
 
     def on_attempt(reply: AttemptSummary) -> None:
         replies.append((time.perf_counter(), reply))
@@ -132,9 +141,14 @@ def run_case(workers: int, queued: int, per_worker: int, steps: int, root: Path)
             marks["end"] = Window()  # the first robot is done
 
     config = collect_config(
-        workers * per_worker, robots=workers, steps=steps, cpus_per_robot=1.0, queued_calls=queued
+        workers * per_worker,
+        robots=workers,
+        first_robot=first,
+        steps=steps,
+        cpus_per_robot=1.0,
+        queued_calls=queued,
     )
-    out = Path(tempfile.mkdtemp(prefix=f"w{workers}-q{queued}-", dir=root))
+    out = Path(tempfile.mkdtemp(prefix=f"w{workers}-r{first}-q{queued}-", dir=root))
     summary = collect(config, out, progress=False, on_attempt=on_attempt)
     start, end = marks.get("start"), marks.get("end")
     steady = [r for t, r in replies if start and end and start.t < t <= end.t]
@@ -177,26 +191,32 @@ def _waits(replies: list[tuple[float, AttemptSummary]], t0: float, t1: float) ->
     return total
 
 
-def summarise(ones: list[dict[str, Any]], twos: list[dict[str, Any]]) -> dict[str, Any]:
-    """Medians over rounds; each ratio is taken within one round (1 then 2 workers, a
-    minute apart), as this machine's speed drifts by more than the effects measured."""
+def summarise(
+    zeros: list[dict[str, Any]], ones: list[dict[str, Any]], twos: list[dict[str, Any]]
+) -> dict[str, Any]:
+    """Medians over rounds of 1 worker as robot 0 (``zeros``), as robot 1 (``ones``) and
+    2 workers (``twos``); each ratio is taken within one round (a minute or two apart), as
+    this machine's speed drifts by more than the effects measured."""
 
     def median(xs: list[float]) -> float:
         return round(float(np.median(xs)), 3)
 
-    def ratio(key: str, scale: float = 1.0) -> float:
-        return median([scale * two[key] / one[key] for one, two in zip(ones, twos, strict=True)])
+    def by_round(key: str, scale: float = 1.0, robot0: bool = False) -> list[float]:
+        return [
+            scale * two[key] / (zero[key] if robot0 else (zero[key] + one[key]) / 2)
+            for zero, one, two in zip(zeros, ones, twos, strict=True)
+        ]
 
     return {
-        "attempts_per_s_1": median([r["attempts_per_s"] for r in ones]),
+        "attempts_per_s_1": median([r["attempts_per_s"] for r in zeros + ones]),
+        "attempts_per_s_1_robot0": median([r["attempts_per_s"] for r in zeros]),
+        "attempts_per_s_1_robot1": median([r["attempts_per_s"] for r in ones]),
         "attempts_per_s_2": median([r["attempts_per_s"] for r in twos]),
-        "scaling": ratio("attempts_per_s"),
-        "scaling_by_round": [
-            round(t["attempts_per_s"] / o["attempts_per_s"], 3)
-            for o, t in zip(ones, twos, strict=True)
-        ],
-        "scaling_to_last_reply": ratio("attempts_per_s_to_last_reply"),
-        "cpu_scaling": ratio("attempts_per_cpu_s", 2.0),
+        "scaling": median(by_round("attempts_per_s")),
+        "scaling_by_round": [round(x, 3) for x in by_round("attempts_per_s")],
+        "scaling_robot0": median(by_round("attempts_per_s", robot0=True)),
+        "scaling_to_last_reply": median(by_round("attempts_per_s_to_last_reply")),
+        "cpu_scaling": median(by_round("attempts_per_cpu_s", 2.0)),
         "where_2": {k: median([r["where"][k] for r in twos]) for k in twos[0]["where"]},
         "robot_waits_s_2": round(float(np.median([r["robot_waits_s"] for r in twos])), 4),
         "tail_s_2": median([r["tail_s"] for r in twos]),
@@ -215,14 +235,16 @@ def main() -> None:
 
     load_before = os.getloadavg()
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    cases = [(w, q) for q in args.queued for w in (1, 2)]
-    results: dict[tuple[int, int], list[dict[str, Any]]] = {c: [] for c in cases}
+    # (workers, first robot, queued calls)
+    cases = [(w, first, q) for q in args.queued for w, first in ((1, 0), (1, 1), (2, 0))]
+    results: dict[tuple[int, int, int], list[dict[str, Any]]] = {c: [] for c in cases}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
-            for workers, queued in cases:
-                res = run_case(workers, queued, args.per_worker, args.steps, Path(tmp))
-                results[workers, queued].append(res)
-                print(f"round {r} workers {workers} queued {queued}: {json.dumps(res)}", flush=True)
+            for w, first, q in cases:
+                res = run_case(w, first, q, args.per_worker, args.steps, Path(tmp))
+                results[w, first, q].append(res)
+                robots = "robots 0, 1" if w == 2 else f"robot {first}"
+                print(f"round {r}, {robots}, queued {q}: {json.dumps(res)}", flush=True)
     ray.shutdown()
     out: dict[str, Any] = {
         "benchmark": "collect",
@@ -234,7 +256,7 @@ def main() -> None:
         "per_worker": args.per_worker,
     }
     for q in args.queued:
-        out[f"queued_{q}"] = summarise(results[1, q], results[2, q])
+        out[f"queued_{q}"] = summarise(results[1, 0, q], results[1, 1, q], results[2, 0, q])
     default = collect_config(0).queued_calls  # the fleet's own setting
     if default in args.queued:
         out["scaling"] = out[f"queued_{default}"]["scaling"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 from collections.abc import Iterator
@@ -22,6 +23,7 @@ from handeye.collect import (
 )
 from handeye.config import ConfigError
 from handeye.data.shards import list_shards, read_index, read_records, shard_config
+from handeye.sim.variation import sample_variation
 
 ray = pytest.importorskip("ray")
 
@@ -145,6 +147,23 @@ def test_tiny_collection_then_resume_adds_no_duplicates(local_ray: None, tmp_pat
         collect(tiny_config(8, steps=3), out, progress=False)
     other_round = collect(tiny_config(2, steps=3, round=1), out, progress=False)
     assert other_round.new == 2 and len(ids(out)) == 9
+
+
+def test_machines_with_their_own_robot_ids_share_one_dataset(
+    local_ray: None, tmp_path: Path
+) -> None:
+    out = tmp_path / "ds"
+    for first in (0, 1):  # two machines of one robot each
+        config = tiny_config(2, robots=1, first_robot=first)
+        done = collect(config, out, progress=False)
+        assert (done.new, done.skipped) == (2, 0)
+    assert ids(out) == sorted(episode_id(0, k, i) for k in (0, 1) for i in (0, 1))
+    for r in read_records(out):
+        drawn = sample_variation(r.robot_id, config.cell).to_dict()
+        assert r.variation == json.loads(json.dumps(drawn))  # robot k's camera, light, wear
+        assert r.seed == attempt_seed(0, 0, r.robot_id, r.attempt)
+    again = collect(tiny_config(2, robots=1, first_robot=1), out, progress=False)
+    assert (again.new, again.skipped) == (0, 2)
 
 
 def test_a_round_collected_before_a_setting_existed_continues_at_its_default(

@@ -609,8 +609,12 @@ def _servo(p: argparse.ArgumentParser) -> Handler:
     "handeye collect --robots 2 --attempts 20 --steps 3 --out runs/collect",
 )
 def _collect(p: argparse.ArgumentParser) -> Handler:
+    p.add_argument("--robots", type=positive_int, default=14, help="R robots, one actor each (14)")
     p.add_argument(
-        "--robots", type=positive_int, default=14, help="robot ids 0..R-1, one actor each"
+        "--first-robot",
+        type=nonnegative_int,
+        default=None,
+        help="robot ids from this one (0): another machine's share of one dataset",
     )
     p.add_argument(
         "--attempts", type=positive_int, required=True, help="N in total; a rerun continues"
@@ -646,6 +650,7 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
         config = collect_config(
             a.attempts,
             robots=a.robots,
+            first_robot=a.first_robot,
             steps=a.steps,
             round=a.round,
             checkpoint=a.checkpoint,

@@ -74,9 +74,13 @@ class CollectError(RuntimeError, HandeyeError):
 class CollectConfig(Config):
     """One collection round of the fleet."""
 
-    #: R robots, ids 0..R-1; each is one Ray actor with its own cell
+    #: R robots, ids first_robot..first_robot+R-1; each is one Ray actor with its own cell
     robots: int = Field(14, ge=1, le=100_000)
-    #: N: attempts of this round in total; a rerun into the same directory continues to N
+    #: the first robot's id: machines that collect into one directory each take their own
+    #: ids (robot k's camera, lighting and wear are drawn from k, its attempts' ids carry it)
+    first_robot: int = Field(0, ge=0, le=100_000)
+    #: N: attempts of these robots in this round; a rerun into the same directory continues
+    #: to N
     attempts: int = Field(ge=0)
     round: int = Field(0, ge=0)
     #: mixed into every attempt's seed (with round, robot and attempt index)
@@ -113,6 +117,7 @@ def collect_config(
     attempts: int,
     *,
     robots: int | None = None,
+    first_robot: int | None = None,
     steps: int | None = None,
     round: int | None = None,
     checkpoint: str | Path | None = None,
@@ -135,6 +140,7 @@ def collect_config(
     given = {
         "attempts": attempts,
         "robots": robots,
+        "first_robot": first_robot,
         "attempt.steps": steps,
         "round": round,
         "checkpoint": None if checkpoint is None else str(checkpoint),
@@ -445,9 +451,9 @@ def collect(
     _check_same_round(out, config)
     done = episode_ids(out)
     _check_seeded_ids(out, config, done)
-    todo: dict[int, deque[int]] = {k: deque() for k in range(config.robots)}
+    todo: dict[int, deque[int]] = {config.first_robot + j: deque() for j in range(config.robots)}
     for i in range(config.attempts):
-        k = i % config.robots
+        k = config.first_robot + i % config.robots
         if episode_id(config.round, k, i, config.seed) not in done:
             todo[k].append(i)
     queued = sum(len(q) for q in todo.values())
