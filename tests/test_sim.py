@@ -8,6 +8,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pybullet
+import pybullet_data
 import pytest
 from conftest import NO_ACTUATION_ERROR
 
@@ -17,6 +19,7 @@ from handeye.rollout.policy import RandomPolicy
 from handeye.rollout.success import Detection, close_lift_and_detect
 from handeye.sim.cell import SimCell
 from handeye.sim.config import CellConfig
+from handeye.sim.physics import Client
 
 pytestmark = pytest.mark.sim
 
@@ -498,6 +501,21 @@ def test_the_gym_env_passes_the_checker_and_grasps() -> None:
         assert reward == float(info["success"])
     finally:
         env.close()
+
+
+def test_a_client_binds_each_function_once_and_nothing_past_its_disconnect() -> None:
+    client = Client()
+    assert client.getNumBodies() == 0
+    bound = vars(client)["getNumBodies"]
+    assert client.getNumBodies is bound  # the second call finds it bound
+    other = Client()
+    other.loadURDF(str(Path(pybullet_data.getDataPath()) / "plane.urdf"))
+    assert (client.getNumBodies(), other.getNumBodies()) == (0, 1)  # each its own world
+    client.disconnect()
+    assert "getNumBodies" not in vars(client)
+    with pytest.raises(pybullet.error, match="Not connected"):
+        client.getNumBodies()
+    other.disconnect()
 
 
 def test_cell_overrides_parse_from_key_value_strings() -> None:

@@ -13,7 +13,6 @@ the fingers close along.
 from __future__ import annotations
 
 import numpy as np
-import pybullet as p
 from numpy.typing import ArrayLike
 from pybullet_utils.bullet_client import BulletClient
 
@@ -21,7 +20,7 @@ from handeye.geometry import FloatArray, Workspace, as_pose, wrap_angle
 from handeye.robot import Calibration, Observation
 from handeye.sim.arm import Arm, load_arm
 from handeye.sim.config import CellConfig
-from handeye.sim.physics import Physics, Probe, SimulationError, no_probe
+from handeye.sim.physics import Client, Physics, Probe, SimulationError, no_probe
 from handeye.sim.render import Camera
 from handeye.sim.variation import RobotVariation, sample_variation
 from handeye.sim.world import ObjectLibrary, World, box_bin_collision, load_scene, measure_bin
@@ -44,7 +43,7 @@ class SimCell:
         self._rng = np.random.default_rng([self.config.seed, self._id, 0xAC7])
         self._attempts = 0
         self._fill_seed = 0
-        self._client = BulletClient(connection_mode=p.DIRECT)
+        self._client = Client()
         self.physics = Physics(self._client)
         self._build()
         self.fill(self.sample_object_names(self._rng), seed=int(self._rng.integers(2**31)))

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 from collections.abc import Callable
 from contextlib import AbstractContextManager
+from typing import Any
 
+import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
 from handeye.errors import HandeyeError
@@ -20,6 +23,24 @@ Probe = Callable[[str, int], AbstractContextManager[object]]
 def no_probe(phase: str, n: int) -> AbstractContextManager[object]:
     """The default :data:`Probe`: nothing measured."""
     return contextlib.nullcontext()
+
+
+class Client(BulletClient):
+    """A PyBullet client in its own physics server (``DIRECT``) that binds each PyBullet
+    function to itself once, on first use: the base class makes a new
+    ``functools.partial`` on every call, some 40,000 calls an attempt (3% of its time)."""
+
+    def __init__(self) -> None:
+        super().__init__(connection_mode=pybullet.DIRECT)
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "disconnect":  # what was bound to this client must not outlive it
+            for bound in [k for k, v in vars(self).items() if isinstance(v, functools.partial)]:
+                del self.__dict__[bound]
+        attribute = super().__getattr__(name)
+        if isinstance(attribute, functools.partial) and name != "disconnect":
+            self.__dict__[name] = attribute
+        return attribute
 
 
 class SimulationError(RuntimeError, HandeyeError):
