@@ -1,27 +1,29 @@
 """Collection throughput of the fleet on this machine, and where its time goes; prints
 one JSON line at the end.
 
-For 1 robot worker (robot 0, then robot 1) and 2 (robots 0 and 1), Ray actors of one
-CPU each, the default ``cpu`` cell, random policy, T = ``--steps``: ``--per-worker``
-attempts per worker through :func:`collect` into a fresh directory, with
-``queued_calls`` = ``--queued`` (each value in turn: calls queued per robot, 1 being
-the fleet before the queue):
+For 2 robot workers (robots 0 and 1) and for each of them alone (Ray actors, one CPU
+each, the default ``cpu`` cell, random policy, T = ``--steps``): ``--per-worker``
+attempts per robot through :func:`collect` into a fresh directory, with
+``queued_calls`` = ``--queued`` (each value in turn: calls queued per robot, 1 being the
+fleet before the queue). A robot alone makes the very attempts it made beside the
+other (the same ids, seeds and order): the other robot's shards of the paired run are
+copied into its directory first, so that the fleet resumes only its own.
 
 - ``attempts_per_s``: steady state, from each robot's first reply (its start-up, a new
   process building its cell, left out) to the first robot's last reply (after it, fewer
   robots than workers are left: the round's tail, reported apart); ``overall_attempts_per_s``
   includes the start-up and the tail.
-- ``scaling``: attempts/s of 2 workers (robots 0 and 1) over the mean of 1 worker
-  running robot 0 and 1 worker running robot 1 (``--first-robot 1``; ideal 2.0): the
-  two robots differ in cost (robot 1 draws shadows, robot 0 does not), so one worker of
-  robot 0 alone would credit the fleet with robot 1's cost (``scaling_robot0``, this
-  benchmark's figure before 2026-12-18). Ray runs its workers at nice 15, so on a
-  machine where other jobs hold the cores this falls short of 2.0 without any fault of
-  the fleet; hence also:
+- ``scaling``: attempts/s of the 2 workers over the mean of the two robots' alone
+  (ideal 2.0). The two differ in cost (robot 1 draws shadows, robot 0 does not), so
+  robot 0 alone would credit the fleet with robot 1's cost: ``scaling_robot0``, over
+  robot 0's alone (this benchmark's figure before 2026-12-18, then over the attempts of
+  a 1-robot round).
+  Ray runs its workers at nice 15, so on a machine where other jobs hold the cores this
+  falls short of 2.0 without any fault of the fleet; hence also:
 - ``attempts_per_cpu_s``: attempts per CPU second of the robot workers (steady state),
-  and ``cpu_scaling`` = 2 x that of 2 workers over the mean of the two single robots':
-  the scaling with two free cores, if the fleet adds no per-attempt cost (2.0 when it
-  adds none).
+  and ``cpu_scaling`` = 2 x that of 2 workers over the mean of the robots' alone: the
+  scaling with two free cores, if the fleet adds no per-attempt cost (2.0 when it adds
+  none).
 - ``where``: the machine's CPU time in the steady state (cores x seconds) split by who
   used it, from ``/proc``: ``attempts`` (the robots inside their attempt calls, of which
   ``writing`` encodes and writes shards), ``robots_outside_calls`` (the robot processes'
@@ -50,6 +52,7 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import tempfile
 import time
 from datetime import datetime, timezone
@@ -60,6 +63,7 @@ import numpy as np
 import ray
 
 from handeye.collect import AttemptSummary, collect, collect_config
+from handeye.collect.fleet import shard_prefix
 
 TICK = os.sysconf("SC_CLK_TCK")
 
@@ -125,38 +129,39 @@ class Window:
 
 
 def run_case(
-    workers: int, first: int, queued: int, per_worker: int, steps: int, root: Path
-) -> dict[str, Any]:
-    """``workers`` robots from id ``first``."""
+    alone: int | None, queued: int, per_worker: int, steps: int, root: Path, pair: Path | None
+) -> tuple[dict[str, Any], Path]:
+    """Robots 0 and 1 (``alone`` None), or robot ``alone`` only, on the attempts it made
+    in the paired run whose directory is ``pair``; returns the figures and the directory."""
     replies: list[tuple[float, AttemptSummary]] = []
     marks: dict[str, Window] = {}
-    left = {first + k: per_worker for k in range(workers)}
+    robots = [0, 1] if alone is None else [alone]
+    left = {k: per_worker for k in robots}
+    out = Path(tempfile.mkdtemp(prefix=f"r{''.join(map(str, robots))}-q{queued}-", dir=root))
+    if alone is not None and pair is not None:
+        for shard in pair.glob(f"{shard_prefix(0, 1 - alone)}-*"):
+            shutil.copy(shard, out)  # the other robot's attempts: done already
 
     def on_attempt(reply: AttemptSummary) -> None:
         replies.append((time.perf_counter(), reply))
         left[reply.robot_id] -= 1
-        if "start" not in marks and len({r.robot_id for _, r in replies}) == workers:
+        if "start" not in marks and len({r.robot_id for _, r in replies}) == len(robots):
             marks["start"] = Window()  # every robot has started
         if "start" in marks and "end" not in marks and left[reply.robot_id] == 0:
             marks["end"] = Window()  # the first robot is done
 
     config = collect_config(
-        workers * per_worker,
-        robots=workers,
-        first_robot=first,
-        steps=steps,
-        cpus_per_robot=1.0,
-        queued_calls=queued,
+        2 * per_worker, robots=2, steps=steps, cpus_per_robot=1.0, queued_calls=queued
     )
-    out = Path(tempfile.mkdtemp(prefix=f"w{workers}-r{first}-q{queued}-", dir=root))
     summary = collect(config, out, progress=False, on_attempt=on_attempt)
+    if summary.new != len(robots) * per_worker:  # alone: the other robot's were copied in
+        raise SystemExit(f"{out}: {summary.new} new attempts, {len(robots) * per_worker} expected")
     start, end = marks.get("start"), marks.get("end")
     steady = [r for t, r in replies if start and end and start.t < t <= end.t]
     if start is None or end is None or not steady:
         raise SystemExit(f"--per-worker {per_worker}: too few to see every robot at work")
     seconds = end.t - start.t
-    robots = {r.pid for _, r in replies}
-    where = start.split(end, robots)
+    where = start.split(end, {r.pid for _, r in replies})
     capacity = sum(where.values())
     in_calls = sum(r.cpu_seconds for r in steady)
     shares = {
@@ -166,7 +171,7 @@ def run_case(
         **{k: where[k] for k in ("driver", "ray", "other", "idle")},
     }
     to_last = [t for t, _ in replies if t > start.t]
-    return {
+    figures = {
         "attempts_per_s": len(steady) / seconds,
         "attempts_per_s_to_last_reply": len(to_last) / (to_last[-1] - start.t),
         "attempts_per_cpu_s": len(steady) / where["robots"],
@@ -177,6 +182,7 @@ def run_case(
         "bytes_per_attempt": summary.bytes_per_attempt,
         "success_rate": summary.success_rate,
     }
+    return figures, out
 
 
 def _waits(replies: list[tuple[float, AttemptSummary]], t0: float, t1: float) -> float:
@@ -194,8 +200,8 @@ def _waits(replies: list[tuple[float, AttemptSummary]], t0: float, t1: float) ->
 def summarise(
     zeros: list[dict[str, Any]], ones: list[dict[str, Any]], twos: list[dict[str, Any]]
 ) -> dict[str, Any]:
-    """Medians over rounds of 1 worker as robot 0 (``zeros``), as robot 1 (``ones``) and
-    2 workers (``twos``); each ratio is taken within one round (a minute or two apart), as
+    """Medians over rounds of robot 0 alone (``zeros``), robot 1 alone (``ones``) and the
+    two together (``twos``); each ratio is taken within one round (a minute or two apart), as
     this machine's speed drifts by more than the effects measured."""
 
     def median(xs: list[float]) -> float:
@@ -235,16 +241,18 @@ def main() -> None:
 
     load_before = os.getloadavg()
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    # (workers, first robot, queued calls)
-    cases = [(w, first, q) for q in args.queued for w, first in ((1, 0), (1, 1), (2, 0))]
-    results: dict[tuple[int, int, int], list[dict[str, Any]]] = {c: [] for c in cases}
+    # per queued value: robots 0 and 1, then each alone on its attempts of that run
+    results: dict[tuple[str, int], list[dict[str, Any]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
-            for w, first, q in cases:
-                res = run_case(w, first, q, args.per_worker, args.steps, Path(tmp))
-                results[w, first, q].append(res)
-                robots = "robots 0, 1" if w == 2 else f"robot {first}"
-                print(f"round {r}, {robots}, queued {q}: {json.dumps(res)}", flush=True)
+            for q in args.queued:
+                pair: Path | None = None
+                for alone in (None, 0, 1):
+                    res, where = run_case(alone, q, args.per_worker, args.steps, Path(tmp), pair)
+                    pair = pair or where
+                    case = "robots 0, 1" if alone is None else f"robot {alone} alone"
+                    results.setdefault((case, q), []).append(res)
+                    print(f"round {r}, {case}, queued {q}: {json.dumps(res)}", flush=True)
     ray.shutdown()
     out: dict[str, Any] = {
         "benchmark": "collect",
@@ -256,7 +264,9 @@ def main() -> None:
         "per_worker": args.per_worker,
     }
     for q in args.queued:
-        out[f"queued_{q}"] = summarise(results[1, 0, q], results[1, 1, q], results[2, 0, q])
+        out[f"queued_{q}"] = summarise(
+            results["robot 0 alone", q], results["robot 1 alone", q], results["robots 0, 1", q]
+        )
     default = collect_config(0).queued_calls  # the fleet's own setting
     if default in args.queued:
         out["scaling"] = out[f"queued_{default}"]["scaling"]
