@@ -8,7 +8,14 @@ median of ``--repeats`` rounds of ``--images`` renders (``time.process_time``). 
 is left out by making it transparent, as the cell leaves out the parked arm: the image
 pass then skips it, the shadow pass does not.
 
+For a robot with shadows, ``composite``: what drawing its scenery once would cost its
+images, as the cell does for the robots without: the scenery drawn alone (what moves
+taken 50 m away for that image, as a transparent body still casts its shadow), what
+moves drawn over it where nearer, at ``--poses`` random gripper poses; the share of
+pixels that differ from the full render, at all and by more than 16 levels.
+
     .venv/bin/python benchmarks/render.py [--robots 0 1] [--images 20] [--repeats 3]
+        [--poses 6]
 """
 
 from __future__ import annotations
@@ -65,16 +72,46 @@ def robot_figures(robot: int, a: argparse.Namespace) -> dict[str, object]:
     left_out = {}
     for k in range(c.getNumBodies()):
         body = c.getBodyUniqueId(k)
-        shapes = c.getVisualShapeData(body)
-        for d in shapes:
-            c.changeVisualShape(body, d[1], rgbaColor=(*d[7][:3], 0.0))
         name = c.getBodyInfo(body)[1].decode() or f"body {body}"
-        left_out[name] = timed(lambda: cam.image(flags))
-        for d in shapes:
-            c.changeVisualShape(body, d[1], rgbaColor=d[7])
+        with cam.left_out([body]):
+            left_out[name] = timed(lambda: cam.image(flags))
     out["each_body_left_out"] = left_out
+    if shadow:
+        out["composite"] = composite_difference(cell, a.poses)
     cell.close()
     return out
+
+
+def composite_difference(cell: SimCell, poses: int) -> dict[str, float]:
+    """The full render against the scenery's own image with what moves laid over it."""
+    c, cam, flags = cell.client, cell.camera, p.ER_NO_SEGMENTATION_MASK
+    moving = [c.getBodyUniqueId(k) for k in range(c.getNumBodies())]
+    moving = [b for b in moving if b not in cam.scenery]
+    state = c.saveState()
+    for b in moving:
+        pos, orn = c.getBasePositionAndOrientation(b)
+        c.resetBasePositionAndOrientation(b, (pos[0] + 50, pos[1] + 50, pos[2]), orn)
+    back_rgb, back_z, _ = cam.image(flags)
+    c.restoreState(state)
+    rng = np.random.default_rng(0)
+    differ, over_16 = [], []
+    low, high = cell.workspace.low, cell.workspace.high
+    for _ in range(poses):
+        xy = rng.uniform(low[:2], high[:2])
+        cell.move_to(
+            np.array([*xy, cell.table_height + rng.uniform(0.03, 0.2), rng.uniform(-3, 3)])
+        )
+        full, _, _ = cam.image(flags)
+        with cam.left_out(cam.scenery):
+            rgb, z, _ = cam.image(flags)
+        composite = np.where((z < back_z)[..., None], rgb, back_rgb)
+        d = np.abs(composite.astype(int) - full.astype(int)).max(-1)
+        differ.append(float((d > 0).mean()))
+        over_16.append(float((d > 16).mean()))
+    return {
+        "pixels_differing": round(float(np.mean(differ)), 4),
+        "over_16": round(float(np.mean(over_16)), 4),
+    }
 
 
 def main() -> None:
@@ -82,6 +119,7 @@ def main() -> None:
     ap.add_argument("--robots", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--images", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--poses", type=int, default=6, help="gripper poses of the composite")
     a = ap.parse_args()
     result = {
         "benchmark": "render",

@@ -47,10 +47,10 @@ class Camera:
         self.variation = variation
         self._bin = bin
         self._arm = arm
-        self._scenery = tuple(scenery)
+        self.scenery = tuple(scenery)
         #: body -> its visual shapes' (link, colour): the arm's and the scenery's never
         #: change, so they are read once
-        self._colors = {b: self._visual_colors(b) for b in (arm, *self._scenery)}
+        self._colors = {b: self._visual_colors(b) for b in (arm, *self.scenery)}
         #: whether renders leave the parked arm out: decided on the first parked image
         self.hide_parked_arm: bool | None = None
         self._last_image: tuple[object, NDArray[np.uint8], NDArray[np.float32]] | None = None
@@ -146,8 +146,8 @@ class Camera:
         else falls on the scenery (``tests/test_sim.py`` compares them on every such
         robot)."""
         hide = parked and self.hide_parked_arm is not False
-        left_out = [self._arm] if hide else []
-        rgb, zbuf = self._moving_over_scenery(left_out)
+        hidden = [self._arm] if hide else []
+        rgb, zbuf = self._moving_over_scenery(hidden)
         if hide and self.hide_parked_arm is None:
             shown, zbuf = self._moving_over_scenery([])
             self.hide_parked_arm = bool(np.array_equal(shown, rgb))
@@ -155,28 +155,28 @@ class Camera:
         return rgb, zbuf
 
     def _moving_over_scenery(
-        self, left_out: list[int]
+        self, hidden: list[int]
     ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
-        """A render without ``left_out``; without shadows, of what moves only, laid over
+        """A render without ``hidden``; without shadows, of what moves only, laid over
         the scenery's image (drawn on the first call) where it is nearer."""
         flags = p.ER_NO_SEGMENTATION_MASK
         if self.variation.shadow:
-            with self._left_out(left_out):
+            with self.left_out(hidden):
                 rgb, zbuf, _ = self.image(flags)
             return rgb, zbuf
         if self._background is None:
             c = self._client
             moving = [c.getBodyUniqueId(k) for k in range(c.getNumBodies())]
-            with self._left_out(b for b in moving if b not in self._scenery):
+            with self.left_out(b for b in moving if b not in self.scenery):
                 self._background = self.image(flags)[:2]
-        with self._left_out([*left_out, *self._scenery]):
+        with self.left_out([*hidden, *self.scenery]):
             rgb, zbuf, _ = self.image(flags)
         back_rgb, back_z = self._background
         nearer = zbuf < back_z
         return np.where(nearer[..., None], rgb, back_rgb), np.where(nearer, zbuf, back_z)
 
     @contextlib.contextmanager
-    def _left_out(self, bodies: Iterable[int]) -> Iterator[None]:
+    def left_out(self, bodies: Iterable[int]) -> Iterator[None]:
         """Leave ``bodies`` out of the renders inside (transparent: the image pass skips
         them)."""
         c = self._client
