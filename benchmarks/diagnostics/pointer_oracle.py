@@ -5,7 +5,10 @@ success head reading I_0 at the pixel its forward model predicts (what the servo
 and at the true pixel of p_T from the recorded calibration (an oracle forward model).
 If the oracle's AUC is much higher, a better forward model is the next step; if not, the
 success head is. Also the AUC with the patch at a random other sample's true pixel (the
-head's reading of the scene alone). Prints one JSON document.
+head's reading of the scene alone), and where the forward model errs: its error's
+quantiles (pixels of the crop), both AUCs by error band and by the motion's length (in
+thirds), and the AUC with the true pixel given only to the worst tenth of the errors.
+Prints one JSON document.
 
     .venv/bin/python benchmarks/diagnostics/pointer_oracle.py DATA --checkpoint RUN
 """
@@ -13,6 +16,7 @@ head's reading of the scene alone). Prints one JSON document.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 
 import numpy as np
@@ -40,30 +44,66 @@ def main() -> int:
     loader = DataLoader(torch.utils.data.Subset(samples, moving.tolist()), batch_size=256)
     rng = torch.Generator().manual_seed(a.seed)
     scores: dict[str, list[np.ndarray]] = {"predicted": [], "true": [], "other": []}
-    labels = []
+    labels, errors, lengths = [], [], []
+    crop = model.config.crop_size
     model.eval()
     with torch.inference_mode():
         for items in loader:
-            batch = prepare_batch(items, model.config.crop_size, torch.device("cpu"), None)
+            batch = prepare_batch(items, crop, torch.device("cpu"), None)
             assert batch.pixels is not None
             features = model.trunk(batch.images)
             v = batch.motions[:, None]
             known = batch.pixels.isfinite().all(1)
             truth = torch.where(known[:, None], batch.pixels, model.locate(features, v)[:, 0])
             other = truth[torch.randperm(len(truth), generator=rng)]
+            predicted = model.locate(features, v)
+            errors.append(((predicted[:, 0] - batch.pixels) * crop / 2).norm(dim=1).numpy())
+            lengths.append(batch.motions[:, :3].norm(dim=1).numpy())
             for name, pixels in (
-                ("predicted", model.locate(features, v)),
+                ("predicted", predicted),
                 ("true", truth[:, None]),
                 ("other", other[:, None]),
             ):
                 scores[name].append(torch.sigmoid(model.score(features, v, pixels)[:, 0]).numpy())
             labels.append(batch.labels.numpy())
     y = np.concatenate(labels)
+    p = {k: np.concatenate(v) for k, v in scores.items()}
+    error, length = np.concatenate(errors), np.concatenate(lengths)
+    known = np.isfinite(error)
+    if not known.any():
+        ap.error(f"{a.data}: no moving step with the calibration that gives its true pixel")
+
+    def aucs(mask: np.ndarray) -> dict[str, float]:
+        m = mask & known
+        return {
+            "share": round(float(m.mean()), 4),
+            "pixel_error": round(float(error[m].mean()), 2),
+            "auc_predicted_pixel": round(roc_auc(p["predicted"][m], y[m]), 4),
+            "auc_true_pixel": round(roc_auc(p["true"][m], y[m]), 4),
+        }
+
+    bands = (0.0, 1.5, 3.0, 6.0, np.inf)
+    thirds = np.quantile(length[known], [0, 1 / 3, 2 / 3, 1])
+    worst = known & (error > np.quantile(error[known], 0.9))
     result = {
         "checkpoint": str(resolve_checkpoint(a.checkpoint)),
         "data": a.data,
         "moving_samples": len(y),
-        **{f"auc_moving_{k}_pixel": roc_auc(np.concatenate(v), y) for k, v in scores.items()},
+        **{f"auc_moving_{k}_pixel": roc_auc(v, y) for k, v in p.items()},
+        "pixel_error_quantiles": {
+            f"{q:g}": round(float(np.quantile(error[known], q)), 2) for q in (0.5, 0.9, 0.99)
+        },
+        "by_pixel_error": {
+            f"{lo:g}-{hi:g} px": aucs((error >= lo) & (error < hi))
+            for lo, hi in itertools.pairwise(bands)
+        },
+        "by_motion_length": {
+            f"{lo:.2f}-{hi:.2f} m": aucs((length >= lo) & (length <= hi))
+            for lo, hi in itertools.pairwise(thirds)
+        },
+        "auc_moving_true_pixel_for_the_worst_tenth": roc_auc(
+            np.where(worst, p["true"], p["predicted"]), y
+        ),
     }
     print(json.dumps(result, indent=2))
     return 0
