@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import sys
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 from typing import Any
@@ -32,6 +33,12 @@ class Client(BulletClient):
 
     def __init__(self) -> None:
         super().__init__(connection_mode=pybullet.DIRECT)
+
+    def __del__(self) -> None:
+        """Disconnect, except while the interpreter shuts down: the server goes with the
+        process then, and PyBullet's own state may already be gone."""
+        if not sys.is_finalizing():
+            super().__del__()
 
     def __getattr__(self, name: str) -> Any:
         if name == "disconnect":  # what was bound to this client must not outlive it
