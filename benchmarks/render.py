@@ -8,7 +8,7 @@ median of ``--repeats`` rounds of ``--images`` renders (``time.process_time``). 
 is left out by making it transparent, as the cell leaves out the parked arm: the image
 pass then skips it, the shadow pass does not.
 
-For a robot with shadows, ``composite``: what drawing its scenery once would cost its
+For a robot with shadows, ``composite``: what drawing its scenery once would do to its
 images, as the cell does for the robots without: the scenery drawn alone (what moves
 taken 50 m away for that image, as a transparent body still casts its shadow), what
 moves drawn over it where nearer, at ``--poses`` random gripper poses; the share of

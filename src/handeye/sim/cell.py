@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike
-from pybullet_utils.bullet_client import BulletClient
 
 from handeye.geometry import FloatArray, Workspace, as_pose, wrap_angle
 from handeye.robot import Calibration, Observation
@@ -94,7 +93,7 @@ class SimCell:
         return self.workspace.low[2]
 
     @property
-    def client(self) -> BulletClient:
+    def client(self) -> Client:
         """The cell's PyBullet client (simulation-side tools and tests only)."""
         return self._client
 
