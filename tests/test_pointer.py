@@ -31,8 +31,8 @@ def test_cpu_preset_is_the_pointer_network_with_its_shapes() -> None:
     assert model.locate((fmap, i0), v[:, None].expand(3, 7, 5)).shape == (3, 7, 2)
     assert model.head((fmap, i0), torch.randn(3, 7, 5)).shape == (3, 7)
     assert model(x, v).shape == (3,)
-    logits, pixels = model(x, v, torch.full((3, 2), float("nan")))
-    assert logits.shape == (3,) and pixels.shape == (3, 2)
+    out = model(x, v, torch.full((3, 2), float("nan")), targets=torch.randn(3, 4, 5))
+    assert out.logits.shape == (3,) and out.pixels.shape == (3, 5, 2) and out.dense is None
 
 
 def test_patches_from_both_images_carry_six_channels() -> None:
@@ -85,11 +85,11 @@ def test_teacher_pixel_moves_the_patch_and_nan_keeps_the_prediction() -> None:
     x, v = torch.randn(2, 6, 32, 32), torch.randn(2, 5)
     with torch.no_grad():
         plain = model(x, v)
-        same, predicted = model(x, v, torch.full((2, 2), float("nan")))
-        forced, _ = model(x, v, torch.tensor([[0.9, -0.9], [float("nan")] * 2]))
+        same, predicted, _ = model(x, v, torch.full((2, 2), float("nan")))
+        forced, _, _ = model(x, v, torch.tensor([[0.9, -0.9], [float("nan")] * 2]))
     torch.testing.assert_close(same, plain)
     assert not torch.isclose(forced[0], plain[0]) and torch.isclose(forced[1], plain[1])
-    assert predicted.shape == (2, 2)
+    assert predicted.shape == (2, 1, 2)
 
 
 def test_patches_cut_the_square_around_a_centre() -> None:
@@ -144,7 +144,7 @@ def test_dense_targets_measure_the_distance_to_the_nearest_object(tmp_path: Path
     seen = []
     for i in range(0, len(samples), 3):
         item = samples[i]
-        assert len(item) == 7
+        assert len(item) == 9
         pixels, targets = item[5].numpy(), item[6].numpy()
         assert pixels.shape == (5, 2) and targets.shape == (5,)
         assert ((pixels >= 3) & (pixels <= 29)).all()
@@ -174,6 +174,7 @@ def test_dense_targets_train_the_patch_readout(tmp_path: Path) -> None:
         val_robots=[],
         val_objects=0.0,
         dense_points=8,
+        forward_targets=2,  # beside the dense targets: both in one training pass
     )
     result = train(config, tmp_path / "data", tmp_path / "run", progress=False)
     net = load_checkpoint(result.last).model
@@ -188,3 +189,63 @@ def test_dense_targets_train_the_patch_readout(tmp_path: Path) -> None:
     assert err < 0.6 * (targets - targets.mean()).pow(2).mean(), float(err)
     with pytest.raises(ValueError, match="dense_readout"):
         TrainConfig(model=SMALL, dense_points=8)
+
+
+def test_forward_targets_are_the_attempts_own_other_poses(tmp_path: Path) -> None:
+    with ShardWriter(tmp_path, {"synthetic": True}, records_per_shard=8) as w:
+        for r in make_records(4, steps=4, size=32):
+            w.write(r)
+    records = make_records(4, steps=4, size=32)
+    samples = GraspSamples(tmp_path, pixels=True, targets=5)
+    for i in range(len(samples)):
+        record, t = records[i // 4], i % 4 + 1
+        poses = np.asarray(record.poses)
+        *_, goals, goal_px = samples[i]
+        assert goals.shape == (5, 5) and goal_px.shape == (5, 2)
+        known = goal_px.isfinite().all(1).numpy()
+        assert known.sum() == 3  # the 3 poses other than p_T; the fifth row is padding
+        torch.testing.assert_close(goals[~known], torch.tensor([[0.0, 0, 0, 0, 1]] * 2))
+        want = {tuple(np.round(p, 5)) for p in poses[:3]}
+        got = set()
+        for g, px in zip(goals[known].numpy(), goal_px[known].numpy(), strict=True):
+            reached = poses[t - 1, :3] + g[:3]
+            got.add(tuple(np.round([*reached, 0.0], 5)[:3]))
+            np.testing.assert_allclose(
+                px / 32, final_pixel(np.array([*reached, 0.0]), record.extra), atol=1e-5
+            )
+        assert got == {w[:3] for w in want}
+    with pytest.raises(ValueError, match="pixels=True"):
+        GraspSamples(tmp_path, targets=2)
+    with pytest.raises(ValueError, match="forward_targets"):
+        TrainConfig(model=MODEL_PRESETS["cpu-fig3"], forward_targets=2)
+
+
+def test_projective_forward_model_is_a_pinhole_camera_of_the_move() -> None:
+    """With q and A set to a camera's, the pixel of p_t + v is project()'s, however long v."""
+    model = build_model(SMALL.model_copy(update={"forward_model": "projective"})).eval()
+    angle = 0.7  # a camera 0.8 m off, tilted down: its rows in the robot's frame
+    rot = np.array(
+        [[0.0, -1, 0], [-np.cos(angle), 0, -np.sin(angle)], [np.sin(angle), 0, -np.cos(angle)]]
+    )
+    view = np.eye(4)
+    view[:3, :3], view[:3, 3] = rot, [0.02, 0.05, 0.8]
+    k = np.array([[40.0, 0, 16], [0, 40, 16], [0, 0, 1]])
+    gripper = np.array([0.05, -0.03, 0.1])
+    to_crop = np.array([[2 / 32, 0, -1], [0, 2 / 32, -1], [0, 0, 1]])  # pixels -> [-1, 1]
+    m = to_crop @ k
+    c = rot @ gripper + view[:3, 3]
+    q = (m @ c / c[2])[:2]
+    a = m @ rot / c[2] * SMALL.motion_scale
+    last = model.locator[-1]
+    assert isinstance(last, torch.nn.Linear)
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor(np.concatenate([q, a.ravel()]), dtype=torch.float32))
+    moves = np.random.default_rng(0).uniform(-0.25, 0.25, (1, 9, 3))
+    v = torch.zeros(1, 9, 5)
+    v[..., :3], v[..., 4] = torch.tensor(moves, dtype=torch.float32), 1.0
+    with torch.no_grad():
+        got = model.locate(model.trunk(torch.randn(1, 6, 32, 32)), v)[0].numpy()
+    uv, front = project(gripper + moves[0], view, k)
+    assert front.all()
+    np.testing.assert_allclose(got, uv / 16 - 1, atol=1e-4)

@@ -11,6 +11,8 @@ pose at image I_t (``poses[t-1]``), p_T the pose where the gripper closed
 the image, from the camera calibration a simulated record keeps in ``extra``
 (``camera_T_base``, ``intrinsics``, ``image_size``; the Google data has the first two).
 It is a training label for the ``pointer`` network's forward model only, never an input.
+``targets=K`` adds K more such labels to each sample, from its own attempt: the motion
+from p_t to another pose the attempt passed through, and where that pose appears.
 
 Splits take the index from :func:`handeye.data.shards.read_index` and return disjoint
 ``(train, val)`` lists of episode ids, in index order.
@@ -19,6 +21,7 @@ Splits take the index from :func:`handeye.data.shards.read_index` and return dis
 from __future__ import annotations
 
 import json
+import math
 import os
 import zlib
 from collections import OrderedDict
@@ -48,9 +51,19 @@ from handeye.geometry import encode_motion, motion, pixels_to_plane, project
 Sample = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
 Source = str | Path | Sequence[str | Path]
 # frames (PNG bytes or arrays), v, label, p_T's pixel as a fraction of the image (u, v),
-# the dense targets (K, 3): pixel as a fraction of the image (u, v), target
-_Row = tuple[list[Any], NDArray[np.float32], float, NDArray[np.float32], NDArray[np.float32]]
+# the dense targets (K, 3): pixel as a fraction of the image (u, v), target; the poses at
+# the images (T, 4) and the pixels of the first P of them, those other than p_T (P, 2)
+_Row = tuple[
+    list[Any],
+    NDArray[np.float32],
+    float,
+    NDArray[np.float32],
+    NDArray[np.float32],
+    NDArray[np.float64],
+    NDArray[np.float32],
+]
 _NO_PIXEL = np.full(2, np.nan, np.float32)
+_NO_POSES = (np.zeros((0, 4)), np.zeros((0, 2), np.float32))
 #: dense targets: the nearest object's distance is clipped here and scaled to [0, 1]
 DENSE_RANGE = 0.1
 
@@ -88,18 +101,22 @@ def dense_targets(
     return out
 
 
-def final_pixel(final_pose: NDArray[np.float64], extra: dict[str, Any]) -> NDArray[np.float32]:
-    """Where ``final_pose`` (4,) appears in the image, as a fraction of its width and
-    height ``(u, v)`` (x right, y down), from the calibration in a record's ``extra``;
-    NaN without one or behind the camera."""
+def pose_pixels(poses: NDArray[np.float64], extra: dict[str, Any]) -> NDArray[np.float32]:
+    """Where each of ``poses`` (N, 4) appears in the image, as fractions of its width and
+    height ``(N, 2)`` (u, v; x right, y down), from the calibration in a record's
+    ``extra``; NaN rows without one or behind the camera."""
+    pts = np.asarray(poses, np.float64).reshape(-1, 4)
     if "camera_T_base" not in extra or "intrinsics" not in extra:
-        return _NO_PIXEL
+        return np.full((len(pts), 2), np.nan, np.float32)
     k = np.asarray(extra["intrinsics"], np.float64)
-    uv, front = project(final_pose[:3], extra["camera_T_base"], k)
-    if not front[0]:
-        return _NO_PIXEL
+    uv, front = project(pts[:, :3], extra["camera_T_base"], k)
     w, h = extra.get("image_size") or (2 * k[0, 2], 2 * k[1, 2])  # principal point: centre
-    return (uv[0] / np.array([w, h])).astype(np.float32)
+    return np.where(front[:, None], uv / np.array([w, h]), np.nan).astype(np.float32)
+
+
+def final_pixel(final_pose: NDArray[np.float64], extra: dict[str, Any]) -> NDArray[np.float32]:
+    """Where ``final_pose`` (4,) appears in the image (:func:`pose_pixels`): ``(2,)``."""
+    return pose_pixels(final_pose, extra)[0]
 
 
 class GraspSamples(Dataset[Sample]):
@@ -110,7 +127,12 @@ class GraspSamples(Dataset[Sample]):
     ``(u, v)`` of p_T in the stored image (:func:`final_pixel`), NaN where unknown.
     With ``dense=K`` (and ``pixels``) two more: ``dense_pixels`` float32 ``(K, 2)``, K
     pixels of I_0 at least ``dense_margin`` inside its edges, and ``dense_targets``
-    ``(K,)`` (:func:`dense_targets`), NaN where unknown.
+    ``(K,)`` (:func:`dense_targets`), NaN where unknown. With ``targets=K`` (and
+    ``pixels``) two more: ``target_motions`` float32 ``(K, 5)``, encoded motions from p_t
+    to K poses of the attempt other than p_T (drawn anew on every read, without
+    repeats), and ``target_pixels`` ``(K, 2)``, where those poses appear (NaN rows where
+    unknown or where the attempt has fewer than K such poses). With ``pixels`` an item
+    always has these nine parts, the ones not asked for with K = 0 rows.
 
     Only the index stays in memory; an item reads its attempt's row group on demand and
     keeps the last ``lru_rows`` attempts (still PNG-encoded) in a
@@ -131,12 +153,14 @@ class GraspSamples(Dataset[Sample]):
         pixels: bool = False,
         dense: int = 0,
         dense_margin: int = 0,
+        targets: int = 0,
     ) -> None:
-        if dense and not pixels:
+        if (dense or targets) and not pixels:
             raise ValueError(
-                "GraspSamples: dense targets come with pixels=True (a pointer network)"
+                "GraspSamples: dense and forward targets come with pixels=True (a pointer network)"
             )
         self.pixels, self.dense, self.dense_margin = pixels, dense, dense_margin
+        self.targets = targets
         index = read_index(root_or_shards, on_error)
         ids = index.column("episode_id").to_pylist()
         shards = index.column("shard").to_pylist()
@@ -180,7 +204,7 @@ class GraspSamples(Dataset[Sample]):
         if not -len(self) <= i < len(self):
             raise IndexError(f"GraspSamples: index {i} out of range for {len(self)} samples")
         a, t = int(self._attempt[i]), int(self._t[i])
-        frames, v, label, pixel, dense = self._row(a)
+        frames, v, label, pixel, dense, poses, pose_px = self._row(a)
         i0 = _chw(frames[0])
         item = (
             i0,
@@ -191,11 +215,21 @@ class GraspSamples(Dataset[Sample]):
         if not self.pixels:
             return item
         size = torch.tensor([i0.shape[2], i0.shape[1]], dtype=torch.float32)  # (W, H)
-        located = (*item, torch.from_numpy(pixel) * size)
-        if not self.dense:
-            return located  # type: ignore[return-value]
         d = torch.from_numpy(dense)
-        return (*located, d[:, :2] * size, d[:, 2])  # type: ignore[return-value]
+        goals = torch.zeros(self.targets, 5)
+        goals[:, 4] = 1.0  # "close now" where the attempt has too few poses
+        goal_px = torch.full((self.targets, 2), math.nan)
+        pick = torch.randperm(len(pose_px))[: self.targets].numpy()
+        goals[: len(pick)] = torch.from_numpy(encode_motion(motion(poses[t - 1 : t], poses[pick])))
+        goal_px[: len(pick)] = torch.from_numpy(pose_px[pick]) * size
+        return (  # type: ignore[return-value]
+            *item,
+            torch.from_numpy(pixel) * size,
+            d[:, :2] * size,
+            d[:, 2],
+            goals,
+            goal_px,
+        )
 
     def labels(self) -> NDArray[np.float64]:
         """Every sample's label (its attempt's), from the index."""
@@ -251,6 +285,8 @@ class GraspSamples(Dataset[Sample]):
         v = motions(poses, final)
         extra = json.loads(row.get("extra") or "{}") if self.pixels else {}
         pixel = final_pixel(final, extra) if self.pixels else _NO_PIXEL
+        others = poses if closing is not None else poses[:-1]  # the poses other than p_T
+        way = (poses, pose_pixels(others, extra)) if self.targets else _NO_POSES
         dense = np.zeros((0, 3), np.float32)
         if self.dense:
             size = extra.get("image_size") or decode_rgb(row["images"][0]).shape[1::-1]
@@ -263,7 +299,7 @@ class GraspSamples(Dataset[Sample]):
                 self.dense_margin,
                 zlib.crc32(eid.encode()),
             )
-        return row["images"], v, float(row["label"]), pixel, dense
+        return row["images"], v, float(row["label"]), pixel, dense, *way
 
 
 def _chw(frame: bytes | NDArray[np.uint8]) -> torch.Tensor:

@@ -24,7 +24,7 @@ commands in one batched call (the servo's CEM), as :class:`GraspNet` does.
 
 from __future__ import annotations
 
-from typing import overload
+from typing import NamedTuple, overload
 
 import torch
 import torch.nn.functional as F
@@ -33,6 +33,15 @@ from torch import Tensor, nn
 from handeye.model.config import IN_CHANNELS, MOTION_DIM, ModelConfig
 
 PointerFeatures = tuple[Tensor, Tensor]  # (map (B, C, s/4, s/4), patch images (B, 3|6, s, s))
+
+
+class PointerOutputs(NamedTuple):
+    """A training pass: ``logits`` (B,); ``pixels`` (B, 1 + K, 2), the predicted pixel of
+    p_T and of the K target motions' poses; ``dense`` (B, K') readout or None."""
+
+    logits: Tensor
+    pixels: Tensor
+    dense: Tensor | None
 
 
 def _block(c_in: int, c_out: int, stride: int) -> nn.Sequential:
@@ -76,20 +85,25 @@ class PointerGraspNet(nn.Module):
         self.image_layers = nn.Sequential(  # (B, 6 + 2, s, s) -> (B, c, s/4, s/4)
             _block(IN_CHANNELS + 2, c, 2), _block(c, c, 2), _block(c, c, 1)
         )
-        self.motor = nn.Sequential(nn.Linear(MOTION_DIM, c), nn.ReLU(inplace=True), nn.Linear(c, c))
-        self.locator = nn.Sequential(  # (B*N, c + 2, s/4, s/4) -> (B*N, 2)
+        self.projective = config.forward_model == "projective"
+        if not self.projective:
+            self.motor = nn.Sequential(
+                nn.Linear(MOTION_DIM, c), nn.ReLU(inplace=True), nn.Linear(c, c)
+            )
+        self.locator = nn.Sequential(  # (B*N, c + 2, s/4, s/4) -> (B*N, 2), projective (B, 11)
             _block(c + 2, c, 2),
             _block(c, c, 2),
             nn.Flatten(),
             nn.Linear(c * (s // 16) ** 2, config.fc_units),
             nn.ReLU(inplace=True),
-            nn.Linear(config.fc_units, 2),
+            nn.Linear(config.fc_units, 11 if self.projective else 2),
         )
         self.patch_layers = nn.Sequential(  # (B*N, 3, p, p) -> (B*N, c * (p/4)^2)
             _block(3 * self.patch_frames, c, 1), _block(c, c, 2), _block(c, c, 2), nn.Flatten()
         )
+        self.head_motion = 2 if config.head_motion == "yaw" else MOTION_DIM
         self.success = nn.Sequential(
-            nn.Linear(c * (p // 4) ** 2 + 2, config.fc_units),
+            nn.Linear(c * (p // 4) ** 2 + self.head_motion, config.fc_units),
             nn.ReLU(inplace=True),
             nn.Linear(config.fc_units, 1),
         )
@@ -113,6 +127,14 @@ class PointerGraspNet(nn.Module):
         fmap, _ = features
         b, c, h, w = fmap.shape
         n = motions.shape[1]
+        if self.projective:  # q and A from the images once, then each motion's pixel
+            qa = self.locator(torch.cat([fmap, coordinates(b, h, w, fmap)], 1))
+            moved = torch.einsum("bij,bnj->bni", qa[:, 2:].reshape(b, 3, 3), motions[..., :3])
+            moved = moved / self.config.motion_scale
+            pixels: Tensor = (qa[:, None, :2] + moved[..., :2]) / (1 + moved[..., 2:]).clamp(
+                min=0.1
+            )
+            return pixels
         m = self.motor(motions * self.motion_gain)  # (B, N, C)
         joined = (fmap.unsqueeze(1) + m[..., None, None]).reshape(b * n, c, h, w)
         joined = torch.cat([joined, coordinates(b * n, h, w, joined)], 1)
@@ -120,12 +142,14 @@ class PointerGraspNet(nn.Module):
         return out.reshape(b, n, 2)
 
     def score(self, features: PointerFeatures, motions: Tensor, pixels: Tensor) -> Tensor:
-        """Logits (B, N) of the patches at ``pixels`` (B, N, 2) with each motion's yaw."""
+        """Logits (B, N) of the patches at ``pixels`` (B, N, 2) with each motion's yaw (or
+        all of it, ``head_motion="motion"``)."""
         _, i0 = features
         b, n = motions.shape[:2]
         where = pixels.clamp(-1.2, 1.2).reshape(b * n, 2)
         crops = patches(i0.repeat_interleave(n, 0), where, self.config.patch_size)
-        joined = torch.cat([self.patch_layers(crops), motions[..., 3:].reshape(b * n, 2)], 1)
+        read = (motions * self.motion_gain)[..., MOTION_DIM - self.head_motion :]
+        joined = torch.cat([self.patch_layers(crops), read.reshape(b * n, -1)], 1)
         out: Tensor = self.success(joined)
         return out.reshape(b, n)
 
@@ -150,13 +174,13 @@ class PointerGraspNet(nn.Module):
 
     @overload
     def forward(
-        self, images: Tensor, motions: Tensor, teacher: Tensor
-    ) -> tuple[Tensor, Tensor]: ...
-
-    @overload
-    def forward(
-        self, images: Tensor, motions: Tensor, teacher: Tensor, dense: Tensor
-    ) -> tuple[Tensor, Tensor, Tensor]: ...
+        self,
+        images: Tensor,
+        motions: Tensor,
+        teacher: Tensor,
+        dense: Tensor | None = None,
+        targets: Tensor | None = None,
+    ) -> PointerOutputs: ...
 
     def forward(
         self,
@@ -164,21 +188,22 @@ class PointerGraspNet(nn.Module):
         motions: Tensor,
         teacher: Tensor | None = None,
         dense: Tensor | None = None,
-    ) -> Tensor | tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor]:
+        targets: Tensor | None = None,
+    ) -> Tensor | PointerOutputs:
         """images: (B, 6, s, s), motions: (B, 5) -> logits (B,).
 
         With ``teacher`` (B, 2) (training): the success head reads the patch at the
         teacher's pixel where it is finite, at the predicted one elsewhere (the
-        prediction detached there), and the result is ``(logits (B,), predicted
-        pixels (B, 2))``; with ``dense`` pixels (B, K, 2) as well, their dense readout
-        (B, K) comes third (:meth:`dense`)."""
+        prediction detached there), and the result is :class:`PointerOutputs`: the
+        logits, the predicted pixels of p_T and of the poses ``targets`` (B, K, 5) leads
+        to, and with ``dense`` pixels (B, K', 2) their dense readout (:meth:`dense`)."""
         features = self.trunk(images)
         v = motions.unsqueeze(1)
-        pixels = self.locate(features, v)
         if teacher is None:
-            return self.score(features, v, pixels).squeeze(1)
+            return self.score(features, v, self.locate(features, v)).squeeze(1)
+        goals = v if targets is None else torch.cat([v, targets], 1)
+        pixels = self.locate(features, goals)
         forced = torch.where(teacher.isfinite(), teacher, pixels[:, 0].detach())
         logits = self.score(features, v, forced.unsqueeze(1)).squeeze(1)
-        if dense is None:
-            return logits, pixels[:, 0]
-        return logits, pixels[:, 0], self.dense(features[1], dense)
+        readout = None if dense is None else self.dense(features[1], dense)
+        return PointerOutputs(logits, pixels, readout)

@@ -62,6 +62,10 @@ class TrainConfig(Config):
     #: object (simulator ground truth, a training aid), and that loss's weight
     dense_points: int = Field(default=0, ge=0)
     dense_weight: float = Field(default=1.0, ge=0)
+    #: pointer networks: K more forward-model targets per training sample beside p_T,
+    #: from its own attempt: the motion from p_t to another pose the attempt passed
+    #: through (drawn anew each epoch) and that pose's pixel (calibrated data only)
+    forward_targets: int = Field(default=0, ge=0)
     seed: int = 0
     # validation split: None = the highest robot id when there are >= 2 robots
     val_robots: list[int] | None = None
@@ -83,6 +87,8 @@ class TrainConfig(Config):
             self.model.architecture == "pointer" and self.model.dense_readout
         ):
             raise ValueError("dense_points: needs a pointer model with dense_readout: true")
+        if self.forward_targets and self.model.architecture != "pointer":
+            raise ValueError("forward_targets: needs a pointer model (architecture: pointer)")
         return self
 
 

@@ -149,8 +149,10 @@ def _device(d: _Dist, device: str | None) -> torch.device:
 class Batch:
     """Network inputs: images (B, 6, crop, crop) float, motions (B, 5), labels (B,), and
     for pointer networks the pixel of p_T (B, 2) in the crop's [-1, 1] coordinates (NaN
-    where the data has no calibration), else None; with dense targets their pixels
-    (B, K, 2) in the same coordinates and the targets (B, K)."""
+    where the data has no calibration), else None; then also the dense targets' pixels
+    (B, K, 2) in the same coordinates and the targets (B, K), and the forward model's
+    further targets: motions (B, K', 5) and the pixels they lead to (B, K', 2); K and K'
+    may be 0."""
 
     images: torch.Tensor
     motions: torch.Tensor
@@ -158,6 +160,8 @@ class Batch:
     pixels: torch.Tensor | None = None
     dense_pixels: torch.Tensor | None = None
     dense_targets: torch.Tensor | None = None
+    target_motions: torch.Tensor | None = None
+    target_pixels: torch.Tensor | None = None
 
 
 def prepare_batch(
@@ -167,9 +171,9 @@ def prepare_batch(
     generator: torch.Generator | None,
 ) -> Batch:
     """Dataset items -> network inputs: random crops with ``generator`` (training), centre
-    crops without (validation, as the predictor does), normalised, on ``device``. A fifth
-    item (the pixel of p_T, from ``GraspSamples(pixels=True)``) follows its crop, and so do
-    a sixth and seventh (dense pixels and targets, ``GraspSamples(dense=K)``)."""
+    crops without (validation, as the predictor does), normalised, on ``device``. The
+    pixels of ``GraspSamples(pixels=True)``'s further items (p_T's, the dense targets',
+    the forward targets') follow the crop."""
     i0, it, v, y = batch[:4]
     images = pair(i0, it)
     b, _, h, w = images.shape
@@ -179,16 +183,21 @@ def prepare_batch(
         tops, lefts = [(h - crop) // 2] * b, [(w - crop) // 2] * b
     images = crop_at(images, tops, lefts, crop)
     corner = torch.tensor([lefts, tops], dtype=torch.float32).T  # (B, 2): x, y
-    pixels = ((batch[4] - corner) / crop * 2 - 1).to(device) if len(batch) > 4 else None
-    dense = None
-    if len(batch) > 6:
-        dense = ((batch[5] - corner[:, None]) / crop * 2 - 1).to(device), batch[6].to(device)
+    located: list[torch.Tensor | None] = [None] * 5
+    if len(batch) > 4:
+        _, _, _, _, pixel, dense_px, dense, goals, goal_px = batch
+        located = [
+            (pixel - corner) / crop * 2 - 1,
+            (dense_px - corner[:, None]) / crop * 2 - 1,
+            dense,
+            goals,
+            (goal_px - corner[:, None]) / crop * 2 - 1,
+        ]
     return Batch(
         normalize(images.to(device, non_blocking=True)),
         v.to(device),
         y.to(device),
-        pixels,
-        *(dense or (None, None)),
+        *(None if t is None else t.to(device) for t in located),
     )
 
 
@@ -211,8 +220,9 @@ def train_step(
     thresholds, while the rare successes pull w times harder.
 
     A batch with pixels trains a pointer network: ``pointer`` = (weight of the forward
-    model's squared pixel error, teacher-forcing fraction), see :class:`TrainConfig`; one
-    with dense targets adds ``dense_weight`` times the dense readout's squared error."""
+    model's squared pixel error, over p_T's pixel and the further targets', and the
+    teacher-forcing fraction), see :class:`TrainConfig`; dense targets add
+    ``dense_weight`` times the dense readout's squared error."""
     x, v, y = batch.images, batch.motions, batch.labels
     aux: torch.Tensor | float = 0.0  # the pointer's losses beside the success loss
     with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=amp):
@@ -222,15 +232,23 @@ def train_step(
             weight, teacher = pointer
             use = torch.rand(len(y), 1, generator=generator).to(x.device) < teacher
             forced = torch.where(use, batch.pixels, torch.full_like(batch.pixels, math.nan))
-            if batch.dense_pixels is None or batch.dense_targets is None:
-                logits, predicted = model(x, v, forced)
-            else:
+            where, known = None, None
+            if batch.dense_pixels is not None and batch.dense_pixels.shape[1]:
+                assert batch.dense_targets is not None
                 known = batch.dense_targets.isfinite() & batch.dense_pixels.isfinite().all(-1)
                 where = torch.where(known[..., None], batch.dense_pixels, 0.0)
-                logits, predicted, readout = model(x, v, forced, where)
-                aux = dense_weight * _masked_mean(readout.float() - batch.dense_targets, known)
-            known = batch.pixels.isfinite().all(1)
-            aux = aux + weight * _masked_mean(predicted.float() - batch.pixels, known[:, None])
+            goals = batch.target_motions
+            if goals is not None and not goals.shape[1]:
+                goals = None
+            out = model(x, v, forced, where, goals)
+            logits = out.logits
+            if out.dense is not None and known is not None:
+                aux = dense_weight * _masked_mean(out.dense.float() - batch.dense_targets, known)
+            truth = batch.pixels[:, None]
+            if out.pixels.shape[1] > 1 and batch.target_pixels is not None:
+                truth = torch.cat([truth, batch.target_pixels], 1)
+            seen = truth.isfinite().all(-1, keepdim=True)
+            aux = aux + weight * _masked_mean(out.pixels.float() - truth, seen)
     w = torch.tensor(positive_weight, device=logits.device)  # w = 1: the plain loss
     loss = binary_cross_entropy_with_logits(logits.float() + w.log(), y, pos_weight=w)
     optimizer.zero_grad(set_to_none=True)
@@ -755,6 +773,7 @@ def _sample_sets(
         pixels=pixels,
         dense=config.dense_points,
         dense_margin=side - config.model.crop_size,  # inside every random crop
+        targets=config.forward_targets,
     )
     train_set: Dataset[Sample] = samples
     if config.final_step_repeat > 1:  # each attempt's last step listed that many times
