@@ -7,7 +7,10 @@ If the oracle's AUC is much higher, a better forward model is the next step; if 
 success head is. Also the AUC with the patch at a random other sample's true pixel (the
 head's reading of the scene alone), and where the forward model errs: its error's
 quantiles (pixels of the crop), both AUCs by error band and by the motion's length (in
-thirds), and the AUC with the true pixel given only to the worst tenth of the errors.
+thirds) and by whether the gripper at I_t lies inside the crop, the AUC with the true
+pixel given only to the worst tenth of the errors, and the AUC with every error scaled by
+0, 0.25, ..., 1 (the pixel moved that fraction of the way from the true one to the
+predicted one: what a forward model that errs less would give with the same head).
 Prints one JSON document.
 
     .venv/bin/python benchmarks/diagnostics/pointer_oracle.py DATA --checkpoint RUN
@@ -23,7 +26,8 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from handeye.data.dataset import GraspSamples
+from handeye.data.dataset import GraspSamples, pose_pixels
+from handeye.data.shards import read_records
 from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
 from handeye.model.pointer import PointerGraspNet
 from handeye.train.metrics import roc_auc
@@ -41,11 +45,14 @@ def main() -> int:
         ap.error(f"--checkpoint: {a.checkpoint} is not a pointer network")
     samples = GraspSamples(a.data, cache=True, pixels=True)
     moving = np.flatnonzero(~samples.final_step())
+    crop = model.config.crop_size
+    in_view = _gripper_in_crop(a.data, samples, crop)[moving]
     loader = DataLoader(torch.utils.data.Subset(samples, moving.tolist()), batch_size=256)
     rng = torch.Generator().manual_seed(a.seed)
+    scales = (0.0, 0.25, 0.5, 0.75, 1.0)
     scores: dict[str, list[np.ndarray]] = {"predicted": [], "true": [], "other": []}
+    scaled: dict[float, list[np.ndarray]] = {f: [] for f in scales}
     labels, errors, lengths = [], [], []
-    crop = model.config.crop_size
     model.eval()
     with torch.inference_mode():
         for items in loader:
@@ -65,6 +72,9 @@ def main() -> int:
                 ("other", other[:, None]),
             ):
                 scores[name].append(torch.sigmoid(model.score(features, v, pixels)[:, 0]).numpy())
+            for f in scales:
+                pixels = truth[:, None] + f * (predicted - truth[:, None])
+                scaled[f].append(torch.sigmoid(model.score(features, v, pixels)[:, 0]).numpy())
             labels.append(batch.labels.numpy())
     y = np.concatenate(labels)
     p = {k: np.concatenate(v) for k, v in scores.items()}
@@ -101,12 +111,30 @@ def main() -> int:
             f"{lo:.2f}-{hi:.2f} m": aucs((length >= lo) & (length <= hi))
             for lo, hi in itertools.pairwise(thirds)
         },
+        "by_gripper_at_i_t": {"inside the crop": aucs(in_view), "outside": aucs(~in_view)},
         "auc_moving_true_pixel_for_the_worst_tenth": roc_auc(
             np.where(worst, p["true"], p["predicted"]), y
         ),
+        "auc_moving_error_scaled_by": {
+            f"{f:g}": round(roc_auc(np.concatenate(scaled[f]), y), 4) for f in scales
+        },
     }
     print(json.dumps(result, indent=2))
     return 0
+
+
+def _gripper_in_crop(data: str, samples: GraspSamples, crop: int) -> np.ndarray:
+    """Per sample, whether the gripper's pose at I_t projects inside the centre crop
+    (from the recorded calibration; False where unknown)."""
+    inside: dict[str, np.ndarray] = {}
+    for record in read_records(data, columns=["images"]):
+        h, w = record.images[0].shape[:2]
+        uv = pose_pixels(record.poses, record.extra) * np.array([w, h])
+        lo = np.array([w - crop, h - crop]) / 2
+        inside[record.episode_id] = (uv >= lo).all(1) & (uv <= lo + crop).all(1)
+    ids = samples.index.column("episode_id").to_pylist()
+    steps = samples.index.column("steps").to_pylist()
+    return np.concatenate([inside[e][:s] for e, s in zip(ids, steps, strict=True)])
 
 
 if __name__ == "__main__":

@@ -85,7 +85,14 @@ class PointerGraspNet(nn.Module):
         self.image_layers = nn.Sequential(  # (B, 6 + 2, s, s) -> (B, c, s/4, s/4)
             _block(IN_CHANNELS + 2, c, 2), _block(c, c, 2), _block(c, c, 1)
         )
-        self.projective = config.forward_model == "projective"
+        self.projective = config.forward_model in ("projective", "heatmap")
+        # heatmap: q is the expected cell of a softmax over the map (soft-argmax), plus
+        # the locator's own two outputs as a correction
+        self.heat = (
+            nn.Sequential(_block(c + 2, c, 1), nn.Conv2d(c, 1, 1))
+            if config.forward_model == "heatmap"
+            else None
+        )
         if not self.projective:
             self.motor = nn.Sequential(
                 nn.Linear(MOTION_DIM, c), nn.ReLU(inplace=True), nn.Linear(c, c)
@@ -128,7 +135,12 @@ class PointerGraspNet(nn.Module):
         b, c, h, w = fmap.shape
         n = motions.shape[1]
         if self.projective:  # q and A from the images once, then each motion's pixel
-            qa = self.locator(torch.cat([fmap, coordinates(b, h, w, fmap)], 1))
+            located = torch.cat([fmap, coordinates(b, h, w, fmap)], 1)
+            qa = self.locator(located)
+            if self.heat is not None:
+                weights = self.heat(located).flatten(1).softmax(1)  # (B, h * w)
+                cells = coordinates(1, h, w, fmap).flatten(2)[0] * (1 - 1 / w)  # centres
+                qa = torch.cat([qa[:, :2] + weights @ cells.T, qa[:, 2:]], 1)
             moved = torch.einsum("bij,bnj->bni", qa[:, 2:].reshape(b, 3, 3), motions[..., :3])
             moved = moved / self.config.motion_scale
             pixels: Tensor = (qa[:, None, :2] + moved[..., :2]) / (1 + moved[..., 2:]).clamp(
