@@ -249,19 +249,3 @@ def test_projective_forward_model_is_a_pinhole_camera_of_the_move() -> None:
     uv, front = project(gripper + moves[0], view, k)
     assert front.all()
     np.testing.assert_allclose(got, uv / 16 - 1, atol=1e-4)
-
-
-def test_the_success_head_reads_all_of_v_only_when_asked() -> None:
-    x, v = torch.randn(2, 6, 32, 32), torch.zeros(2, 3, 5)
-    v[..., 4] = 1.0
-    longer = v.clone()
-    longer[..., :3] = 0.2  # the same yaw, another translation
-    pixels = torch.zeros(2, 3, 2)  # read at fixed pixels: only the motion input can differ
-    for reads, follows in (("yaw", False), ("motion", True)):
-        torch.manual_seed(0)
-        model = build_model(SMALL.model_copy(update={"head_motion": reads})).eval()
-        features = model.trunk(x)
-        with torch.no_grad():
-            before, after = model.score(features, v, pixels), model.score(features, longer, pixels)
-        assert before.shape == (2, 3)
-        assert torch.allclose(before, after) is not follows, reads

@@ -81,14 +81,8 @@ class ModelConfig(Config):
     #: ``projective``: the image map alone gives, through the same layers, the gripper's
     #: pixel q in I_t and a 3x3 matrix A, and the pixel of p_t + v is (q + A_xy v) /
     #: (1 + A_z v): a pinhole camera's image of the point v away from the gripper, so
-    #: exact for any length of move once q and A are right (no calibration is input).
-    #: ``heatmap``: the same, with q the softmax-weighted mean of the map's cells
-    #: (soft-argmax) plus the FC's correction
-    forward_model: Literal["mlp", "projective", "heatmap"] = "mlp"
-    #: pointer only: what of the motion the success head reads beside its patch: ``yaw``,
-    #: the change of yaw (sin, cos); ``motion``, all of v (dx, dy, dz scaled as for the
-    #: forward model, and the yaw's sin, cos): how long and steep the last approach is
-    head_motion: Literal["yaw", "motion"] = "yaw"
+    #: exact for any length of move once q and A are right (no calibration is input)
+    forward_model: Literal["mlp", "projective"] = "mlp"
 
     @model_validator(mode="after")
     def _check_sizes(self) -> ModelConfig:

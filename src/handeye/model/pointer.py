@@ -85,14 +85,7 @@ class PointerGraspNet(nn.Module):
         self.image_layers = nn.Sequential(  # (B, 6 + 2, s, s) -> (B, c, s/4, s/4)
             _block(IN_CHANNELS + 2, c, 2), _block(c, c, 2), _block(c, c, 1)
         )
-        self.projective = config.forward_model in ("projective", "heatmap")
-        # heatmap: q is the expected cell of a softmax over the map (soft-argmax), plus
-        # the locator's own two outputs as a correction
-        self.heat = (
-            nn.Sequential(_block(c + 2, c, 1), nn.Conv2d(c, 1, 1))
-            if config.forward_model == "heatmap"
-            else None
-        )
+        self.projective = config.forward_model == "projective"
         if not self.projective:
             self.motor = nn.Sequential(
                 nn.Linear(MOTION_DIM, c), nn.ReLU(inplace=True), nn.Linear(c, c)
@@ -108,9 +101,8 @@ class PointerGraspNet(nn.Module):
         self.patch_layers = nn.Sequential(  # (B*N, 3, p, p) -> (B*N, c * (p/4)^2)
             _block(3 * self.patch_frames, c, 1), _block(c, c, 2), _block(c, c, 2), nn.Flatten()
         )
-        self.head_motion = 2 if config.head_motion == "yaw" else MOTION_DIM
         self.success = nn.Sequential(
-            nn.Linear(c * (p // 4) ** 2 + self.head_motion, config.fc_units),
+            nn.Linear(c * (p // 4) ** 2 + 2, config.fc_units),
             nn.ReLU(inplace=True),
             nn.Linear(config.fc_units, 1),
         )
@@ -135,12 +127,7 @@ class PointerGraspNet(nn.Module):
         b, c, h, w = fmap.shape
         n = motions.shape[1]
         if self.projective:  # q and A from the images once, then each motion's pixel
-            located = torch.cat([fmap, coordinates(b, h, w, fmap)], 1)
-            qa = self.locator(located)
-            if self.heat is not None:
-                weights = self.heat(located).flatten(1).softmax(1)  # (B, h * w)
-                cells = coordinates(1, h, w, fmap).flatten(2)[0] * (1 - 1 / w)  # centres
-                qa = torch.cat([qa[:, :2] + weights @ cells.T, qa[:, 2:]], 1)
+            qa = self.locator(torch.cat([fmap, coordinates(b, h, w, fmap)], 1))
             moved = torch.einsum("bij,bnj->bni", qa[:, 2:].reshape(b, 3, 3), motions[..., :3])
             moved = moved / self.config.motion_scale
             pixels: Tensor = (qa[:, None, :2] + moved[..., :2]) / (1 + moved[..., 2:]).clamp(
@@ -154,14 +141,12 @@ class PointerGraspNet(nn.Module):
         return out.reshape(b, n, 2)
 
     def score(self, features: PointerFeatures, motions: Tensor, pixels: Tensor) -> Tensor:
-        """Logits (B, N) of the patches at ``pixels`` (B, N, 2) with each motion's yaw (or
-        all of it, ``head_motion="motion"``)."""
+        """Logits (B, N) of the patches at ``pixels`` (B, N, 2) with each motion's yaw."""
         _, i0 = features
         b, n = motions.shape[:2]
         where = pixels.clamp(-1.2, 1.2).reshape(b * n, 2)
         crops = patches(i0.repeat_interleave(n, 0), where, self.config.patch_size)
-        read = (motions * self.motion_gain)[..., MOTION_DIM - self.head_motion :]
-        joined = torch.cat([self.patch_layers(crops), read.reshape(b * n, -1)], 1)
+        joined = torch.cat([self.patch_layers(crops), motions[..., 3:].reshape(b * n, 2)], 1)
         out: Tensor = self.success(joined)
         return out.reshape(b, n)
 
