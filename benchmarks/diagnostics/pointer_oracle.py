@@ -10,7 +10,9 @@ quantiles (pixels of the crop), both AUCs by error band and by the motion's leng
 thirds) and by whether the gripper at I_t lies inside the crop, the AUC with the true
 pixel given only to the worst tenth of the errors, and the AUC with every error scaled by
 0, 0.25, ..., 1 (the pixel moved that fraction of the way from the true one to the
-predicted one: what a forward model that errs less would give with the same head).
+predicted one: what a forward model that errs less would give with the same head), and
+the AUC of the head's probability averaged over the predicted pixel and its 8
+neighbours r = 2, 3, 4 pixels away (a test-time average over where the pointer may err).
 Prints one JSON document.
 
     .venv/bin/python benchmarks/diagnostics/pointer_oracle.py DATA --checkpoint RUN
@@ -52,6 +54,9 @@ def main() -> int:
     scales = (0.0, 0.25, 0.5, 0.75, 1.0)
     scores: dict[str, list[np.ndarray]] = {"predicted": [], "true": [], "other": []}
     scaled: dict[float, list[np.ndarray]] = {f: [] for f in scales}
+    radii = (2, 3, 4)
+    around: dict[int, list[np.ndarray]] = {r: [] for r in radii}
+    grid = torch.tensor([[dx, dy] for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=torch.float32)
     labels, errors, lengths = [], [], []
     model.eval()
     with torch.inference_mode():
@@ -75,6 +80,10 @@ def main() -> int:
             for f in scales:
                 pixels = truth[:, None] + f * (predicted - truth[:, None])
                 scaled[f].append(torch.sigmoid(model.score(features, v, pixels)[:, 0]).numpy())
+            for r in radii:
+                pixels = predicted + grid * (2 * r / crop)  # (B, 9, 2): r pixels apart
+                logits = model.score(features, v.expand(-1, len(grid), -1), pixels)
+                around[r].append(torch.sigmoid(logits).mean(1).numpy())
             labels.append(batch.labels.numpy())
     y = np.concatenate(labels)
     p = {k: np.concatenate(v) for k, v in scores.items()}
@@ -117,6 +126,9 @@ def main() -> int:
         ),
         "auc_moving_error_scaled_by": {
             f"{f:g}": round(roc_auc(np.concatenate(scaled[f]), y), 4) for f in scales
+        },
+        "auc_moving_averaged_over_9_pixels_r_apart": {
+            f"{r} px": round(roc_auc(np.concatenate(around[r]), y), 4) for r in radii
         },
     }
     print(json.dumps(result, indent=2))
