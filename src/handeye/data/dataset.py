@@ -219,9 +219,11 @@ class GraspSamples(Dataset[Sample]):
         goals = torch.zeros(self.targets, 5)
         goals[:, 4] = 1.0  # "close now" where the attempt has too few poses
         goal_px = torch.full((self.targets, 2), math.nan)
-        pick = torch.randperm(len(pose_px))[: self.targets].numpy()
-        goals[: len(pick)] = torch.from_numpy(encode_motion(motion(poses[t - 1 : t], poses[pick])))
-        goal_px[: len(pick)] = torch.from_numpy(pose_px[pick]) * size
+        if self.targets:  # nothing drawn per item unless asked for
+            pick = torch.randperm(len(pose_px))[: self.targets].numpy()
+            moves = encode_motion(motion(poses[t - 1 : t], poses[pick]))
+            goals[: len(pick)] = torch.from_numpy(moves)
+            goal_px[: len(pick)] = torch.from_numpy(pose_px[pick]) * size
         return (  # type: ignore[return-value]
             *item,
             torch.from_numpy(pixel) * size,

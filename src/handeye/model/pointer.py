@@ -130,9 +130,8 @@ class PointerGraspNet(nn.Module):
             qa = self.locator(torch.cat([fmap, coordinates(b, h, w, fmap)], 1))
             moved = torch.einsum("bij,bnj->bni", qa[:, 2:].reshape(b, 3, 3), motions[..., :3])
             moved = moved / self.config.motion_scale
-            pixels: Tensor = (qa[:, None, :2] + moved[..., :2]) / (1 + moved[..., 2:]).clamp(
-                min=0.1
-            )
+            depth = (1 + moved[..., 2:]).clamp(min=0.1)  # relative to the gripper's, > 0
+            pixels: Tensor = (qa[:, None, :2] + moved[..., :2]) / depth
             return pixels
         m = self.motor(motions * self.motion_gain)  # (B, N, C)
         joined = (fmap.unsqueeze(1) + m[..., None, None]).reshape(b * n, c, h, w)
