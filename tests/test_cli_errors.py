@@ -5,11 +5,11 @@ the file, key or flag at fault, exit status 2, no traceback and nothing left beh
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from handeye.cli import _COMMANDS, _DATA_COMMANDS, build_parser, main
@@ -49,9 +49,14 @@ def dataset(tmp_path: Path) -> Path:
 # ---------------------------------------------------------------- checkpoints
 
 
+def foreign_bytes(n: int) -> bytes:
+    """Seeded noise that opens like pickle protocol 54, on which torch warns before it fails."""
+    return b"\x80\x36" + np.random.default_rng(n).bytes(n - 2)
+
+
 def test_random_bytes_as_checkpoint(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / "random.pt"
-    bad.write_bytes(os.urandom(4096))
+    bad.write_bytes(foreign_bytes(4096))
     out = tmp_path / "out" / "model.pt"
     line = refused(["export", str(bad), "--out", str(out)], capsys, str(bad))
     assert "weights_only" not in line and "not a readable checkpoint" in line
@@ -70,7 +75,7 @@ def test_debug_flag_and_environment_show_the_traceback(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     bad = tmp_path / "random.pt"
-    bad.write_bytes(os.urandom(256))
+    bad.write_bytes(foreign_bytes(256))
     argv = ["export", str(bad), "--out", str(tmp_path / "m.pt")]
     with pytest.raises(HandeyeError, match="not a readable checkpoint"):
         main(["--debug", *argv])
@@ -83,7 +88,7 @@ def test_a_refused_collect_leaves_no_out_folder(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     bad = tmp_path / "random.pt"
-    bad.write_bytes(os.urandom(256))
+    bad.write_bytes(foreign_bytes(256))
     out = tmp_path / "collected"
     argv = ["collect", "--attempts", "2", "--robots", "1", "--checkpoint", str(bad)]
     refused([*argv, "--out", str(out)], capsys, str(bad))
@@ -106,7 +111,7 @@ def test_an_unexpected_error_keeps_its_traceback(
 def test_the_installed_command_prints_one_line(tmp_path: Path) -> None:
     """The real process: no import-time lines from PyBullet, no traceback."""
     bad = tmp_path / "random.pt"
-    bad.write_bytes(os.urandom(512))
+    bad.write_bytes(foreign_bytes(512))
     argv = [sys.executable, "-m", "handeye.cli", "export", str(bad), "--out", "m.pt"]
     done = subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert done.returncode == 2

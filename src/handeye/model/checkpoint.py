@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -127,7 +128,11 @@ def load_checkpoint(
     if not p.is_file():
         raise CheckpointError(f"{p}: checkpoint not found (expected a file from save_checkpoint)")
     try:
-        raw = torch.load(p, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():
+            # a foreign file whose first bytes look like another pickle protocol makes
+            # torch warn before it fails; the error below says all there is to say
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")
+            raw = torch.load(p, map_location=map_location, weights_only=True)
     except Exception as e:  # torch raises several types for foreign or corrupt files
         # torch's own message suggests weights_only=False, which would run pickled code
         raise CheckpointError(
