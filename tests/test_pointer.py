@@ -249,3 +249,56 @@ def test_projective_forward_model_is_a_pinhole_camera_of_the_move() -> None:
     uv, front = project(gripper + moves[0], view, k)
     assert front.all()
     np.testing.assert_allclose(got, uv / 16 - 1, atol=1e-4)
+
+
+def test_average_radius_averages_the_probability_over_nine_pixels() -> None:
+    """head() with average_radius r: the mean probability of score() at the predicted
+    pixel moved by -r, 0, +r pixels along x and y; 0 gives score() there alone."""
+    torch.manual_seed(0)
+    plain = build_model(SMALL).eval()
+    averaged = build_model(SMALL.model_copy(update={"average_radius": 3})).eval()
+    averaged.load_state_dict(plain.state_dict())
+    images, v = torch.randn(2, 6, 32, 32), torch.randn(2, 4, 5)
+    with torch.no_grad():
+        features = plain.trunk(images)
+        pixels = plain.locate(features, v)
+        alone = plain.score(features, v, pixels)
+        np.testing.assert_allclose(plain.head(features, v), alone)
+        shift = 3 * 2 / SMALL.crop_size
+        probs = [
+            torch.sigmoid(plain.score(features, v, pixels + torch.tensor([dx, dy]) * shift))
+            for dx in (-1, 0, 1)
+            for dy in (-1, 0, 1)
+        ]
+        want = torch.stack(probs).mean(0)
+        got = torch.sigmoid(averaged.head(features, v))
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-6)
+        assert not torch.allclose(got, torch.sigmoid(alone), atol=1e-4)
+        np.testing.assert_allclose(torch.sigmoid(averaged(images, v[:, 0])), got[:, 0], rtol=1e-4)
+
+
+def test_pointer_jitter_moves_only_the_teacher_pixel_the_head_reads() -> None:
+    """train_step's jitter: the teacher-forced pixels are the true ones plus noise of that
+    standard deviation; the forward model's loss still aims at the true pixels."""
+    from handeye.train.trainer import Batch, train_step
+
+    seen: list[torch.Tensor] = []
+    model = build_model(SMALL)
+    plain_forward = model.forward
+
+    def recording(*args: torch.Tensor) -> object:
+        seen.append(args[2].clone())
+        return plain_forward(*args)
+
+    model.forward = recording  # type: ignore[method-assign]
+    n = 1000
+    truth = torch.rand(n, 2) - 0.5
+    batch = Batch(torch.randn(n, 6, 32, 32), torch.randn(n, 5), torch.ones(n), truth)
+    opt = torch.optim.SGD(model.parameters(), lr=0.0)
+    gen = torch.Generator().manual_seed(0)
+    train_step(model, opt, batch, pointer=(1.0, 1.0, 0.1), generator=gen)
+    train_step(model, opt, batch, pointer=(1.0, 1.0, 0.0), generator=gen)
+    jittered, exact = seen
+    torch.testing.assert_close(exact, truth)
+    assert abs(float((jittered - truth).std()) - 0.1) < 0.01
+    assert abs(float((jittered - truth).mean())) < 0.01

@@ -83,6 +83,11 @@ class ModelConfig(Config):
     #: (1 + A_z v): a pinhole camera's image of the point v away from the gripper, so
     #: exact for any length of move once q and A are right (no calibration is input)
     forward_model: Literal["mlp", "projective"] = "mlp"
+    #: pointer only: at inference (and validation), the success probability averaged
+    #: over the predicted pixel and its 8 neighbours this many pixels away, a 3x3 grid,
+    #: for where the forward model errs; 0 reads the predicted pixel alone. Training
+    #: reads one patch either way
+    average_radius: int = Field(default=0, ge=0)
 
     @model_validator(mode="after")
     def _check_sizes(self) -> ModelConfig:

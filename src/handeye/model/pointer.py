@@ -162,8 +162,20 @@ class PointerGraspNet(nn.Module):
         return out.reshape(b, k)
 
     def head(self, features: PointerFeatures, motions: Tensor) -> Tensor:
-        """motions: (B, N, 5) -> logits (B, N), at the predicted pixels."""
-        return self.score(features, motions, self.locate(features, motions))
+        """motions: (B, N, 5) -> logits (B, N), at the predicted pixels; with
+        ``average_radius`` r, the logit of the mean probability over the 3x3 grid of
+        pixels r apart centred there."""
+        pixels = self.locate(features, motions)
+        r = self.config.average_radius
+        if r == 0:
+            return self.score(features, motions, pixels)
+        b, n = motions.shape[:2]
+        steps = torch.tensor([-1.0, 0.0, 1.0], device=pixels.device, dtype=pixels.dtype)
+        grid = torch.cartesian_prod(steps, steps) * (2 * r / self.config.crop_size)  # (9, 2)
+        around = (pixels[:, :, None] + grid).reshape(b, n * 9, 2)
+        logits = self.score(features, motions.repeat_interleave(9, 1), around)
+        mean = torch.sigmoid(logits.float()).reshape(b, n, 9).mean(2)
+        return torch.logit(mean, eps=1e-6).to(logits.dtype)
 
     @overload
     def forward(self, images: Tensor, motions: Tensor) -> Tensor: ...
@@ -196,7 +208,7 @@ class PointerGraspNet(nn.Module):
         features = self.trunk(images)
         v = motions.unsqueeze(1)
         if teacher is None:
-            return self.score(features, v, self.locate(features, v)).squeeze(1)
+            return self.head(features, v).squeeze(1)
         goals = v if targets is None else torch.cat([v, targets], 1)
         pixels = self.locate(features, goals)
         forced = torch.where(teacher.isfinite(), teacher, pixels[:, 0].detach())

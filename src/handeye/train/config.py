@@ -57,6 +57,10 @@ class TrainConfig(Config):
     #: pointer networks: the fraction of training samples whose success head reads the
     #: patch at the true pixel of p_T instead of the predicted one (teacher forcing)
     pointer_teacher: float = Field(default=0.5, ge=0, le=1)
+    #: pointer networks: the standard deviation in pixels, per axis, of Gaussian noise
+    #: added to the true pixel a teacher-forced sample's success head reads, so that the
+    #: head learns to score where the forward model may point, not only the exact pixel
+    pointer_jitter: float = Field(default=0.0, ge=0)
     #: pointer networks with ``model.dense_readout``: K pixels of each I_0 whose patch's
     #: dense readout learns the distance from the table point under it to the nearest
     #: object (simulator ground truth, a training aid), and that loss's weight

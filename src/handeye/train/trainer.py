@@ -207,7 +207,7 @@ def train_step(
     batch: Batch,
     amp: bool = False,
     positive_weight: float = 1.0,
-    pointer: tuple[float, float] = (1.0, 0.5),
+    pointer: tuple[float, float, float] = (1.0, 0.5, 0.0),
     generator: torch.Generator | None = None,
     dense_weight: float = 1.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -220,8 +220,9 @@ def train_step(
     thresholds, while the rare successes pull w times harder.
 
     A batch with pixels trains a pointer network: ``pointer`` = (weight of the forward
-    model's squared pixel error, over p_T's pixel and the further targets', and the
-    teacher-forcing fraction), see :class:`TrainConfig`; dense targets add
+    model's squared pixel error, over p_T's pixel and the further targets', the
+    teacher-forcing fraction and the teacher pixel's noise in crop coordinates), see
+    :class:`TrainConfig`; dense targets add
     ``dense_weight`` times the dense readout's squared error."""
     x, v, y = batch.images, batch.motions, batch.labels
     aux: torch.Tensor | float = 0.0  # the pointer's losses beside the success loss
@@ -229,9 +230,13 @@ def train_step(
         if batch.pixels is None:
             logits = model(x, v)
         else:
-            weight, teacher = pointer
+            weight, teacher, jitter = pointer
             use = torch.rand(len(y), 1, generator=generator).to(x.device) < teacher
-            forced = torch.where(use, batch.pixels, torch.full_like(batch.pixels, math.nan))
+            told = batch.pixels
+            if jitter:
+                noise = torch.randn(told.shape, generator=generator).to(x.device)
+                told = told + jitter * noise
+            forced = torch.where(use, told, torch.full_like(batch.pixels, math.nan))
             where, known = None, None
             if batch.dense_pixels is not None and batch.dense_pixels.shape[1]:
                 assert batch.dense_targets is not None
@@ -564,7 +569,8 @@ def _train_epoch(run: _Run, loop: _Loop, bar: Bar) -> _Epoch:
         info="",
     )
     amp = config.amp and dev.type == "cuda"
-    pointer = (config.pointer_weight, config.pointer_teacher)
+    jitter = config.pointer_jitter * 2 / config.model.crop_size  # pixels -> [-1, 1]
+    pointer = (config.pointer_weight, config.pointer_teacher, jitter)
     run.model.train()
     e = _Epoch()
     for items in loader:
