@@ -25,7 +25,7 @@ other at every op.
 
     .venv/bin/python benchmarks/servo.py [--presets cpu,paper] [--decisions 50]
         [--paper-decisions 3] [--warmup 3] [--threads N] [--device cpu]
-        [--inference auto|fp32|bf16|reference] [--checkpoint runs/RUN]
+        [--inference auto|fp32|bf16|reference] [--checkpoint runs/RUN] [--model KEY=VALUE]
 """
 
 from __future__ import annotations
@@ -44,8 +44,16 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from handeye.config import ConfigError, config_over, parse_overrides
 from handeye.geometry import Workspace, encode_motion
-from handeye.model import MODEL_PRESETS, GraspModel, GraspPredictor, build_model, load_checkpoint
+from handeye.model import (
+    MODEL_PRESETS,
+    GraspModel,
+    GraspPredictor,
+    ModelConfig,
+    build_model,
+    load_checkpoint,
+)
 from handeye.model.checkpoint import resolve_checkpoint
 from handeye.model.predictor import Inference
 from handeye.servo.cem import to_table_height
@@ -176,7 +184,19 @@ def main() -> None:
         help="trained weights (file or run directory) instead of untrained ones; runs the "
         "preset whose config the checkpoint has, whatever --presets says",
     )
+    ap.add_argument(
+        "--model",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a model config key set on every preset (repeatable), e.g. average_radius=2; "
+        "the result's name says which",
+    )
     a = ap.parse_args()
+    try:
+        changes = parse_overrides(a.model)
+    except ConfigError as e:
+        ap.error(f"--model: {e}")
 
     presets = [p.strip() for p in a.presets.split(",") if p.strip()]
     unknown = [p for p in presets if p not in MODEL_PRESETS]
@@ -192,15 +212,21 @@ def main() -> None:
     else:
         for name in presets:
             torch.manual_seed(0)
-            nets[name] = (build_model(MODEL_PRESETS[name]), f"untrained-{name}")
+            try:
+                cfg = config_over(ModelConfig, MODEL_PRESETS[name].model_dump(), None, changes)
+            except ConfigError as e:
+                ap.error(f"--model: {e}")
+            label = "+".join([name, *a.model])
+            nets[label] = (build_model(cfg), f"untrained-{label}")
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     threads = a.threads or cores or 1
     torch.set_num_threads(threads)
 
     results: dict[str, object] = {}
     for name, (net, version) in nets.items():
-        n = a.paper_decisions if name == "paper" else a.decisions
-        warmup = min(a.warmup, 1) if name == "paper" else a.warmup
+        paper = name.startswith("paper")
+        n = a.paper_decisions if paper else a.decisions
+        warmup = min(a.warmup, 1) if paper else a.warmup
         results[name] = bench_preset(net, version, n, warmup, a.device, a.inference)
         print(f"{name}: {json.dumps(results[name])}", flush=True)
 
