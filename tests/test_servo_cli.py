@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from torch import nn
@@ -80,3 +81,10 @@ def test_servo_command_writes_frames_gif_and_summary(
         assert im.size == (72 * 4, 72 * 4)
     with Image.open(pngs[0]) as im:
         assert im.size == (72 * 4, 72 * 4)
+    with Image.open(out / "last_decisions.png") as im:  # one attempt: one framed tile
+        assert im.size == (72 * 4 + 8, 72 * 4 + 8)
+        colour = (40, 170, 60) if attempt["success"] else (200, 50, 40)
+        assert im.convert("RGB").getpixel((1, 1)) == colour
+        inner = np.asarray(im.convert("RGB"))[4:-4, 4:-4]
+    with Image.open(pngs[-1]) as last:
+        np.testing.assert_array_equal(inner, np.asarray(last.convert("RGB")))

@@ -1,7 +1,9 @@
 """Closed-loop grasping with a trained network in a simulated cell (``handeye servo``).
 
 Each attempt is written as a GIF plus PNG frames in which every step shows the CEM's
-sampled commands as lines coloured by predicted success (the paper's Fig. 3).
+sampled commands as lines coloured by predicted success (the paper's Fig. 3), and
+``last_decisions.png`` tiles every attempt's last decision, framed green (the grasp
+succeeded) or red.
 """
 
 from __future__ import annotations
@@ -10,8 +12,10 @@ import json
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
 
 from handeye.config import check_image_size
+from handeye.data.inspect import FAILURE_RGB, SUCCESS_RGB
 from handeye.model.predictor import GraspPredictor
 from handeye.progress import track
 from handeye.rollout.episode import AttemptConfig, run_attempt
@@ -19,6 +23,7 @@ from handeye.servo.servo import ServoConfig, ServoPolicy
 from handeye.servo.visualize import save_attempt
 from handeye.sim.cell import SimCell
 from handeye.sim.config import CellConfig
+from handeye.sim.sheet import grid_shape
 
 
 def run_servo(
@@ -70,6 +75,8 @@ def run_servo(
             cell.maintain()
     finally:
         cell.close()
+    if summaries:
+        write_last_decisions(out, [bool(s["success"]) for s in summaries])
     (out / "summary.json").write_text(
         json.dumps(
             {
@@ -82,3 +89,25 @@ def run_servo(
         )
     )
     return summaries
+
+
+def write_last_decisions(out: Path, successes: list[bool], border: int = 4) -> Path:
+    """Tile the last ``step_*.png`` of ``out/attempt_000``, ``attempt_001``, ... (one per
+    entry of ``successes``), each framed green or red, into ``out/last_decisions.png``."""
+    frames = []
+    for k in range(len(successes)):
+        last = sorted((out / f"attempt_{k:03d}").glob("step_*.png"))[-1]
+        with Image.open(last) as im:
+            frames.append(im.convert("RGB"))
+    w, h = frames[0].size
+    rows, cols = grid_shape(len(frames))
+    cw, ch = w + 2 * border, h + 2 * border
+    sheet = Image.new("RGB", (cols * cw, rows * ch), "white")
+    for k, (frame, success) in enumerate(zip(frames, successes, strict=True)):
+        r, c = divmod(k, cols)
+        colour = SUCCESS_RGB if success else FAILURE_RGB
+        sheet.paste(Image.new("RGB", (cw, ch), colour), (c * cw, r * ch))
+        sheet.paste(frame, (c * cw + border, r * ch + border))
+    path = out / "last_decisions.png"
+    sheet.save(path)
+    return path
