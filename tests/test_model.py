@@ -55,7 +55,7 @@ def test_presets_output_shape_and_parameter_count(name: str, pool3_side: int) ->
 
 def test_preset_sizes() -> None:
     assert (MODEL_PRESETS["paper"].image_size, MODEL_PRESETS["paper"].crop_size) == (512, 472)
-    assert (MODEL_PRESETS["cpu"].image_size, MODEL_PRESETS["cpu"].crop_size) == (72, 64)
+    assert (MODEL_PRESETS["cpu"].image_size, MODEL_PRESETS["cpu"].crop_size) == (64, 64)
 
 
 def test_trunk_output_matches_declared_feature_shape() -> None:
@@ -241,7 +241,8 @@ def test_fast_paths_score_fig3_like_the_reference(inference: Inference) -> None:
     reference = GraspPredictor(model, "m", inference="reference")
     fast = GraspPredictor(model, "m", inference=inference)
     rng = np.random.default_rng(1)
-    i0, it = rng.integers(0, 256, (2, 72, 72, 3), dtype=np.uint8)
+    s = model.config.image_size
+    i0, it = rng.integers(0, 256, (2, s, s, 3), dtype=np.uint8)
     motions = rng.normal(0.0, [0.1, 0.1, 0.1, 0.7, 0.7], (64, 5)).astype(np.float32)
     want = reference.score(i0, it, motions)
     got = fast.score(i0, it, motions)

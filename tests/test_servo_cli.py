@@ -1,5 +1,5 @@
 """`handeye servo` end to end: an untrained cpu-preset checkpoint drives the default cell
-(72x72 camera) and leaves a GIF, PNG frames and summary.json per attempt."""
+(64x64 camera) and leaves a GIF, PNG frames and summary.json per attempt."""
 
 from __future__ import annotations
 
@@ -78,11 +78,11 @@ def test_servo_command_writes_frames_gif_and_summary(
     assert [p.name for p in pngs] == [f"step_{i:03d}.png" for i in range(len(branches))]
     with Image.open(gif) as im:
         assert im.n_frames == len(branches)
-        assert im.size == (72 * 4, 72 * 4)
+        assert im.size == (64 * 4, 64 * 4)
     with Image.open(pngs[0]) as im:
-        assert im.size == (72 * 4, 72 * 4)
+        assert im.size == (64 * 4, 64 * 4)
     with Image.open(out / "last_decisions.png") as im:  # one attempt: one framed tile
-        assert im.size == (72 * 4 + 8, 72 * 4 + 8)
+        assert im.size == (64 * 4 + 8, 64 * 4 + 8)
         colour = (40, 170, 60) if attempt["success"] else (200, 50, 40)
         assert im.convert("RGB").getpixel((1, 1)) == colour
         inner = np.asarray(im.convert("RGB"))[4:-4, 4:-4]

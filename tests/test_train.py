@@ -181,7 +181,7 @@ def test_a_fit_from_trained_weights_averages_without_the_warm_up(
 
 
 def test_refusals(data: Path, tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match=r"dataset is 20x20 but the network takes 72x72"):
+    with pytest.raises(ConfigError, match=r"dataset is 20x20 but the network takes 64x64"):
         train(TRAIN_PRESETS["cpu"], data, tmp_path / "x", progress=False)
     with pytest.raises(TrainError, match="nothing to resume"):
         train(TINY, data, tmp_path / "empty", resume=True, progress=False)

@@ -36,9 +36,9 @@ class ConfigError(ValueError, HandeyeError):
     """A config file or override that does not fit its schema."""
 
 
-#: the square image side of the ``cpu`` network presets (72 stored, 64 cropped) and the
+#: the square image side of the ``cpu`` network presets (stored and seen whole) and the
 #: default camera; the ``paper`` presets' side (the paper's 512x512 crop of 640x512)
-CPU_IMAGE_SIZE = 72
+CPU_IMAGE_SIZE = 64
 PAPER_IMAGE_SIZE = 512
 
 #: settings that change where work runs, never its results: a rerun may change them

@@ -130,7 +130,13 @@ class ModelConfig(Config):
 MODEL_PRESETS: dict[str, ModelConfig] = {
     "paper": ModelConfig(image_size=PAPER_IMAGE_SIZE, crop_size=472, pool_strides=(3, 3, 2)),
     # the cpu preset's network (BENCHMARKS.md, "Learning": measured against cpu-fig3)
-    "cpu": ModelConfig(architecture="pointer", image_size=CPU_IMAGE_SIZE, crop_size=64, filters=32),
+    "cpu": ModelConfig(
+        architecture="pointer",
+        image_size=CPU_IMAGE_SIZE,
+        crop_size=CPU_IMAGE_SIZE,  # the whole view: no crop
+        filters=32,
+        forward_model="projective",
+    ),
     # Fig. 3 at the cpu preset's image size: what the pointer network replaced there
     "cpu-fig3": ModelConfig(image_size=CPU_IMAGE_SIZE, crop_size=64, pool_strides=(2, 2, 2)),
 }

@@ -147,7 +147,7 @@ def _cpu() -> ReproduceConfig:
     the previous network and takes one epoch (the first fit takes 5); and every robot's
     data is trained on (validation holds out 2% of the objects), as the paper evaluated
     on the robots that collected."""
-    # cache_mb: the 18,000 attempts' 72 px frames, about 1.3 GB, stay decoded in memory
+    # cache_mb: the 18,000 attempts' 64 px frames, about 1 GB, stay decoded in memory
     train = resolve_config(
         "cpu",
         epochs=5,

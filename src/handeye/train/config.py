@@ -97,7 +97,9 @@ class TrainConfig(Config):
 
 
 TRAIN_PRESETS: dict[str, TrainConfig] = {
-    "cpu": TrainConfig(name="cpu", model=MODEL_PRESETS["cpu"], epochs=10, batch_size=32),
+    "cpu": TrainConfig(
+        name="cpu", model=MODEL_PRESETS["cpu"], epochs=10, batch_size=32, pointer_jitter=1.5
+    ),
     # the paper's Fig. 3 at the cpu preset's size: the measured alternative to ``cpu``
     "cpu-fig3": TrainConfig(
         name="cpu-fig3", model=MODEL_PRESETS["cpu-fig3"], epochs=10, batch_size=32

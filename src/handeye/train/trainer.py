@@ -817,8 +817,9 @@ def train(
         h,
         s,
         images=f"{data_dir}: the dataset",
-        fix=f"the '{config.name}' config crops {s} px to {config.model.crop_size}; collect "
-        f"at {s} px or choose a preset/config whose model.image_size matches",
+        fix=f"the '{config.name}' config takes {s} px images; collect at {s} px (or "
+        f"resize: handeye data resize DIR --size {s} --out NEW) or choose a preset/config whose "
+        "model.image_size matches",
     )
     train_ids, val_ids, val_groups = train_val_split(index, config, train_attempts)
     if not train_ids:
