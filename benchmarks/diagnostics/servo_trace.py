@@ -1,0 +1,225 @@
+"""Diagnostic: Table 1's with-replacement sessions of one method, every attempt traced.
+
+Runs the sessions ``handeye evaluate --protocol with`` runs for one method and seed (the
+same attempts: the figures equal the evaluation's), and records for every attempt where
+the gripper closed, how far that is from the nearest object's centre (the simulator's
+ground truth, taken with the last image) and, for the servo, each decision's branch and
+its two scores. Prints one JSON document: successes, the attempts grouped by how many
+moves came before the close, success by closing distance, and how often CEM's best
+score sits at the network's highest output; ``--out`` keeps the rows.
+
+    .venv/bin/python benchmarks/diagnostics/servo_trace.py [--method servo]
+        [--checkpoint models/handeye-cpu.pt] [--objects train|novel] [--seed 1]
+        [--attempts 100] [--model KEY=VALUE] [--ties first|latest] [--random-yaw] [--out ROWS.json]
+
+``--model`` sets network config keys at inference (e.g. ``average_radius=1``);
+``--ties latest`` makes CEM's latest iteration win ties at the best score (its argmax
+takes the first otherwise); ``--random-yaw`` replaces the hand-engineered grasp's yaw
+by a uniform one (how much the yaw buys).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+from collections import Counter
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from handeye.baselines.policies import METHODS, HandEngineeredPolicy, make_policy
+from handeye.config import ConfigError, config_over, parse_overrides
+from handeye.evaluate.config import EvaluationConfig
+from handeye.evaluate.protocols import Outcome, plan_sessions, run_session
+from handeye.model.build import build_model
+from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
+from handeye.model.config import ModelConfig
+from handeye.model.predictor import GraspPredictor
+from handeye.robot import Robot
+from handeye.rollout.episode import run_attempt
+from handeye.rollout.policy import Policy
+from handeye.sim.cell import SimCell
+from handeye.sim.objects import object_name, object_set
+
+DISTANCE_BINS = (0.0, 0.02, 0.03, 0.05, np.inf)
+
+
+class LatestWinsTies:
+    """A scorer whose later calls win exact ties: CEM scores one iteration per call."""
+
+    def __init__(self, scorer: GraspPredictor) -> None:
+        self.scorer, self.calls = scorer, 0
+
+    def score(
+        self, i0: NDArray[np.uint8], it: NDArray[np.uint8], motions: NDArray[np.float32]
+    ) -> NDArray[np.floating]:
+        self.calls += 1
+        return np.asarray(self.scorer.score(i0, it, motions), np.float64) + 1e-9 * self.calls
+
+
+class RandomYaw(HandEngineeredPolicy):
+    """The hand-engineered grasp at a uniform yaw."""
+
+    def plan(
+        self, robot: Robot, i0: NDArray[np.uint8], it: NDArray[np.uint8], rng: np.random.Generator
+    ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:
+        grasp, scores = super().plan(robot, i0, it, rng)
+        if grasp is not None:
+            grasp = grasp.copy()
+            grasp[3] = rng.uniform(-np.pi, np.pi)
+        return grasp, scores
+
+
+def network(path: str, changes: dict[str, Any]) -> GraspPredictor:
+    ckpt = load_checkpoint(resolve_checkpoint(path))
+    if not changes:
+        return GraspPredictor(ckpt.model, ckpt.version)
+    model = build_model(config_over(ModelConfig, ckpt.config.model_dump(), None, changes))
+    model.load_state_dict(ckpt.model.state_dict())
+    return GraspPredictor(model, f"{ckpt.version}+{changes}")
+
+
+def summary(rows: list[dict[str, Any]], ceiling: float | None) -> dict[str, Any]:
+    ok = np.array([r["success"] for r in rows], bool)
+    dist = np.array([r["distance"] for r in rows])
+    moves = Counter(r["moves_before_close"] for r in rows)
+    out: dict[str, Any] = {
+        "successes": int(ok.sum()),
+        "attempts": len(rows),
+        "median_distance_m": float(np.median(dist)),
+        "by_moves_before_close": {
+            str(k): {
+                "attempts": n,
+                "success": float(ok[[r["moves_before_close"] == k for r in rows]].mean()),
+            }
+            for k, n in sorted(moves.items())
+        },
+        "by_distance_m": {},
+    }
+    for lo, hi in itertools.pairwise(DISTANCE_BINS):
+        m = (dist >= lo) & (dist < hi)
+        out["by_distance_m"][f"[{lo}, {hi})"] = {
+            "attempts": int(m.sum()),
+            "success": float(ok[m].mean()) if m.any() else None,
+        }
+    best = [d["p_best"] for r in rows for d in r["decisions"] if d["p_best"] is not None]
+    if best and ceiling is not None:
+        out["p_best_at_ceiling"] = float(np.mean(np.isclose(best, ceiling, rtol=0, atol=1e-6)))
+        out["ceiling"] = ceiling
+    return out
+
+
+def head_ceiling(scorer: GraspPredictor) -> float | None:
+    """sigmoid of the success MLP's output bias: its output with every hidden unit off."""
+    success = getattr(scorer.model, "success", None)
+    if success is None:
+        return None
+    return float(1 / (1 + np.exp(-float(success[-1].bias))))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--method", default="servo", choices=METHODS)
+    ap.add_argument("--checkpoint", default="models/handeye-cpu.pt")
+    ap.add_argument("--objects", default="train", choices=["train", "novel"])
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--attempts", type=int, default=100, help="attempts (the protocol's 100)")
+    ap.add_argument("--model", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--ties", default="first", choices=["first", "latest"])
+    ap.add_argument("--random-yaw", action="store_true")
+    ap.add_argument("--out", default=None, help="write every attempt's row here (JSON)")
+    a = ap.parse_args()
+    try:
+        changes = parse_overrides(a.model)
+    except ConfigError as e:
+        ap.error(f"--model: {e}")
+    if a.random_yaw and a.method != "hand-engineered":
+        ap.error("--random-yaw: only with --method hand-engineered")
+    config = EvaluationConfig.model_validate(
+        {
+            "methods": [a.method],
+            "protocols": ["with"],
+            "seed": a.seed,
+            "with_replacement": {"attempts": a.attempts},
+            "workers": 1,
+            "cell": {"objects": {"set": a.objects}},
+        }
+    )
+    catalogue = [object_name(p) for p in object_set(a.objects)]
+    sessions = [s for s in plan_sessions(config, catalogue) if s.protocol == "with"]
+    scorer = network(a.checkpoint, changes) if a.method in ("servo", "open-loop") else None
+    ceiling = head_ceiling(scorer) if scorer is not None else None
+    used = LatestWinsTies(scorer) if scorer is not None and a.ties == "latest" else scorer
+    policy: Policy = make_policy(
+        a.method,
+        used,
+        servo=config.servo,
+        open_loop=config.open_loop,
+        hand_engineered=config.hand_engineered,
+        pregrasp_height=config.pregrasp_height,
+    )
+    if a.random_yaw:
+        policy = RandomYaw(config.pregrasp_height, config.hand_engineered)
+    rows: list[dict[str, Any]] = []
+    for session in sessions:
+        cell = SimCell(session.robot_id, config.cell_config())
+
+        def attempt(
+            rng: np.random.Generator, cell: SimCell = cell, index: int = session.index
+        ) -> Outcome:
+            att = run_attempt(
+                cell, policy, rng, config.attempt, cell.held_object, cell.object_positions
+            )
+            closing = att.poses[-1]
+            assert att.truth is not None
+            objects = np.array(list(att.truth[-1].values())).reshape(-1, 3)
+            branches = [d.branch for d in att.decisions]
+            rows.append(
+                {
+                    "session": index,
+                    "success": bool(att.detection.lifted_truth),
+                    "distance": float(np.hypot(*(objects[:, :2] - closing[:2]).T).min()),
+                    "moves_before_close": sum(b != "close" for b in branches),
+                    "closing_pose": closing.tolist(),
+                    "decisions": [
+                        {
+                            "branch": d.branch,
+                            "p_close": _num(d, "p_close"),
+                            "p_best": _num(d, "p_best"),
+                        }
+                        for d in att.decisions
+                    ],
+                }
+            )
+            d = att.detection
+            return Outcome(d.success, d.lifted_truth, d.held_name)
+
+        try:
+            run_session(a.method, session, cell, attempt, config.success, cell.maintain)
+        finally:
+            cell.close()
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump(rows, f)
+    result = {
+        "method": a.method,
+        "objects": a.objects,
+        "seed": a.seed,
+        "model": changes,
+        "ties": a.ties,
+        "random_yaw": a.random_yaw,
+        **summary(rows, ceiling),
+    }
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+def _num(decision: object, name: str) -> float | None:
+    value = getattr(decision, name, None)
+    return None if value is None else float(value)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,27 @@
+"""``benchmarks/diagnostics/servo_trace.py``: a short with-replacement session traced."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+SCRIPT = Path(__file__).parents[1] / "benchmarks" / "diagnostics" / "servo_trace.py"
+
+
+def test_servo_trace_reports_every_attempt(tmp_path: Path) -> None:
+    rows = tmp_path / "rows.json"
+    cmd = [sys.executable, str(SCRIPT), "--method", "random", "--attempts", "2"]
+    out = subprocess.run([*cmd, "--out", str(rows)], capture_output=True, text=True, check=True)
+    result = json.loads(out.stdout[out.stdout.index("{") :])  # pybullet prints first
+    assert result["attempts"] == 2 and 0 <= result["successes"] <= 2
+    assert sum(b["attempts"] for b in result["by_distance_m"].values()) == 2
+    kept = json.loads(rows.read_text())
+    assert len(kept) == 2 and all(r["distance"] >= 0 for r in kept)
+
+
+def test_servo_trace_refuses_random_yaw_for_the_servo() -> None:
+    cmd = [sys.executable, str(SCRIPT), "--method", "servo", "--random-yaw"]
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    assert out.returncode == 2 and "--random-yaw" in out.stderr
