@@ -302,3 +302,27 @@ def test_pointer_jitter_moves_only_the_teacher_pixel_the_head_reads() -> None:
     torch.testing.assert_close(exact, truth)
     assert abs(float((jittered - truth).std()) - 0.1) < 0.01
     assert abs(float((jittered - truth).mean())) < 0.01
+
+
+def test_elu_head_stays_graded_where_the_relu_head_is_capped() -> None:
+    """Where every hidden unit of the success MLP is off, the ReLU head outputs its bias
+    for every command (CEM's best commands tie); the ELU head still tells them apart."""
+    x, v = torch.randn(1, 6, 32, 32), torch.randn(1, 16, 5)
+    for activation in ("relu", "elu"):
+        torch.manual_seed(0)
+        model = build_model(SMALL.model_copy(update={"head_activation": activation})).eval()
+        hidden: list[torch.Tensor] = []
+        hook = model.success[0].register_forward_hook(
+            lambda _m, _i, out, kept=hidden: kept.append(out.clone())
+        )
+        with torch.no_grad():
+            features = model.trunk(x)
+            model.head(features, v)
+            model.success[0].bias -= hidden[0].amax(0) + 0.1  # every unit off, not saturated
+            logits = model.head(features, v)[0]
+        hook.remove()
+        assert (hidden[1] < 0).all()
+        if activation == "relu":
+            torch.testing.assert_close(logits, model.success[2].bias.expand(16))
+        else:
+            assert logits.std() > 1e-3

@@ -88,6 +88,10 @@ class ModelConfig(Config):
     #: for where the forward model errs; 0 reads the predicted pixel alone. Training
     #: reads one patch either way
     average_radius: int = Field(default=0, ge=0)
+    #: pointer only: the success MLP's hidden activation. With ``relu`` the head's
+    #: output is capped at sigmoid(its output bias), reached wherever every hidden unit
+    #: is off, and CEM's best commands tie there; ``elu`` keeps it graded
+    head_activation: Literal["relu", "elu"] = "relu"
 
     @model_validator(mode="after")
     def _check_sizes(self) -> ModelConfig:

@@ -103,7 +103,7 @@ class PointerGraspNet(nn.Module):
         )
         self.success = nn.Sequential(
             nn.Linear(c * (p // 4) ** 2 + 2, config.fc_units),
-            nn.ReLU(inplace=True),
+            nn.ELU() if config.head_activation == "elu" else nn.ReLU(inplace=True),
             nn.Linear(config.fc_units, 1),
         )
         features = c * (p // 4) ** 2
