@@ -27,6 +27,7 @@ from collections import Counter
 from typing import Any
 
 import numpy as np
+import torch
 from numpy.typing import NDArray
 
 from handeye.baselines.policies import METHODS, HandEngineeredPolicy, make_policy
@@ -112,11 +113,12 @@ def summary(rows: list[dict[str, Any]], ceiling: float | None) -> dict[str, Any]
 
 
 def head_ceiling(scorer: GraspPredictor) -> float | None:
-    """sigmoid of the success MLP's output bias: its output with every hidden unit off."""
+    """A pointer network's ReLU head: sigmoid of the success MLP's output bias, its
+    output with every hidden unit off (None for other networks)."""
     success = getattr(scorer.model, "success", None)
-    if success is None:
+    if success is None or scorer.config.head_activation != "relu":
         return None
-    return float(1 / (1 + np.exp(-float(success[-1].bias))))
+    return float(torch.sigmoid(success[-1].bias.detach()))
 
 
 def main() -> int:
