@@ -10,20 +10,24 @@ score sits at the network's highest output; ``--out`` keeps the rows.
 
     .venv/bin/python benchmarks/diagnostics/servo_trace.py [--method servo]
         [--checkpoint models/handeye-cpu.pt] [--objects train|novel] [--seed 1]
-        [--attempts 100] [--model KEY=VALUE] [--ties first|latest] [--random-yaw] [--out ROWS.json]
+        [--attempts 100] [--model KEY=VALUE] [--ties first|latest] [--random-yaw]
+        [--move-first] [--out ROWS.json]
 
 ``--model`` sets network config keys at inference (e.g. ``average_radius=1``);
 ``--ties latest`` makes CEM's latest iteration win ties at the best score (its argmax
 takes the first otherwise); ``--random-yaw`` replaces the hand-engineered grasp's yaw
-by a uniform one (how much the yaw buys).
+by a uniform one (how much the yaw buys); ``--move-first`` makes the servo execute v*
+where its first decision would close from the start pose.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 from collections import Counter
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -34,13 +38,15 @@ from handeye.baselines.policies import METHODS, HandEngineeredPolicy, make_polic
 from handeye.config import ConfigError, config_over, parse_overrides
 from handeye.evaluate.config import EvaluationConfig
 from handeye.evaluate.protocols import Outcome, plan_sessions, run_session
+from handeye.geometry import apply_motion
 from handeye.model.build import build_model
 from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
 from handeye.model.config import ModelConfig
 from handeye.model.predictor import GraspPredictor
 from handeye.robot import Robot
 from handeye.rollout.episode import run_attempt
-from handeye.rollout.policy import Policy
+from handeye.rollout.policy import Action, Policy
+from handeye.servo.servo import ServoPolicy, ServoStep
 from handeye.sim.cell import SimCell
 from handeye.sim.objects import object_name, object_set
 
@@ -58,6 +64,28 @@ class LatestWinsTies:
     ) -> NDArray[np.floating]:
         self.calls += 1
         return np.asarray(self.scorer.score(i0, it, motions), np.float64) + 1e-9 * self.calls
+
+
+@dataclass
+class MoveFirst:
+    """The servo, but its first decision never closes: it executes v* instead."""
+
+    servo: ServoPolicy
+
+    def act(
+        self,
+        robot: Robot,
+        i0: NDArray[np.uint8],
+        it: NDArray[np.uint8],
+        step: int,
+        rng: np.random.Generator,
+    ) -> Action:
+        action = self.servo.act(robot, i0, it, step, rng)
+        info = action.info
+        if step or not action.close or not isinstance(info, ServoStep) or info.cem is None:
+            return action
+        target = apply_motion(info.pose, info.cem.best_motion)
+        return Action(target, False, dataclasses.replace(info, branch="move", target=target))
 
 
 class RandomYaw(HandEngineeredPolicy):
@@ -131,6 +159,7 @@ def main() -> int:
     ap.add_argument("--model", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--ties", default="first", choices=["first", "latest"])
     ap.add_argument("--random-yaw", action="store_true")
+    ap.add_argument("--move-first", action="store_true", help="the servo never closes first")
     ap.add_argument("--out", default=None, help="write every attempt's row here (JSON)")
     a = ap.parse_args()
     try:
@@ -162,6 +191,10 @@ def main() -> int:
         hand_engineered=config.hand_engineered,
         pregrasp_height=config.pregrasp_height,
     )
+    if a.move_first:
+        if not isinstance(policy, ServoPolicy):
+            ap.error("--move-first: only with --method servo")
+        policy = MoveFirst(policy)
     if a.random_yaw:
         policy = RandomYaw(config.pregrasp_height, config.hand_engineered)
     rows: list[dict[str, Any]] = []
@@ -212,6 +245,7 @@ def main() -> int:
         "model": changes,
         "ties": a.ties,
         "random_yaw": a.random_yaw,
+        "move_first": a.move_first,
         **summary(rows, ceiling),
     }
     print(json.dumps(result, indent=2))
