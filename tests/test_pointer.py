@@ -326,3 +326,22 @@ def test_elu_head_stays_graded_where_the_relu_head_is_capped() -> None:
             torch.testing.assert_close(logits, model.success[2].bias.expand(16))
         else:
             assert logits.std() > 1e-3
+
+
+def test_dense_tiebreak_prefers_the_nearest_object_among_tied_commands() -> None:
+    with pytest.raises(ValueError, match="dense_tiebreak"):
+        ModelConfig.model_validate(SMALL.model_dump() | {"dense_tiebreak": 0.01})
+    config = SMALL.model_copy(update={"dense_readout": True, "dense_tiebreak": 0.01})
+    torch.manual_seed(0)
+    model = build_model(config).eval()
+    x, v = torch.randn(1, 6, 32, 32), torch.randn(1, 16, 5)
+    with torch.no_grad():
+        model.success[0].bias.fill_(-1e3)  # every hidden unit off: the success head ties
+        features = model.trunk(x)
+        logits = model.head(features, v)[0]
+        readout = model.dense(features[1], model.locate(features, v))[0]
+    assert logits.std() > 0
+    assert int(logits.argmax()) == int(readout.argmin())
+    torch.testing.assert_close(
+        torch.sigmoid(logits), torch.sigmoid(model.success[2].bias) - 0.01 * readout
+    )

@@ -92,6 +92,11 @@ class ModelConfig(Config):
     #: output is capped at sigmoid(its output bias), reached wherever every hidden unit
     #: is off, and CEM's best commands tie there; ``elu`` keeps it graded
     head_activation: Literal["relu", "elu"] = "relu"
+    #: pointer with ``dense_readout`` only: at inference, the success probability minus
+    #: this times the dense readout (the predicted distance to the nearest object's
+    #: centre, scaled to [0, 1]): of the commands the success head scores alike, the one
+    #: nearest an object's centre wins; 0 leaves the head alone
+    dense_tiebreak: float = Field(default=0.0, ge=0.0)
 
     @model_validator(mode="after")
     def _check_sizes(self) -> ModelConfig:
@@ -99,6 +104,8 @@ class ModelConfig(Config):
             raise ValueError(
                 f"crop_size ({self.crop_size}) must not exceed image_size ({self.image_size})"
             )
+        if self.dense_tiebreak and not (self.architecture == "pointer" and self.dense_readout):
+            raise ValueError("dense_tiebreak: needs a pointer model with dense_readout: true")
         if self.architecture == "pointer":
             if self.crop_size % 16 or self.patch_size % 4 or self.patch_size > self.crop_size:
                 raise ValueError(

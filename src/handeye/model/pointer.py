@@ -164,8 +164,18 @@ class PointerGraspNet(nn.Module):
     def head(self, features: PointerFeatures, motions: Tensor) -> Tensor:
         """motions: (B, N, 5) -> logits (B, N), at the predicted pixels; with
         ``average_radius`` r, the logit of the mean probability over the 3x3 grid of
-        pixels r apart centred there."""
+        pixels r apart centred there; with ``dense_tiebreak`` w, of that probability
+        minus w times the dense readout there."""
         pixels = self.locate(features, motions)
+        w = self.config.dense_tiebreak
+        if not w:
+            return self._averaged(features, motions, pixels)
+        logits = self._averaged(features, motions, pixels)
+        p = torch.sigmoid(logits.float()) - w * self.dense(features[1], pixels).float()
+        return torch.logit(p.clamp(1e-6, 1 - 1e-6)).to(logits.dtype)
+
+    def _averaged(self, features: PointerFeatures, motions: Tensor, pixels: Tensor) -> Tensor:
+        """Logits (B, N) at ``pixels``, averaged per ``average_radius``."""
         r = self.config.average_radius
         if r == 0:
             return self.score(features, motions, pixels)
