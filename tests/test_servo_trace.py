@@ -17,6 +17,7 @@ def test_servo_trace_reports_every_attempt(tmp_path: Path) -> None:
     result = json.loads(out.stdout[out.stdout.index("{") :])  # pybullet prints first
     assert result["attempts"] == 2 and 0 <= result["successes"] <= 2
     assert sum(b["attempts"] for b in result["by_distance_m"].values()) == 2
+    assert all(0.1 < cm < 10 for cm in result["cm_per_pixel_by_robot"].values())
     kept = json.loads(rows.read_text())
     assert len(kept) == 2 and all(r["distance"] >= 0 for r in kept)
 

@@ -4,8 +4,9 @@ Runs the sessions ``handeye evaluate --protocol with`` runs for one method and s
 same attempts: the figures equal the evaluation's), and records for every attempt where
 the gripper closed, how far that is from the nearest object's centre (the simulator's
 ground truth, taken with the last image) and, for the servo, each decision's branch and
-its two scores. Prints one JSON document: successes, the attempts grouped by how many
-moves came before the close, success by closing distance, and how often CEM's best
+its two scores; and how many centimetres of the table a pixel covers on each robot.
+Prints one JSON document: successes, the attempts grouped by how many moves came before
+the close, success by closing distance, and how often CEM's best
 score sits at the network's highest output; ``--out`` keeps the rows.
 
     .venv/bin/python benchmarks/diagnostics/servo_trace.py [--method servo]
@@ -38,7 +39,7 @@ from handeye.baselines.policies import METHODS, HandEngineeredPolicy, make_polic
 from handeye.config import ConfigError, config_over, parse_overrides
 from handeye.evaluate.config import EvaluationConfig
 from handeye.evaluate.protocols import Outcome, plan_sessions, run_session
-from handeye.geometry import apply_motion
+from handeye.geometry import apply_motion, project
 from handeye.model.build import build_model
 from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
 from handeye.model.config import ModelConfig
@@ -198,8 +199,10 @@ def main() -> int:
     if a.random_yaw:
         policy = RandomYaw(config.pregrasp_height, config.hand_engineered)
     rows: list[dict[str, Any]] = []
+    scale: dict[str, float] = {}
     for session in sessions:
         cell = SimCell(session.robot_id, config.cell_config())
+        scale[str(session.robot_id)] = cm_per_pixel(cell)
 
         def attempt(
             rng: np.random.Generator, cell: SimCell = cell, index: int = session.index
@@ -246,10 +249,25 @@ def main() -> int:
         "ties": a.ties,
         "random_yaw": a.random_yaw,
         "move_first": a.move_first,
+        "cm_per_pixel_by_robot": scale,
         **summary(rows, ceiling),
     }
     print(json.dumps(result, indent=2))
     return 0
+
+
+def cm_per_pixel(robot: Robot) -> float:
+    """Centimetres of the table per image pixel at the workspace's centre (mean of x, y)."""
+    cal, ws = robot.calibration(), robot.workspace
+    centre = (np.asarray(ws.low) + np.asarray(ws.high)) / 2
+    points = np.array(
+        [
+            [centre[0] + dx, centre[1] + dy, robot.table_height]
+            for dx, dy in ((0, 0), (0.05, 0), (0, 0.05))
+        ]
+    )
+    uv, _ = project(points, cal.view, cal.intrinsics)
+    return float(5.0 / np.linalg.norm(uv[1:] - uv[0], axis=1).mean())
 
 
 def _num(decision: object, name: str) -> float | None:
