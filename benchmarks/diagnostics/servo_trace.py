@@ -35,10 +35,10 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from handeye.baselines.policies import METHODS, HandEngineeredPolicy, make_policy
+from handeye.baselines.policies import METHODS, HandEngineeredPolicy
 from handeye.config import ConfigError, config_over, parse_overrides
 from handeye.evaluate.config import EvaluationConfig
-from handeye.evaluate.protocols import Outcome, plan_sessions, run_session
+from handeye.evaluate.protocols import Outcome, evaluated_policy, plan_sessions, run_session
 from handeye.geometry import apply_motion, project
 from handeye.model.build import build_model
 from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
@@ -184,14 +184,7 @@ def main() -> int:
     scorer = network(a.checkpoint, changes) if a.method in ("servo", "open-loop") else None
     ceiling = head_ceiling(scorer) if scorer is not None else None
     used = LatestWinsTies(scorer) if scorer is not None and a.ties == "latest" else scorer
-    policy: Policy = make_policy(
-        a.method,
-        used,
-        servo=config.servo,
-        open_loop=config.open_loop,
-        hand_engineered=config.hand_engineered,
-        pregrasp_height=config.pregrasp_height,
-    )
+    policy: Policy = evaluated_policy(a.method, used, config)
     if a.move_first:
         if not isinstance(policy, ServoPolicy):
             ap.error("--move-first: only with --method servo")

@@ -33,6 +33,8 @@ from handeye.evaluate.stats import wilson_interval
 from handeye.progress import Bar
 from handeye.ray_session import ray_session
 from handeye.robot import Bin
+from handeye.rollout.policy import Policy
+from handeye.servo.servo import GraspScorer
 
 _PROTOCOL_KEY = {"with": 1, "without": 2}
 
@@ -195,11 +197,24 @@ class Job:
         return f"{self.method}/{self.session.protocol}/{self.session.index}"
 
 
+def evaluated_policy(
+    method: Method, scorer: GraspScorer | None, config: EvaluationConfig
+) -> Policy:
+    """The policy of ``method`` with the evaluation's settings for it."""
+    return make_policy(
+        method,
+        scorer,
+        servo=config.servo,
+        open_loop=config.open_loop,
+        hand_engineered=config.hand_engineered,
+        pregrasp_height=config.pregrasp_height,
+    )
+
+
 def run_job(job: Job, config: EvaluationConfig, checkpoint: str | None) -> list[AttemptResult]:
     """Run one job in a fresh simulated cell (what a worker does)."""
     from handeye.evaluate.conditions import PushDuringGrasp
     from handeye.rollout.episode import run_attempt
-    from handeye.rollout.policy import Policy
     from handeye.sim.cell import SimCell
 
     scorer = None
@@ -209,14 +224,7 @@ def run_job(job: Job, config: EvaluationConfig, checkpoint: str | None) -> list[
         from handeye.model.predictor import GraspPredictor
 
         scorer = GraspPredictor.from_checkpoint(checkpoint)
-    policy: Policy = make_policy(
-        job.method,
-        scorer,
-        servo=config.servo,
-        open_loop=config.open_loop,
-        hand_engineered=config.hand_engineered,
-        pregrasp_height=config.pregrasp_height,
-    )
+    policy = evaluated_policy(job.method, scorer, config)
     cell = SimCell(job.session.robot_id, config.cell_config())
     if config.conditions.push is not None:
         policy = PushDuringGrasp(policy, cell, config.conditions.push)
