@@ -12,13 +12,15 @@ score sits at the network's highest output; ``--out`` keeps the rows.
     .venv/bin/python benchmarks/diagnostics/servo_trace.py [--method servo]
         [--checkpoint models/handeye-cpu.pt] [--objects train|novel] [--seed 1]
         [--attempts 100] [--model KEY=VALUE] [--ties first|latest] [--random-yaw]
-        [--move-first] [--out ROWS.json]
+        [--move-first] [--oracle-pixels] [--out ROWS.json]
 
 ``--model`` sets network config keys at inference (e.g. ``average_radius=1``);
 ``--ties latest`` makes CEM's latest iteration win ties at the best score (its argmax
 takes the first otherwise); ``--random-yaw`` replaces the hand-engineered grasp's yaw
 by a uniform one (how much the yaw buys); ``--move-first`` makes the servo execute v*
-where its first decision would close from the start pose.
+where its first decision would close from the start pose; ``--oracle-pixels`` replaces
+the pointer network's forward model by the camera calibration (the true pixel of every
+command), what a perfect forward model would buy.
 """
 
 from __future__ import annotations
@@ -37,9 +39,10 @@ from numpy.typing import NDArray
 
 from handeye.baselines.policies import METHODS, HandEngineeredPolicy
 from handeye.config import ConfigError, config_over, parse_overrides
+from handeye.data.dataset import pose_pixels
 from handeye.evaluate.config import EvaluationConfig
 from handeye.evaluate.protocols import Outcome, evaluated_policy, plan_sessions, run_session
-from handeye.geometry import apply_motion, project
+from handeye.geometry import apply_motion, decode_motion, project
 from handeye.model.build import build_model
 from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
 from handeye.model.config import ModelConfig
@@ -87,6 +90,35 @@ class MoveFirst:
             return action
         target = apply_motion(info.pose, info.cem.best_motion)
         return Action(target, False, dataclasses.replace(info, branch="move", target=target))
+
+
+@dataclass
+class OraclePixels:
+    """Any policy on the pointer network, with the network's forward model replaced by
+    the camera calibration before each decision: the true pixel of every command (an
+    upper bound on what a better forward model buys; the simulator's labels, never an
+    input of the network itself)."""
+
+    policy: Policy
+    scorer: GraspPredictor
+
+    def act(
+        self,
+        robot: Robot,
+        i0: NDArray[np.uint8],
+        it: NDArray[np.uint8],
+        step: int,
+        rng: np.random.Generator,
+    ) -> Action:
+        extra, pose = robot.calibration().to_extra(), robot.pose()
+
+        def locate(features: object, motions: torch.Tensor) -> torch.Tensor:
+            goals = apply_motion(pose, decode_motion(motions[0].float().cpu().numpy()))
+            uv = np.nan_to_num(pose_pixels(goals, extra) * 2 - 1)
+            return torch.from_numpy(uv).to(motions)[None]
+
+        self.scorer.net.locate = locate  # type: ignore[method-assign]
+        return self.policy.act(robot, i0, it, step, rng)
 
 
 class RandomYaw(HandEngineeredPolicy):
@@ -161,6 +193,9 @@ def main() -> int:
     ap.add_argument("--ties", default="first", choices=["first", "latest"])
     ap.add_argument("--random-yaw", action="store_true")
     ap.add_argument("--move-first", action="store_true", help="the servo never closes first")
+    ap.add_argument(
+        "--oracle-pixels", action="store_true", help="the calibration in place of the forward model"
+    )
     ap.add_argument("--out", default=None, help="write every attempt's row here (JSON)")
     a = ap.parse_args()
     try:
@@ -189,6 +224,10 @@ def main() -> int:
         if not isinstance(policy, ServoPolicy):
             ap.error("--move-first: only with --method servo")
         policy = MoveFirst(policy)
+    if a.oracle_pixels:
+        if scorer is None or scorer.config.architecture != "pointer":
+            ap.error("--oracle-pixels: only with the servo or open loop on a pointer network")
+        policy = OraclePixels(policy, scorer)
     if a.random_yaw:
         policy = RandomYaw(config.pregrasp_height, config.hand_engineered)
     rows: list[dict[str, Any]] = []
@@ -242,6 +281,7 @@ def main() -> int:
         "ties": a.ties,
         "random_yaw": a.random_yaw,
         "move_first": a.move_first,
+        "oracle_pixels": a.oracle_pixels,
         "cm_per_pixel_by_robot": scale,
         **summary(rows, ceiling),
     }
