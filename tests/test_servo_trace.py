@@ -7,6 +7,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import torch
+
+from handeye.model import MODEL_PRESETS, build_model
+from handeye.model.checkpoint import save_checkpoint
+
 SCRIPT = Path(__file__).parents[1] / "benchmarks" / "diagnostics" / "servo_trace.py"
 
 
@@ -26,3 +31,14 @@ def test_servo_trace_refuses_random_yaw_for_the_servo() -> None:
     cmd = [sys.executable, str(SCRIPT), "--method", "servo", "--random-yaw"]
     out = subprocess.run(cmd, capture_output=True, text=True)
     assert out.returncode == 2 and "--random-yaw" in out.stderr
+
+
+def test_servo_trace_runs_the_servo_on_oracle_pixels(tmp_path: Path) -> None:
+    """The calibration in place of the forward model: the servo runs on the true pixels."""
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "cpu.pt", build_model(MODEL_PRESETS["cpu"]))
+    cmd = [sys.executable, str(SCRIPT), "--checkpoint", str(ckpt), "--attempts", "1"]
+    out = subprocess.run([*cmd, "--oracle-pixels"], capture_output=True, text=True, check=True)
+    result = json.loads(out.stdout[out.stdout.index("{") :])
+    assert result["oracle_pixels"] and result["attempts"] == 1
+    assert 0 <= result["p_best_at_ceiling"] <= 1  # the ReLU head's ceiling is read
