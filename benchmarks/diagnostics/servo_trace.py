@@ -225,8 +225,12 @@ def main() -> int:
             ap.error("--move-first: only with --method servo")
         policy = MoveFirst(policy)
     if a.oracle_pixels:
-        if scorer is None or scorer.config.architecture != "pointer":
-            ap.error("--oracle-pixels: only with the servo or open loop on a pointer network")
+        cfg = scorer.config if scorer is not None else None
+        if cfg is None or cfg.architecture != "pointer" or cfg.crop_size != cfg.image_size:
+            ap.error(
+                "--oracle-pixels: only with the servo or open loop on a pointer network "
+                "that sees the whole image (crop_size = image_size)"
+            )
         policy = OraclePixels(policy, scorer)
     if a.random_yaw:
         policy = RandomYaw(config.pregrasp_height, config.hand_engineered)

@@ -167,10 +167,10 @@ class PointerGraspNet(nn.Module):
         pixels r apart centred there; with ``dense_tiebreak`` w, of that probability
         minus w times the dense readout there."""
         pixels = self.locate(features, motions)
+        logits = self._averaged(features, motions, pixels)
         w = self.config.dense_tiebreak
         if not w:
-            return self._averaged(features, motions, pixels)
-        logits = self._averaged(features, motions, pixels)
+            return logits
         p = torch.sigmoid(logits.float()) - w * self.dense(features[1], pixels).float()
         return torch.logit(p.clamp(1e-6, 1 - 1e-6)).to(logits.dtype)
 
