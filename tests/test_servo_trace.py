@@ -42,3 +42,25 @@ def test_servo_trace_runs_the_servo_on_oracle_pixels(tmp_path: Path) -> None:
     result = json.loads(out.stdout[out.stdout.index("{") :])
     assert result["oracle_pixels"] and result["attempts"] == 1
     assert 0 <= result["p_best_at_ceiling"] <= 1  # the ReLU head's ceiling is read
+
+
+def test_servo_trace_oracle_head_closes_on_an_object() -> None:
+    """The ground truth in place of the network: open loop goes to an object's centre."""
+    cmd = [sys.executable, str(SCRIPT), "--method", "open-loop", "--oracle-head"]
+    out = subprocess.run([*cmd, "--attempts", "2"], capture_output=True, text=True, check=True)
+    result = json.loads(out.stdout[out.stdout.index("{") :])
+    assert result["oracle_head"] and result["attempts"] == 2
+    assert result["median_distance_m"] < 0.03  # the nearest centre, up to actuation error
+
+
+def test_servo_trace_applies_a_condition() -> None:
+    cmd = [sys.executable, str(SCRIPT), "--method", "random", "--attempts", "1"]
+    out = subprocess.run([*cmd, "--condition", "push"], capture_output=True, text=True, check=True)
+    result = json.loads(out.stdout[out.stdout.index("{") :])
+    assert result["conditions"] == ["push"] and result["attempts"] == 1
+
+
+def test_servo_trace_refuses_the_oracle_head_for_a_baseline() -> None:
+    cmd = [sys.executable, str(SCRIPT), "--method", "random", "--oracle-head"]
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    assert out.returncode == 2 and "--oracle-head" in out.stderr

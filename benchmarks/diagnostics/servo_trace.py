@@ -12,7 +12,8 @@ score sits at the network's highest output; ``--out`` keeps the rows.
     .venv/bin/python benchmarks/diagnostics/servo_trace.py [--method servo]
         [--checkpoint models/handeye-cpu.pt] [--objects train|novel] [--seed 1]
         [--attempts 100] [--model KEY=VALUE] [--ties first|latest] [--random-yaw]
-        [--move-first] [--oracle-pixels] [--out ROWS.json]
+        [--move-first] [--oracle-pixels] [--oracle-head] [--condition NAME]
+        [--out ROWS.json]
 
 ``--model`` sets network config keys at inference (e.g. ``average_radius=1``);
 ``--ties latest`` makes CEM's latest iteration win ties at the best score (its argmax
@@ -20,7 +21,11 @@ takes the first otherwise); ``--random-yaw`` replaces the hand-engineered grasp'
 by a uniform one (how much the yaw buys); ``--move-first`` makes the servo execute v*
 where its first decision would close from the start pose; ``--oracle-pixels`` replaces
 the pointer network's forward model by the camera calibration (the true pixel of every
-command), what a perfect forward model would buy.
+command), what a perfect forward model would buy; ``--oracle-head`` replaces the whole
+network by the simulator's ground truth (a command scores by how near its end's table
+point lies to an object's centre), what a perfect head would buy the servo and open loop.
+``--condition`` applies one of ``handeye evaluate``'s conditions (``camera``, ``push``,
+``actuation``), as it does.
 """
 
 from __future__ import annotations
@@ -40,7 +45,8 @@ from numpy.typing import NDArray
 from handeye.baselines.policies import METHODS, HandEngineeredPolicy
 from handeye.config import ConfigError, config_over, parse_overrides
 from handeye.data.dataset import pose_pixels
-from handeye.evaluate.config import EvaluationConfig
+from handeye.evaluate.conditions import PushDuringGrasp
+from handeye.evaluate.config import CONDITIONS, ConditionsConfig, EvaluationConfig
 from handeye.evaluate.protocols import Outcome, evaluated_policy, plan_sessions, run_session
 from handeye.geometry import apply_motion, decode_motion, project
 from handeye.model.build import build_model
@@ -121,6 +127,44 @@ class OraclePixels:
         return self.policy.act(robot, i0, it, step, rng)
 
 
+class OracleHead:
+    """A scorer from the simulator's ground truth, not a network: each command scores
+    ``0.05 + 0.9 exp(-(d / scale)^2)``, ``d`` the horizontal distance from its end to the
+    nearest object's centre now. Its policy must set ``robot`` before each decision
+    (:class:`WithRobot`)."""
+
+    def __init__(self, scale: float = 0.02) -> None:
+        self.scale, self.robot = scale, None
+
+    def score(
+        self, i0: NDArray[np.uint8], it: NDArray[np.uint8], motions: NDArray[np.float32]
+    ) -> NDArray[np.floating]:
+        assert isinstance(self.robot, SimCell)
+        goals = apply_motion(self.robot.pose(), decode_motion(motions))
+        objects = np.array(list(self.robot.object_positions().values())).reshape(-1, 3)
+        d = np.linalg.norm(goals[:, None, :2] - objects[None, :, :2], axis=2).min(axis=1)
+        return 0.05 + 0.9 * np.exp(-((d / self.scale) ** 2))
+
+
+@dataclass
+class WithRobot:
+    """Any policy whose :class:`OracleHead` is told the robot before each decision."""
+
+    policy: Policy
+    oracle: OracleHead
+
+    def act(
+        self,
+        robot: Robot,
+        i0: NDArray[np.uint8],
+        it: NDArray[np.uint8],
+        step: int,
+        rng: np.random.Generator,
+    ) -> Action:
+        self.oracle.robot = robot  # type: ignore[assignment]
+        return self.policy.act(robot, i0, it, step, rng)
+
+
 class RandomYaw(HandEngineeredPolicy):
     """The hand-engineered grasp at a uniform yaw."""
 
@@ -196,6 +240,10 @@ def main() -> int:
     ap.add_argument(
         "--oracle-pixels", action="store_true", help="the calibration in place of the forward model"
     )
+    ap.add_argument(
+        "--oracle-head", action="store_true", help="the ground truth in place of the network"
+    )
+    ap.add_argument("--condition", action="append", default=[], choices=list(CONDITIONS))
     ap.add_argument("--out", default=None, help="write every attempt's row here (JSON)")
     a = ap.parse_args()
     try:
@@ -212,26 +260,38 @@ def main() -> int:
             "with_replacement": {"attempts": a.attempts},
             "workers": 1,
             "cell": {"objects": {"set": a.objects}},
+            "conditions": ConditionsConfig.from_names(a.condition).model_dump(),
         }
     )
     catalogue = [object_name(p) for p in object_set(a.objects)]
     sessions = [s for s in plan_sessions(config, catalogue) if s.protocol == "with"]
-    scorer = network(a.checkpoint, changes) if a.method in ("servo", "open-loop") else None
+    if a.oracle_head and (a.method not in ("servo", "open-loop") or a.oracle_pixels):
+        ap.error("--oracle-head: only with the servo or open loop, without --oracle-pixels")
+    needs = a.method in ("servo", "open-loop") and not a.oracle_head
+    scorer = network(a.checkpoint, changes) if needs else None
     ceiling = head_ceiling(scorer) if scorer is not None else None
-    used = LatestWinsTies(scorer) if scorer is not None and a.ties == "latest" else scorer
-    policy: Policy = evaluated_policy(a.method, used, config)
+    used: Any = LatestWinsTies(scorer) if scorer is not None and a.ties == "latest" else scorer
+    oracle = OracleHead() if a.oracle_head else None
+    policy: Policy = evaluated_policy(a.method, oracle or used, config)
     if a.move_first:
         if not isinstance(policy, ServoPolicy):
             ap.error("--move-first: only with --method servo")
         policy = MoveFirst(policy)
     if a.oracle_pixels:
         cfg = scorer.config if scorer is not None else None
-        if cfg is None or cfg.architecture != "pointer" or cfg.crop_size != cfg.image_size:
+        if (
+            scorer is None
+            or cfg is None
+            or cfg.architecture != "pointer"
+            or cfg.crop_size != cfg.image_size
+        ):
             ap.error(
                 "--oracle-pixels: only with the servo or open loop on a pointer network "
                 "that sees the whole image (crop_size = image_size)"
             )
         policy = OraclePixels(policy, scorer)
+    if oracle is not None:
+        policy = WithRobot(policy, oracle)
     if a.random_yaw:
         policy = RandomYaw(config.pregrasp_height, config.hand_engineered)
     rows: list[dict[str, Any]] = []
@@ -239,12 +299,17 @@ def main() -> int:
     for session in sessions:
         cell = SimCell(session.robot_id, config.cell_config())
         scale[str(session.robot_id)] = cm_per_pixel(cell)
+        pushed = config.conditions.push
+        acting = policy if pushed is None else PushDuringGrasp(policy, cell, pushed)
 
         def attempt(
-            rng: np.random.Generator, cell: SimCell = cell, index: int = session.index
+            rng: np.random.Generator,
+            cell: SimCell = cell,
+            index: int = session.index,
+            acting: Policy = acting,
         ) -> Outcome:
             att = run_attempt(
-                cell, policy, rng, config.attempt, cell.held_object, cell.object_positions
+                cell, acting, rng, config.attempt, cell.held_object, cell.object_positions
             )
             closing = att.poses[-1]
             assert att.truth is not None
@@ -286,6 +351,8 @@ def main() -> int:
         "random_yaw": a.random_yaw,
         "move_first": a.move_first,
         "oracle_pixels": a.oracle_pixels,
+        "oracle_head": a.oracle_head,
+        "conditions": config.conditions.names(),
         "cm_per_pixel_by_robot": scale,
         **summary(rows, ceiling),
     }
