@@ -8,6 +8,7 @@ import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -30,7 +31,7 @@ from handeye.evaluate import (
 from handeye.evaluate.conditions import PushDuringGrasp
 from handeye.evaluate.config import PushConfig
 from handeye.evaluate.protocols import AttemptResult, Job, Session
-from handeye.rollout.policy import RandomPolicy
+from handeye.rollout.policy import Action, Decision, RandomPolicy
 
 CATALOGUE = [f"obj-{i:02d}" for i in range(20)]
 
@@ -229,6 +230,23 @@ def test_push_wrapper_pushes_the_nearest_object_at_its_step() -> None:
     policy.act(robot, img, img, 1, rng)
     ((name, v),) = bin.pushed
     assert name == "obj-05" and np.linalg.norm(v) == pytest.approx(0.5) and v[2] == 0
+
+
+def test_push_wrapper_pushes_an_attempt_that_closes_before_its_step() -> None:
+    """A policy that closes at decision 0 meets the push before its close executes."""
+    bin = FakeBin(names=["obj-00", "obj-05", "obj-10"])
+    robot = FakeRobot()
+    robot.move_to([0.31, 0.0, 0.1, 0.0])
+
+    class CloseNow:
+        def act(self, robot: Any, i0: Any, it: Any, step: int, rng: Any) -> Action:
+            return Action(robot.pose(), True, Decision(step, "close", robot.pose(), robot.pose()))
+
+    policy = PushDuringGrasp(CloseNow(), bin, PushConfig(at_step=1))
+    img = np.zeros((4, 4, 3), np.uint8)
+    assert policy.act(robot, img, img, 0, np.random.default_rng(0)).close
+    ((name, _),) = bin.pushed
+    assert name == "obj-00"
 
 
 def test_evaluate_with_injected_jobs_writes_the_report(tmp_path: Path) -> None:

@@ -45,7 +45,11 @@ def choose_pushed(
 
 @dataclass
 class PushDuringGrasp:
-    """Before decision ``config.at_step`` of every attempt, push an object, then decide."""
+    """Before decision ``config.at_step`` of every attempt, push an object, then decide.
+
+    An attempt that closes at an earlier decision is pushed after that decision, before
+    its close executes, so that every attempt of every method meets one push: a method
+    that closes early does not escape it (nor can it react to it)."""
 
     policy: Policy
     bin: Pushable
@@ -59,11 +63,20 @@ class PushDuringGrasp:
         step: int,
         rng: np.random.Generator,
     ) -> Action:
+        if step == self.config.at_step:
+            self._push(robot, rng)
+        action = self.policy.act(robot, i0, it, step, rng)
+        if action.close and step < self.config.at_step:
+            self._push(robot, rng)
+        return action
+
+    def _push(self, robot: Robot, rng: np.random.Generator) -> None:
+        """Push the chosen object in a random horizontal direction."""
         names = self.bin.object_names()
-        if step == self.config.at_step and names:
-            positions = np.array([self.bin.object_position(n) for n in names])
-            name = choose_pushed(names, positions, robot.pose()[:2], self.config.target, rng)
-            angle = rng.uniform(0.0, 2 * np.pi)
-            v = self.config.speed * np.array([np.cos(angle), np.sin(angle), 0.0])
-            self.bin.push_object(name, v)
-        return self.policy.act(robot, i0, it, step, rng)
+        if not names:
+            return
+        positions = np.array([self.bin.object_position(n) for n in names])
+        name = choose_pushed(names, positions, robot.pose()[:2], self.config.target, rng)
+        angle = rng.uniform(0.0, 2 * np.pi)
+        v = self.config.speed * np.array([np.cos(angle), np.sin(angle), 0.0])
+        self.bin.push_object(name, v)

@@ -64,7 +64,8 @@ class WithoutReplacementConfig(Config):
 
 class PushConfig(Config):
     """Objects pushed during the grasp: before decision ``at_step`` an object in the bin
-    gets a horizontal velocity in a random direction (1 m/s moves one 1-5 cm)."""
+    gets a horizontal velocity in a random direction (1 m/s moves one 1-5 cm); an attempt
+    that closes earlier is pushed before its close executes."""
 
     at_step: int = Field(1, ge=0)
     speed: float = Field(1.0, gt=0.0)
