@@ -20,10 +20,13 @@ from handeye.evaluate import (
     EvaluationConfig,
     Outcome,
     Rate,
+    comparison_table,
+    differences,
     evaluate,
     evaluation_config,
     failure_rates,
     markdown_table,
+    newcombe_interval,
     plan_sessions,
     run_session,
     wilson_interval,
@@ -93,6 +96,34 @@ def test_wilson_interval_matches_statsmodels() -> None:
         assert wilson_interval(0, n)[0] == 0.0 and wilson_interval(n, n)[1] == 1.0
     with pytest.raises(ValueError, match="0 <= k <= n"):
         wilson_interval(3, 2)
+
+
+def test_newcombe_interval_matches_statsmodels() -> None:
+    # statsmodels.stats.proportion.confint_proportions_2indep(..., method="newcomb"); the
+    # first is Newcombe's (1998) own example, 0.0524 to 0.3339
+    assert newcombe_interval(56, 70, 48, 80) == pytest.approx((0.0524314724, 0.3338726540))
+    assert newcombe_interval(112, 300, 110, 300) == pytest.approx((-0.0702305720, 0.0834532825))
+    assert newcombe_interval(10, 10, 0, 20) == pytest.approx((0.6790860371, 1.0))
+
+
+def test_the_servo_is_compared_with_each_baseline() -> None:
+    rates = [
+        Rate("servo", "with replacement", 20, 100),
+        Rate("open-loop", "with replacement", 43, 100),
+        Rate("random", "with replacement", 69, 100),
+        Rate("random", "first 10", 27, 40),  # no servo in this column: nothing to compare
+    ]
+    found = differences(rates)
+    assert [(d.against, d.column) for d in found] == [
+        ("open-loop", "with replacement"),
+        ("random", "with replacement"),
+    ]
+    assert found[0].difference == pytest.approx(-0.23)
+    assert found[0].high < 0  # the servo fails less often, beyond the noise
+    lo, hi = newcombe_interval(20, 100, 69, 100)
+    table = comparison_table(rates)
+    assert f"| random | -49.0 [{100 * lo:+.1f}, {100 * hi:+.1f}] |" in table
+    assert comparison_table([r for r in rates if r.method != "servo"]) == ""
 
 
 def test_sessions_are_method_independent_and_split_evenly() -> None:
@@ -320,6 +351,7 @@ def test_tiny_evaluation_in_the_cell(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert main(["evaluate", "--methods", "random,hand-engineered", *overrides]) == 0
     printed = json.loads(capsys.readouterr().out)  # stdout holds the JSON document alone
     assert {r["method"] for r in printed["rates"]} == {"random", "hand-engineered"}
+    assert printed["differences"] == []  # no servo to compare
     assert all(r["n"] == 2 for r in printed["rates"])
     out = tmp_path / "out"
     for name in ("table1.md", "table1.csv", "failure_rates.png", "evaluation.json"):

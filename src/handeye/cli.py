@@ -777,7 +777,7 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
 
     def run(a: argparse.Namespace) -> int:
         from handeye.baselines import METHODS, NEEDS_NETWORK
-        from handeye.evaluate import ConditionsConfig, evaluate, evaluation_config
+        from handeye.evaluate import ConditionsConfig, differences, evaluate, evaluation_config
 
         if a.methods is None:
             methods = [m for m in METHODS if a.checkpoint or m not in NEEDS_NETWORK]
@@ -800,7 +800,9 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
             result = evaluate(config, a.checkpoint, a.out)
         if a.json:
             files = {k: str(v) for k, v in result.files.items()}
-            _print_json({"rates": [r.to_dict() for r in result.rates], "files": files})
+            rates = [r.to_dict() for r in result.rates]
+            diffs = [d.to_dict() for d in differences(result.rates)]
+            _print_json({"rates": rates, "differences": diffs, "files": files})
         else:
             _print_tables(result)
         return 0

@@ -22,8 +22,15 @@ from handeye.evaluate.protocols import (
     plan_sessions,
     run_session,
 )
-from handeye.evaluate.report import bar_plot, csv_table, markdown_table
-from handeye.evaluate.stats import wilson_interval
+from handeye.evaluate.report import (
+    Difference,
+    bar_plot,
+    comparison_table,
+    csv_table,
+    differences,
+    markdown_table,
+)
+from handeye.evaluate.stats import newcombe_interval, wilson_interval
 
 __all__ = [
     "CONDITIONS",
@@ -31,6 +38,7 @@ __all__ = [
     "AttemptResult",
     "CameraShiftConfig",
     "ConditionsConfig",
+    "Difference",
     "EvaluationConfig",
     "EvaluationResult",
     "Job",
@@ -41,11 +49,14 @@ __all__ = [
     "WithReplacementConfig",
     "WithoutReplacementConfig",
     "bar_plot",
+    "comparison_table",
     "csv_table",
+    "differences",
     "evaluate",
     "evaluation_config",
     "failure_rates",
     "markdown_table",
+    "newcombe_interval",
     "plan_sessions",
     "run_session",
     "wilson_interval",

@@ -24,7 +24,13 @@ from handeye.evaluate.protocols import (
     plan_sessions,
     run_jobs,
 )
-from handeye.evaluate.report import bar_plot, csv_table, markdown_table
+from handeye.evaluate.report import (
+    bar_plot,
+    comparison_table,
+    csv_table,
+    differences,
+    markdown_table,
+)
 from handeye.model.checkpoint import resolve_checkpoint
 from handeye.sim.objects import object_name, object_set
 
@@ -42,7 +48,10 @@ class EvaluationResult:
     files: dict[str, Path] = field(default_factory=dict)
 
     def markdown(self) -> str:
-        return markdown_table(self.rates, title=_title(self.config))
+        """Table 1, then the servo against each baseline where both were run."""
+        table = markdown_table(self.rates, title=_title(self.config))
+        comparison = comparison_table(self.rates)
+        return f"{table}\n{comparison}" if comparison else table
 
     def to_dict(self) -> dict[str, object]:
         return {
@@ -53,6 +62,7 @@ class EvaluationResult:
             "checkpoint": self.checkpoint,
             "model_version": self.model_version,
             "rates": [r.to_dict() for r in self.rates],
+            "differences": [d.to_dict() for d in differences(self.rates)],
             "sessions": [asdict(s) for s in self.sessions],
             "attempts": [asdict(a) for a in self.attempts],
         }

@@ -1,16 +1,19 @@
 """The paper's Table 1 from failure rates: markdown, CSV, and a bar plot with 95% Wilson
 intervals. Rows are methods, columns the protocols' windows; a cell reads
-``failure% [low, high]``."""
+``failure% [low, high]``. Beside it, the servo against each baseline: the difference of
+their failure rates with its 95% Newcombe interval (:func:`comparison_rows`)."""
 
 from __future__ import annotations
 
 import csv
 import io
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from handeye import report
 from handeye.evaluate.protocols import Rate
+from handeye.evaluate.stats import newcombe_interval
 
 
 def format_rate(rate: Rate) -> str:
@@ -46,6 +49,76 @@ def markdown_table(
 ) -> str:
     """Table 1 as a markdown table (failure rates, lower is better)."""
     return report.markdown_table(table_rows(rates, rows_are), title)
+
+
+@dataclass(frozen=True)
+class Difference:
+    """``method``'s failure rate minus ``against``'s in one column, with the 95% Newcombe
+    interval (``low``, ``high``) of the difference: below zero, ``method`` fails less
+    often."""
+
+    method: str
+    against: str
+    column: str
+    difference: float
+    low: float
+    high: float
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "method": self.method,
+            "against": self.against,
+            "column": self.column,
+            "difference": self.difference,
+            "ci95": [self.low, self.high],
+        }
+
+
+def differences(rates: Sequence[Rate], method: str = "servo") -> list[Difference]:
+    """``method`` against each other method, per column (empty without ``method`` or
+    another method)."""
+    methods, columns, by = _grid(rates)
+    out: list[Difference] = []
+    for other in (m for m in methods if m != method):
+        for c in columns:
+            a, b = by.get((method, c)), by.get((other, c))
+            if a is not None and b is not None:
+                lo, hi = newcombe_interval(a.failures, a.n, b.failures, b.n)
+                out.append(Difference(method, other, c, a.rate - b.rate, lo, hi))
+    return out
+
+
+def comparison_rows(rates: Sequence[Rate], method: str = "servo") -> list[list[str]]:
+    """Header row then one row per other method: ``method``'s failure rate minus that
+    method's, in points, ``"-0.6 [-8.3, +7.1]"`` (:func:`differences`); no rows, not even
+    the header, when there is nothing to compare."""
+    found = differences(rates, method)
+    if not found:
+        return []
+    columns = list(dict.fromkeys(d.column for d in found))
+    by = {(d.against, d.column): d for d in found}
+    rows = [[f"{method} minus", *columns]]
+    for other in dict.fromkeys(d.against for d in found):
+        cells = [
+            f"{100 * d.difference:+.1f} [{100 * d.low:+.1f}, {100 * d.high:+.1f}]"
+            if (d := by.get((other, c))) is not None
+            else "-"
+            for c in columns
+        ]
+        rows.append([other, *cells])
+    return rows
+
+
+def comparison_table(rates: Sequence[Rate], method: str = "servo") -> str:
+    """:func:`comparison_rows` as markdown under a title, or ``""`` with nothing to compare."""
+    rows = comparison_rows(rates, method)
+    if not rows:
+        return ""
+    title = (
+        f"{method} against each method: difference of failure rates in points, 95% "
+        f"Newcombe intervals (below zero: {method} fails less often)"
+    )
+    return report.markdown_table(rows, title)
 
 
 def csv_table(rates: Sequence[Rate], rows_are: str = "method") -> str:

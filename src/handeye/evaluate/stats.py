@@ -26,3 +26,21 @@ def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
     lo = 0.0 if k == 0 else max(0.0, centre - half)
     hi = 1.0 if k == n else min(1.0, centre + half)
     return lo, hi
+
+
+def newcombe_interval(
+    k1: int, n1: int, k2: int, n2: int, confidence: float = 0.95
+) -> tuple[float, float]:
+    """Newcombe's hybrid score interval of the difference k1 / n1 - k2 / n2 of two
+    independent proportions, built from their :func:`wilson_interval`: (low, high) in
+    [-1, 1].
+
+    The same as statsmodels' ``confint_proportions_2indep(k1, n1, k2, n2,
+    method="newcomb")`` (Newcombe 1998, method 10). Whether one method fails less often
+    than another is whether this interval of their failure rates lies below zero.
+    """
+    l1, u1 = wilson_interval(k1, n1, confidence)
+    l2, u2 = wilson_interval(k2, n2, confidence)
+    p1, p2 = k1 / n1, k2 / n2
+    d = p1 - p2
+    return d - math.hypot(p1 - l1, u2 - p2), d + math.hypot(u1 - p1, p2 - l2)
