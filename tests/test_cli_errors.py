@@ -337,3 +337,19 @@ def test_evaluate_into_a_folder_of_another_network_at_the_same_path_is_refused(
     (out / "evaluation.json").write_text(json.dumps(report))
     with pytest.raises(ConfigError, match="--checkpoint differ"):
         _claim_evaluation(out, config, str(path))
+
+
+def test_evaluate_refuses_a_network_option_that_reshapes_its_layers(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from handeye.model.checkpoint import save_checkpoint
+    from handeye.model.config import ModelConfig
+    from handeye.model.network import GraspNet
+
+    cfg = ModelConfig(image_size=48, crop_size=44, filters=8, fc_units=8, pool_strides=(2, 2, 2))
+    path = save_checkpoint(tmp_path / "model.pt", GraspNet(cfg))
+    argv = [*small_evaluation(tmp_path), "--checkpoint", str(path), "--out", str(tmp_path / "o")]
+    argv[argv.index("random")] = "servo"
+    line = refused([*argv, "--model", "filters=4"], capsys, "model options")
+    assert "layers" in line and not (tmp_path / "o").exists()
+    refused([*argv, "--model", "filters"], capsys, "--model")

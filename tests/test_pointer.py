@@ -345,3 +345,33 @@ def test_dense_tiebreak_prefers_the_nearest_object_among_tied_commands() -> None
     torch.testing.assert_close(
         torch.sigmoid(logits), torch.sigmoid(model.success[2].bias) - 0.01 * readout
     )
+
+
+def test_inference_options_are_set_on_a_trained_network(tmp_path: Path) -> None:
+    """``GraspPredictor.from_checkpoint(options=...)``: the weights kept, the option set
+    and recorded in the version; an option that reshapes the layers is refused."""
+    from handeye.config import ConfigError
+    from handeye.model.build import with_options
+    from handeye.model.checkpoint import save_checkpoint
+
+    torch.manual_seed(0)
+    net = build_model(MODEL_PRESETS["cpu"])
+    path = save_checkpoint(tmp_path / "cpu.pt", net)
+    plain = GraspPredictor.from_checkpoint(path, inference="reference")
+    averaged = GraspPredictor.from_checkpoint(
+        path, inference="reference", options={"average_radius": 1}
+    )
+    assert averaged.config.average_radius == 1 and plain.config.average_radius == 0
+    assert averaged.version == f"{plain.version}+average_radius=1"
+    kept = averaged.model.state_dict()
+    for name, weights in plain.model.state_dict().items():
+        assert torch.equal(weights, kept[name]), name
+    rng = np.random.default_rng(0)
+    s = plain.config.image_size
+    img = rng.integers(0, 255, (s, s, 3), dtype=np.uint8)
+    moves = rng.normal(0, 0.05, (4, 5)).astype(np.float32)
+    assert not np.allclose(plain.score(img, img, moves), averaged.score(img, img, moves))
+    with pytest.raises(ConfigError, match="layers"):
+        with_options(net, {"filters": 16}, "test")
+    with pytest.raises(ConfigError, match="dense_readout"):
+        with_options(net, {"dense_tiebreak": 0.5}, "test")

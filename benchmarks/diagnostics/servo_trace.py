@@ -43,15 +43,13 @@ import torch
 from numpy.typing import NDArray
 
 from handeye.baselines.policies import METHODS, HandEngineeredPolicy
-from handeye.config import ConfigError, config_over, parse_overrides
+from handeye.config import ConfigError, parse_overrides
 from handeye.data.dataset import pose_pixels
 from handeye.evaluate.conditions import PushDuringGrasp
 from handeye.evaluate.config import CONDITIONS, ConditionsConfig, EvaluationConfig
 from handeye.evaluate.protocols import Outcome, evaluated_policy, plan_sessions, run_session
 from handeye.geometry import apply_motion, decode_motion, project
-from handeye.model.build import build_model
-from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
-from handeye.model.config import ModelConfig
+from handeye.model.checkpoint import resolve_checkpoint
 from handeye.model.predictor import GraspPredictor
 from handeye.robot import Robot
 from handeye.rollout.episode import run_attempt
@@ -178,15 +176,6 @@ class RandomYaw(HandEngineeredPolicy):
         return grasp, scores
 
 
-def network(path: str, changes: dict[str, Any]) -> GraspPredictor:
-    ckpt = load_checkpoint(resolve_checkpoint(path))
-    if not changes:
-        return GraspPredictor(ckpt.model, ckpt.version)
-    model = build_model(config_over(ModelConfig, ckpt.config.model_dump(), None, changes))
-    model.load_state_dict(ckpt.model.state_dict())
-    return GraspPredictor(model, f"{ckpt.version}+{changes}")
-
-
 def summary(rows: list[dict[str, Any]], ceiling: float | None) -> dict[str, Any]:
     ok = np.array([r["success"] for r in rows], bool)
     dist = np.array([r["distance"] for r in rows])
@@ -268,7 +257,11 @@ def main() -> int:
     if a.oracle_head and (a.method not in ("servo", "open-loop") or a.oracle_pixels):
         ap.error("--oracle-head: only with the servo or open loop, without --oracle-pixels")
     needs = a.method in ("servo", "open-loop") and not a.oracle_head
-    scorer = network(a.checkpoint, changes) if needs else None
+    scorer = (
+        GraspPredictor.from_checkpoint(resolve_checkpoint(a.checkpoint), options=changes)
+        if needs
+        else None
+    )
     ceiling = head_ceiling(scorer) if scorer is not None else None
     used: Any = LatestWinsTies(scorer) if scorer is not None and a.ties == "latest" else scorer
     oracle = OracleHead() if a.oracle_head else None

@@ -771,12 +771,21 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
         help="camera (poses outside the training variation), push (objects pushed during "
         "the grasp), actuation (doubled actuation error); repeat or comma-separate",
     )
+    p.add_argument(
+        "--model",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a network option set at inference for servo and open loop, e.g. "
+        "average_radius=1 (repeatable)",
+    )
     p.add_argument("--config", default=None, help="YAML with EvaluationConfig keys")
     p.add_argument("--out", required=True, help="directory for the table, CSV, plot and JSON")
     p.add_argument("--json", action="store_true", help="print the rates as JSON")
 
     def run(a: argparse.Namespace) -> int:
         from handeye.baselines import METHODS, NEEDS_NETWORK
+        from handeye.config import ConfigError, parse_overrides
         from handeye.evaluate import ConditionsConfig, differences, evaluate, evaluation_config
 
         if a.methods is None:
@@ -794,6 +803,11 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
         if names:
             conditions = ConditionsConfig.from_names(names).model_dump()
             overrides.update({f"conditions.{k}": v for k, v in conditions.items()})
+        if a.model:
+            try:
+                overrides["model"] = parse_overrides(a.model)
+            except ConfigError as e:
+                p.error(f"--model: {e}")
         config = evaluation_config(a.config, **overrides)
         _claim_evaluation(Path(a.out), config.model_dump(mode="json"), a.checkpoint)
         with _stdout_to_stderr() if a.json else contextlib.nullcontext():

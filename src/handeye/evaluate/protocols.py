@@ -223,7 +223,7 @@ def run_job(job: Job, config: EvaluationConfig, checkpoint: str | None) -> list[
             raise ValueError(f"method {job.method!r} needs a checkpoint")
         from handeye.model.predictor import GraspPredictor
 
-        scorer = GraspPredictor.from_checkpoint(checkpoint)
+        scorer = GraspPredictor.from_checkpoint(checkpoint, options=config.model)
     policy = evaluated_policy(job.method, scorer, config)
     cell = SimCell(job.session.robot_id, config.cell_config())
     if config.conditions.push is not None:

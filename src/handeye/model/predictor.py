@@ -24,8 +24,9 @@ Four inference paths, one architecture and one checkpoint format:
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Literal, get_args
+from typing import Any, Literal, get_args
 
 import numpy as np
 import torch
@@ -33,7 +34,7 @@ from numpy.typing import NDArray
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from handeye.model.build import GraspModel
+from handeye.model.build import GraspModel, with_options
 from handeye.model.checkpoint import load_checkpoint
 from handeye.model.config import MOTION_DIM, ModelConfig
 from handeye.model.network import center_crop, normalize, pair
@@ -65,6 +66,12 @@ def fold_batch_norm(model: GraspModel) -> GraspModel:
                 block[i] = fuse_conv_bn_eval(conv, bn)
                 block[i + 1] = nn.Identity()
     return folded
+
+
+def with_options_version(version: str, options: Mapping[str, Any]) -> str:
+    """A checkpoint's version with the inference options set on it: ``VERSION+k=v,...``."""
+    shown = ",".join(f"{k}={v}" for k, v in sorted(options.items()))
+    return f"{version}+{shown}" if shown else version
 
 
 class GraspPredictor:
@@ -104,10 +111,20 @@ class GraspPredictor:
 
     @classmethod
     def from_checkpoint(
-        cls, path: str | Path, device: str | torch.device = "cpu", inference: Inference = "auto"
+        cls,
+        path: str | Path,
+        device: str | torch.device = "cpu",
+        inference: Inference = "auto",
+        options: Mapping[str, Any] | None = None,
     ) -> GraspPredictor:
+        """The network of checkpoint ``path``; ``options``: model config keys set at
+        inference (:func:`~handeye.model.build.with_options`, e.g. ``average_radius``),
+        recorded in the version."""
         ckpt = load_checkpoint(path)
-        return cls(ckpt.model, ckpt.version, device, inference)
+        if not options:
+            return cls(ckpt.model, ckpt.version, device, inference)
+        model = with_options(ckpt.model, options, f"{path}: model options")
+        return cls(model, with_options_version(ckpt.version, options), device, inference)
 
     @property
     def version(self) -> str:
