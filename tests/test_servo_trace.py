@@ -64,3 +64,10 @@ def test_servo_trace_refuses_the_oracle_head_for_a_baseline() -> None:
     cmd = [sys.executable, str(SCRIPT), "--method", "random", "--oracle-head"]
     out = subprocess.run(cmd, capture_output=True, text=True)
     assert out.returncode == 2 and "--oracle-head" in out.stderr
+
+
+def test_servo_trace_runs_an_arm_with_an_unsensed_error() -> None:
+    cmd = [sys.executable, str(SCRIPT), "--method", "random", "--attempts", "1"]
+    out = subprocess.run([*cmd, "--unsensed", "0.02"], capture_output=True, text=True, check=True)
+    result = json.loads(out.stdout[out.stdout.index("{") :])
+    assert result["unsensed_m"] == 0.02 and result["attempts"] == 1

@@ -132,13 +132,15 @@ class OracleHead:
     (:class:`WithRobot`)."""
 
     def __init__(self, scale: float = 0.02) -> None:
-        self.scale, self.robot = scale, None
+        self.scale = scale
+        self.robot: Any = None
 
     def score(
         self, i0: NDArray[np.uint8], it: NDArray[np.uint8], motions: NDArray[np.float32]
     ) -> NDArray[np.floating]:
-        assert isinstance(self.robot, SimCell)
-        goals = apply_motion(self.robot.pose(), decode_motion(motions))
+        assert self.robot is not None
+        here = getattr(self.robot, "true_pose", self.robot.pose)()  # as the camera sees it
+        goals = apply_motion(here, decode_motion(motions))
         objects = np.array(list(self.robot.object_positions().values())).reshape(-1, 3)
         d = np.linalg.norm(goals[:, None, :2] - objects[None, :, :2], axis=2).min(axis=1)
         return 0.05 + 0.9 * np.exp(-((d / self.scale) ** 2))
@@ -159,8 +161,45 @@ class WithRobot:
         step: int,
         rng: np.random.Generator,
     ) -> Action:
-        self.oracle.robot = robot  # type: ignore[assignment]
+        self.oracle.robot = robot
         return self.policy.act(robot, i0, it, step, rng)
+
+
+class Unsensed:
+    """A robot whose own pose reading is off by a smooth field ``e(x, y)`` it cannot
+    sense, as a miscalibrated arm's would be: it reports ``true - e`` and, asked for a
+    goal, reaches ``goal + e(goal)``. The field is a plane wave per axis, ``amplitude``
+    metres, ``wavelength`` metres, its direction and phase drawn per robot; the camera
+    (and so the network, and :class:`OracleHead`) sees the true gripper. Everything else
+    is the robot's own."""
+
+    def __init__(self, robot: SimCell, amplitude: float, wavelength: float = 0.3) -> None:
+        self.robot, self.amplitude = robot, amplitude
+        rng = np.random.default_rng(10_000 + robot.robot_id)
+        angles = rng.uniform(0, 2 * np.pi, 2)
+        self.waves = 2 * np.pi / wavelength * np.stack([np.cos(angles), np.sin(angles)], 1)
+        self.phases = rng.uniform(0, 2 * np.pi, 2)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.robot, name)
+
+    def error(self, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``e`` at ``xy`` (2,): the reported position's offset from the true one."""
+        return self.amplitude * np.sin(self.waves @ np.asarray(xy)[:2] + self.phases)
+
+    def true_pose(self) -> NDArray[np.float64]:
+        return self.robot.pose()
+
+    def pose(self) -> NDArray[np.float64]:
+        out = self.robot.pose().copy()
+        out[:2] -= self.error(out[:2])
+        return out
+
+    def move_to(self, target: Any) -> NDArray[np.float64]:
+        goal = np.array(target, dtype=np.float64)
+        goal[:2] += self.error(goal[:2])
+        self.robot.move_to(self.robot.workspace.clip(goal))
+        return self.pose()
 
 
 class RandomYaw(HandEngineeredPolicy):
@@ -233,6 +272,13 @@ def main() -> int:
         "--oracle-head", action="store_true", help="the ground truth in place of the network"
     )
     ap.add_argument("--condition", action="append", default=[], choices=list(CONDITIONS))
+    ap.add_argument(
+        "--unsensed",
+        type=float,
+        default=0.0,
+        metavar="METRES",
+        help="an actuation error the arm cannot sense, of this amplitude (Unsensed)",
+    )
     ap.add_argument("--out", default=None, help="write every attempt's row here (JSON)")
     a = ap.parse_args()
     try:
@@ -294,17 +340,21 @@ def main() -> int:
         scale[str(session.robot_id)] = cm_per_pixel(cell)
         pushed = config.conditions.push
         acting = policy if pushed is None else PushDuringGrasp(policy, cell, pushed)
+        arm: Any = Unsensed(cell, a.unsensed) if a.unsensed else cell
 
         def attempt(
             rng: np.random.Generator,
             cell: SimCell = cell,
             index: int = session.index,
             acting: Policy = acting,
+            arm: Any = arm,
         ) -> Outcome:
             att = run_attempt(
-                cell, acting, rng, config.attempt, cell.held_object, cell.object_positions
+                arm, acting, rng, config.attempt, cell.held_object, cell.object_positions
             )
-            closing = att.poses[-1]
+            closing = att.poses[-1].copy()  # as the robot reported it
+            if isinstance(arm, Unsensed):
+                closing[:2] += arm.error(closing[:2])  # where it truly was, to first order
             assert att.truth is not None
             objects = np.array(list(att.truth[-1].values())).reshape(-1, 3)
             branches = [d.branch for d in att.decisions]
@@ -346,6 +396,7 @@ def main() -> int:
         "oracle_pixels": a.oracle_pixels,
         "oracle_head": a.oracle_head,
         "conditions": config.conditions.names(),
+        "unsensed_m": a.unsensed,
         "cm_per_pixel_by_robot": scale,
         **summary(rows, ceiling),
     }
