@@ -30,6 +30,8 @@ def test_presets_validate_and_errors_name_the_field() -> None:
         reproduce_config("tiny", **{"evaluation.cell.camera.width": 48})
     with pytest.raises(ConfigError, match="study_protocols"):
         reproduce_config("tiny", **{"evaluation.protocols": ["with"]})
+    with pytest.raises(ConfigError, match=r"evaluation\.model"):
+        reproduce_config("tiny", **{"evaluation.model": {"filters": 4}})
     with pytest.raises(ValueError, match="preset"):
         reproduce_config("huge")
 

@@ -39,6 +39,7 @@ from handeye.config import (
 from handeye.evaluate.config import EvaluationConfig, Protocol
 from handeye.evaluate.evaluation import evaluate
 from handeye.evaluate.study import PAPER_FRACTIONS, StudyConfig, data_study, fraction_name
+from handeye.model.build import build_model, with_options
 from handeye.model.config import ModelConfig
 from handeye.pipelines.loop import LoopConfig, RoundSpec, loop_config, run_loop, schedule
 from handeye.pipelines.servo import run_servo
@@ -80,6 +81,9 @@ class ReproduceConfig(Config):
                 f"{self.evaluation.protocols}; Table 2 reuses Table 1's sessions"
             )
         self.study()  # the fractions, and the evaluated camera against the network
+        if self.evaluation.model:  # refused now, not once the loop has run
+            network = build_model(self.loop.train.model)
+            with_options(network, self.evaluation.model, "evaluation.model")
         return self
 
     def study(self) -> StudyConfig:
