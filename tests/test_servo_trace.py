@@ -55,9 +55,13 @@ def test_servo_trace_oracle_head_closes_on_an_object() -> None:
 
 def test_servo_trace_applies_a_condition() -> None:
     cmd = [sys.executable, str(SCRIPT), "--method", "random", "--attempts", "1"]
-    out = subprocess.run([*cmd, "--condition", "push"], capture_output=True, text=True, check=True)
+    push = ["--condition", "push", "--push-speed", "2"]
+    out = subprocess.run([*cmd, *push], capture_output=True, text=True, check=True)
     result = json.loads(out.stdout[out.stdout.index("{") :])
     assert result["conditions"] == ["push"] and result["attempts"] == 1
+    assert result["push_speed"] == 2.0
+    refused = subprocess.run([*cmd, "--push-speed", "2"], capture_output=True, text=True)
+    assert refused.returncode == 2 and "--push-speed" in refused.stderr
 
 
 def test_servo_trace_refuses_the_oracle_head_for_a_baseline() -> None:

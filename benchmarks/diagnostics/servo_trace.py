@@ -12,7 +12,7 @@ score sits at the network's highest output; ``--out`` keeps the rows.
     .venv/bin/python benchmarks/diagnostics/servo_trace.py [--method servo]
         [--checkpoint models/handeye-cpu.pt] [--objects train|novel] [--seed 1]
         [--attempts 100] [--model KEY=VALUE] [--ties first|latest] [--random-yaw]
-        [--move-first] [--oracle-pixels] [--oracle-head] [--condition NAME]
+        [--move-first] [--oracle-pixels] [--oracle-head] [--condition NAME] [--push-speed M/S]
         [--out ROWS.json]
 
 ``--model`` sets network config keys at inference (e.g. ``average_radius=1``);
@@ -25,7 +25,7 @@ command), what a perfect forward model would buy; ``--oracle-head`` replaces the
 network by the simulator's ground truth (a command scores by how near its end's table
 point lies to an object's centre), what a perfect head would buy the servo and open loop.
 ``--condition`` applies one of ``handeye evaluate``'s conditions (``camera``, ``push``,
-``actuation``), as it does.
+``actuation``), as it does; ``--push-speed`` sets the push's speed.
 """
 
 from __future__ import annotations
@@ -273,6 +273,9 @@ def main() -> int:
     )
     ap.add_argument("--condition", action="append", default=[], choices=list(CONDITIONS))
     ap.add_argument(
+        "--push-speed", type=float, default=None, help="the push's speed, m/s (PushConfig: 1)"
+    )
+    ap.add_argument(
         "--unsensed",
         type=float,
         default=0.0,
@@ -285,6 +288,11 @@ def main() -> int:
         changes = parse_overrides(a.model)
     except ConfigError as e:
         ap.error(f"--model: {e}")
+    conditions = ConditionsConfig.from_names(a.condition).model_dump()
+    if a.push_speed is not None:
+        if conditions["push"] is None:
+            ap.error("--push-speed: only with --condition push")
+        conditions["push"]["speed"] = a.push_speed
     if a.random_yaw and a.method != "hand-engineered":
         ap.error("--random-yaw: only with --method hand-engineered")
     config = EvaluationConfig.model_validate(
@@ -295,7 +303,7 @@ def main() -> int:
             "with_replacement": {"attempts": a.attempts},
             "workers": 1,
             "cell": {"objects": {"set": a.objects}},
-            "conditions": ConditionsConfig.from_names(a.condition).model_dump(),
+            "conditions": conditions,
         }
     )
     catalogue = [object_name(p) for p in object_set(a.objects)]
@@ -396,6 +404,7 @@ def main() -> int:
         "oracle_pixels": a.oracle_pixels,
         "oracle_head": a.oracle_head,
         "conditions": config.conditions.names(),
+        "push_speed": None if config.conditions.push is None else config.conditions.push.speed,
         "unsensed_m": a.unsensed,
         "cm_per_pixel_by_robot": scale,
         **summary(rows, ceiling),
