@@ -373,5 +373,7 @@ def test_inference_options_are_set_on_a_trained_network(tmp_path: Path) -> None:
     assert not np.allclose(plain.score(img, img, moves), averaged.score(img, img, moves))
     with pytest.raises(ConfigError, match="layers"):
         with_options(net, {"filters": 16}, "test")
+    with pytest.raises(ConfigError, match="head_activation"):  # same shapes, another function
+        with_options(net, {"head_activation": "elu"}, "test")
     with pytest.raises(ConfigError, match="dense_readout"):
         with_options(net, {"dense_tiebreak": 0.5}, "test")

@@ -32,6 +32,8 @@ from handeye.evaluate.report import (
     markdown_table,
 )
 from handeye.model.checkpoint import resolve_checkpoint
+from handeye.model.config import with_inference_options
+from handeye.model.predictor import with_options_version
 from handeye.sim.objects import object_name, object_set
 
 
@@ -107,6 +109,9 @@ def evaluate(
             fix=f"set cell.camera.width/height to {size}",
         )
         ckpt, version = str(path), loaded.version
+        if config.model:  # refused here, before any job, if the network does not take it
+            with_inference_options(loaded.config, config.model, f"{path}: model options")
+            version = with_options_version(version, config.model)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     catalogue = [object_name(p) for p in object_set(config.cell.objects.set)]

@@ -31,15 +31,20 @@ thousands of steps just to bring it to the features' scale.
 
 from __future__ import annotations
 
-from typing import Literal
+from collections.abc import Mapping
+from typing import Any, Literal
 
 from pydantic import Field, model_validator
 
-from handeye.config import CPU_IMAGE_SIZE, PAPER_IMAGE_SIZE, Config
+from handeye.config import CPU_IMAGE_SIZE, PAPER_IMAGE_SIZE, Config, ConfigError, config_over
 
 IN_CHANNELS = 6  # I_0 and I_t, RGB each, concatenated along channels
 MOTION_DIM = 5  # dx, dy, dz, sin(dyaw), cos(dyaw)
 POOL_KERNELS = (3, 3, 2)  # pool1, pool2, pool3 of Fig. 3
+
+
+#: the config keys that act at inference only: a trained network takes them unchanged
+INFERENCE_OPTIONS = ("average_radius", "dense_tiebreak")
 
 
 def conv1_out(size: int) -> int:
@@ -151,3 +156,18 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     # Fig. 3 at the cpu preset's image size: what the pointer network replaced there
     "cpu-fig3": ModelConfig(image_size=CPU_IMAGE_SIZE, crop_size=64, pool_strides=(2, 2, 2)),
 }
+
+
+def with_inference_options(
+    config: ModelConfig, changes: Mapping[str, Any], where: str
+) -> ModelConfig:
+    """``config`` with :data:`INFERENCE_OPTIONS` keys ``changes`` set (e.g.
+    ``{"average_radius": 1}``); any other key is refused, since it changes the trained
+    network's layers or function (a :class:`ConfigError` naming ``where``)."""
+    other = sorted(set(changes) - set(INFERENCE_OPTIONS))
+    if other:
+        raise ConfigError(
+            f"{where}: {other} would change the trained network's layers or function; "
+            f"only the options that act at inference can be set here: {list(INFERENCE_OPTIONS)}"
+        )
+    return config_over(ModelConfig, config.model_dump(), None, changes, where=where)

@@ -39,8 +39,7 @@ from handeye.config import (
 from handeye.evaluate.config import EvaluationConfig, Protocol
 from handeye.evaluate.evaluation import evaluate
 from handeye.evaluate.study import PAPER_FRACTIONS, StudyConfig, data_study, fraction_name
-from handeye.model.build import build_model, with_options
-from handeye.model.config import ModelConfig
+from handeye.model.config import ModelConfig, with_inference_options
 from handeye.pipelines.loop import LoopConfig, RoundSpec, loop_config, run_loop, schedule
 from handeye.pipelines.servo import run_servo
 from handeye.ray_session import ray_session
@@ -81,9 +80,8 @@ class ReproduceConfig(Config):
                 f"{self.evaluation.protocols}; Table 2 reuses Table 1's sessions"
             )
         self.study()  # the fractions, and the evaluated camera against the network
-        if self.evaluation.model:  # refused now, not once the loop has run
-            network = build_model(self.loop.train.model)
-            with_options(network, self.evaluation.model, "evaluation.model")
+        # refused now, not once the loop has run
+        with_inference_options(self.loop.train.model, self.evaluation.model, "evaluation.model")
         return self
 
     def study(self) -> StudyConfig:
