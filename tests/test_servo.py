@@ -139,6 +139,28 @@ def test_step_limit_closes_anyway_on_the_table() -> None:
     assert [k for k, _ in robot.history[:2]] == ["open", "out_of_view"]
 
 
+def test_refine_scale_narrows_the_search_after_the_first_decision() -> None:
+    robot = FakeRobot()
+    robot.move_to([0.5, 0.0, 0.2, 0.0])
+
+    def spread(step: int, **cfg: object) -> np.ndarray:
+        out = servo_step(
+            ConstScorer(close=0.6, move=0.9), IMG, IMG, robot.pose(), robot.workspace,
+            robot.table_height, np.random.default_rng(0), ServoConfig.model_validate(cfg),
+            step=step,
+        )  # fmt: skip
+        assert out.cem is not None
+        return out.cem.samples[0].std(axis=0)
+
+    wide = spread(0, refine_scale=0.2)
+    np.testing.assert_allclose(spread(0), wide)  # the first decision searches as before
+    np.testing.assert_allclose(spread(3), wide)  # and so does every one without the option
+    narrow = spread(3, refine_scale=0.2)
+    assert np.all(narrow[[0, 1, 3]] < 0.4 * wide[[0, 1, 3]])
+    with pytest.raises(ValueError, match="refine_scale"):
+        ServoConfig(refine_scale=1.5)
+
+
 def test_region_constrains_the_commands() -> None:
     region = {"low": (0.55, 0.1), "high": (0.65, 0.2)}
     _, step = decide(ConstScorer(close=0.6, move=0.9), region=region)

@@ -75,3 +75,13 @@ def test_servo_trace_runs_an_arm_with_an_unsensed_error() -> None:
     out = subprocess.run([*cmd, "--unsensed", "0.02"], capture_output=True, text=True, check=True)
     result = json.loads(out.stdout[out.stdout.index("{") :])
     assert result["unsensed_m"] == 0.02 and result["attempts"] == 1
+
+
+def test_servo_trace_sets_evaluation_keys() -> None:
+    cmd = [sys.executable, str(SCRIPT), "--method", "servo", "--oracle-head", "--attempts", "1"]
+    refine = ["--set", "servo.refine_scale=0.3"]
+    out = subprocess.run([*cmd, *refine], capture_output=True, text=True, check=True)
+    result = json.loads(out.stdout[out.stdout.index("{") :])
+    assert result["set"] == {"servo.refine_scale": 0.3} and result["attempts"] == 1
+    bad = subprocess.run([*cmd, "--set", "servo.refine=0.3"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--set" in bad.stderr and "refine" in bad.stderr

@@ -13,7 +13,7 @@ score sits at the network's highest output; ``--out`` keeps the rows.
         [--checkpoint models/handeye-cpu.pt] [--objects train|novel] [--seed 1]
         [--attempts 100] [--model KEY=VALUE] [--ties first|latest] [--random-yaw]
         [--move-first] [--oracle-pixels] [--oracle-head] [--condition NAME] [--push-speed M/S]
-        [--out ROWS.json]
+        [--unsensed METRES] [--set KEY=VALUE] [--out ROWS.json]
 
 ``--model`` sets network config keys at inference (e.g. ``average_radius=1``);
 ``--ties latest`` makes CEM's latest iteration win ties at the best score (its argmax
@@ -25,7 +25,9 @@ command), what a perfect forward model would buy; ``--oracle-head`` replaces the
 network by the simulator's ground truth (a command scores by how near its end's table
 point lies to an object's centre), what a perfect head would buy the servo and open loop.
 ``--condition`` applies one of ``handeye evaluate``'s conditions (``camera``, ``push``,
-``actuation``), as it does; ``--push-speed`` sets the push's speed.
+``actuation``), as it does; ``--push-speed`` sets the push's speed; ``--unsensed`` gives
+the arm a pose error it cannot sense (:class:`Unsensed`); ``--set`` sets any key of the
+evaluation's config (``EvaluationConfig``), e.g. ``servo.refine_scale=0.3``.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ import torch
 from numpy.typing import NDArray
 
 from handeye.baselines.policies import METHODS, HandEngineeredPolicy
-from handeye.config import ConfigError, parse_overrides
+from handeye.config import ConfigError, config_over, parse_overrides
 from handeye.data.dataset import pose_pixels
 from handeye.evaluate.conditions import PushDuringGrasp
 from handeye.evaluate.config import CONDITIONS, ConditionsConfig, EvaluationConfig
@@ -282,12 +284,23 @@ def main() -> int:
         metavar="METRES",
         help="an actuation error the arm cannot sense, of this amplitude (Unsensed)",
     )
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an evaluation config key, e.g. servo.cem.init_std_fraction=0.15",
+    )
     ap.add_argument("--out", default=None, help="write every attempt's row here (JSON)")
     a = ap.parse_args()
     try:
         changes = parse_overrides(a.model)
     except ConfigError as e:
         ap.error(f"--model: {e}")
+    try:
+        settings = parse_overrides(a.set)
+    except ConfigError as e:
+        ap.error(f"--set: {e}")
     conditions = ConditionsConfig.from_names(a.condition).model_dump()
     if a.push_speed is not None:
         if conditions["push"] is None:
@@ -295,17 +308,19 @@ def main() -> int:
         conditions["push"]["speed"] = a.push_speed
     if a.random_yaw and a.method != "hand-engineered":
         ap.error("--random-yaw: only with --method hand-engineered")
-    config = EvaluationConfig.model_validate(
-        {
-            "methods": [a.method],
-            "protocols": ["with"],
-            "seed": a.seed,
-            "with_replacement": {"attempts": a.attempts},
-            "workers": 1,
-            "cell": {"objects": {"set": a.objects}},
-            "conditions": conditions,
-        }
-    )
+    base = {
+        "methods": [a.method],
+        "protocols": ["with"],
+        "seed": a.seed,
+        "with_replacement": {"attempts": a.attempts},
+        "workers": 1,
+        "cell": {"objects": {"set": a.objects}},
+        "conditions": conditions,
+    }
+    try:
+        config = config_over(EvaluationConfig, base, None, settings, where="--set")
+    except ConfigError as e:
+        ap.error(str(e))
     catalogue = [object_name(p) for p in object_set(a.objects)]
     sessions = [s for s in plan_sessions(config, catalogue) if s.protocol == "with"]
     if a.oracle_head and (a.method not in ("servo", "open-loop") or a.oracle_pixels):
@@ -406,6 +421,7 @@ def main() -> int:
         "conditions": config.conditions.names(),
         "push_speed": None if config.conditions.push is None else config.conditions.push.speed,
         "unsensed_m": a.unsensed,
+        "set": settings,
         "cm_per_pixel_by_robot": scale,
         **summary(rows, ceiling),
     }

@@ -60,6 +60,12 @@ class ServoConfig(Config):
     """Raised height range above the table (metres), drawn uniformly."""
     region: RegionBox | None = None
     """Where grasps are allowed (final x, y); None: anywhere in the workspace."""
+    refine_scale: float | None = Field(default=None, gt=0.0, le=1.0)
+    """After an attempt's first decision, CEM's first Gaussian is this fraction of the
+    first decision's (both standard deviations, ``cem.init_std_fraction`` and
+    ``cem.init_yaw_std``): later decisions refine around the gripper instead of searching
+    the whole workspace again. None: every decision searches alike (the paper's CEM,
+    whose first Gaussian's width the paper does not give)."""
     close_scored_as: Literal["descent", "no_motion"] = "descent"
     """What g scores as "close now": ``descent``, the paper's ∅ projected to the table
     height as every command is (the move straight down that closing executes, a command
@@ -116,7 +122,7 @@ def servo_step(
     def score(motions: FloatArray) -> NDArray[np.floating]:
         return np.asarray(scorer.score(i0, it, encode_motion(motions)))
 
-    res = cem(score, p0, workspace, table_height, rng, config.cem, allowed)
+    res = cem(score, p0, workspace, table_height, rng, search_config(config, step), allowed)
     closing = closing_pose(p0, workspace, table_height)
     descent = encode_motion((closing - p0)[None])
     close_now = CLOSE_NOW if config.close_scored_as == "no_motion" else descent
@@ -135,6 +141,19 @@ def servo_step(
     else:
         branch = "move"
     return ServoStep(step, branch, p0, target, p, p_close, p_best, res)
+
+
+def search_config(config: ServoConfig, step: int) -> CemConfig:
+    """CEM's settings for decision ``step`` of an attempt (``refine_scale`` after the first)."""
+    if step == 0 or config.refine_scale is None:
+        return config.cem
+    k = config.refine_scale
+    return config.cem.model_copy(
+        update={
+            "init_std_fraction": config.cem.init_std_fraction * k,
+            "init_yaw_std": config.cem.init_yaw_std * k,
+        }
+    )
 
 
 @dataclass
