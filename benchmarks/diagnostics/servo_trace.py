@@ -26,7 +26,8 @@ network by the simulator's ground truth (a command scores by how near its end's 
 point lies to an object's centre), what a perfect head would buy the servo and open loop.
 ``--condition`` applies one of ``handeye evaluate``'s conditions (``camera``, ``push``,
 ``actuation``), as it does; ``--push-speed`` sets the push's speed; ``--unsensed`` gives
-the arm a pose error it cannot sense (:class:`Unsensed`); ``--set`` sets any key of the
+the arm a pose error it cannot sense of this amplitude (``--condition unsensed``: 2 cm;
+:class:`handeye.evaluate.conditions.UnsensedArm`); ``--set`` sets any key of the
 evaluation's config (``EvaluationConfig``), e.g. ``servo.refine_scale=0.3``.
 """
 
@@ -47,7 +48,7 @@ from numpy.typing import NDArray
 from handeye.baselines.policies import METHODS, HandEngineeredPolicy
 from handeye.config import ConfigError, config_over, parse_overrides
 from handeye.data.dataset import pose_pixels
-from handeye.evaluate.conditions import PushDuringGrasp
+from handeye.evaluate.conditions import PushDuringGrasp, UnsensedArm
 from handeye.evaluate.config import CONDITIONS, ConditionsConfig, EvaluationConfig
 from handeye.evaluate.protocols import Outcome, evaluated_policy, plan_sessions, run_session
 from handeye.geometry import apply_motion, decode_motion, project
@@ -167,43 +168,6 @@ class WithRobot:
         return self.policy.act(robot, i0, it, step, rng)
 
 
-class Unsensed:
-    """A robot whose own pose reading is off by a smooth field ``e(x, y)`` it cannot
-    sense, as a miscalibrated arm's would be: it reports ``true - e`` and, asked for a
-    goal, reaches ``goal + e(goal)``. The field is a plane wave per axis, ``amplitude``
-    metres, ``wavelength`` metres, its direction and phase drawn per robot; the camera
-    (and so the network, and :class:`OracleHead`) sees the true gripper. Everything else
-    is the robot's own."""
-
-    def __init__(self, robot: SimCell, amplitude: float, wavelength: float = 0.3) -> None:
-        self.robot, self.amplitude = robot, amplitude
-        rng = np.random.default_rng(10_000 + robot.robot_id)
-        angles = rng.uniform(0, 2 * np.pi, 2)
-        self.waves = 2 * np.pi / wavelength * np.stack([np.cos(angles), np.sin(angles)], 1)
-        self.phases = rng.uniform(0, 2 * np.pi, 2)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.robot, name)
-
-    def error(self, xy: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``e`` at ``xy`` (2,): the reported position's offset from the true one."""
-        return self.amplitude * np.sin(self.waves @ np.asarray(xy)[:2] + self.phases)
-
-    def true_pose(self) -> NDArray[np.float64]:
-        return self.robot.pose()
-
-    def pose(self) -> NDArray[np.float64]:
-        out = self.robot.pose().copy()
-        out[:2] -= self.error(out[:2])
-        return out
-
-    def move_to(self, target: Any) -> NDArray[np.float64]:
-        goal = np.array(target, dtype=np.float64)
-        goal[:2] += self.error(goal[:2])
-        self.robot.move_to(self.robot.workspace.clip(goal))
-        return self.pose()
-
-
 class RandomYaw(HandEngineeredPolicy):
     """The hand-engineered grasp at a uniform yaw."""
 
@@ -282,7 +246,7 @@ def main() -> int:
         type=float,
         default=0.0,
         metavar="METRES",
-        help="an actuation error the arm cannot sense, of this amplitude (Unsensed)",
+        help="a pose error the arm cannot sense, of this amplitude (UnsensedArm)",
     )
     ap.add_argument(
         "--set",
@@ -306,6 +270,8 @@ def main() -> int:
         if conditions["push"] is None:
             ap.error("--push-speed: only with --condition push")
         conditions["push"]["speed"] = a.push_speed
+    if a.unsensed:
+        conditions["unsensed"] = {**(conditions["unsensed"] or {}), "amplitude": a.unsensed}
     if a.random_yaw and a.method != "hand-engineered":
         ap.error("--random-yaw: only with --method hand-engineered")
     base = {
@@ -363,20 +329,21 @@ def main() -> int:
         scale[str(session.robot_id)] = cm_per_pixel(cell)
         pushed = config.conditions.push
         acting = policy if pushed is None else PushDuringGrasp(policy, cell, pushed)
-        arm: Any = Unsensed(cell, a.unsensed) if a.unsensed else cell
+        unsensed = config.conditions.unsensed
+        arm: Robot = cell if unsensed is None else UnsensedArm(cell, unsensed)
 
         def attempt(
             rng: np.random.Generator,
             cell: SimCell = cell,
             index: int = session.index,
             acting: Policy = acting,
-            arm: Any = arm,
+            arm: Robot = arm,
         ) -> Outcome:
             att = run_attempt(
                 arm, acting, rng, config.attempt, cell.held_object, cell.object_positions
             )
             closing = att.poses[-1].copy()  # as the robot reported it
-            if isinstance(arm, Unsensed):
+            if isinstance(arm, UnsensedArm):
                 closing[:2] += arm.error(closing[:2])  # where it truly was, to first order
             assert att.truth is not None
             objects = np.array(list(att.truth[-1].values())).reshape(-1, 3)
@@ -420,7 +387,7 @@ def main() -> int:
         "oracle_head": a.oracle_head,
         "conditions": config.conditions.names(),
         "push_speed": None if config.conditions.push is None else config.conditions.push.speed,
-        "unsensed_m": a.unsensed,
+        "unsensed_m": getattr(config.conditions.unsensed, "amplitude", None),
         "set": settings,
         "cm_per_pixel_by_robot": scale,
         **summary(rows, ceiling),
