@@ -71,10 +71,11 @@ def test_servo_trace_refuses_the_oracle_head_for_a_baseline() -> None:
 
 
 def test_servo_trace_runs_an_arm_with_an_unsensed_error() -> None:
-    cmd = [sys.executable, str(SCRIPT), "--method", "random", "--attempts", "1"]
-    out = subprocess.run([*cmd, "--unsensed", "0.02"], capture_output=True, text=True, check=True)
+    cmd = [sys.executable, str(SCRIPT), "--method", "servo", "--oracle-head", "--attempts", "1"]
+    out = subprocess.run([*cmd, "--unsensed", "0.03"], capture_output=True, text=True, check=True)
     result = json.loads(out.stdout[out.stdout.index("{") :])
-    assert result["unsensed_m"] == 0.02 and result["attempts"] == 1
+    assert result["unsensed_m"] == 0.03 and result["attempts"] == 1
+    assert result["conditions"] == ["unsensed"]
 
 
 def test_servo_trace_sets_evaluation_keys() -> None:

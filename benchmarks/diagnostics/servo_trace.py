@@ -132,19 +132,20 @@ class OracleHead:
     """A scorer from the simulator's ground truth, not a network: each command scores
     ``0.05 + 0.9 exp(-(d / scale)^2)``, ``d`` the horizontal distance from its end to the
     nearest object's centre now. Its policy must set ``robot`` before each decision
-    (:class:`WithRobot`)."""
+    (:class:`WithRobot`), and each session its ``cell``, whose objects it reads."""
 
     def __init__(self, scale: float = 0.02) -> None:
         self.scale = scale
         self.robot: Any = None
+        self.cell: SimCell | None = None
 
     def score(
         self, i0: NDArray[np.uint8], it: NDArray[np.uint8], motions: NDArray[np.float32]
     ) -> NDArray[np.floating]:
-        assert self.robot is not None
+        assert self.robot is not None and self.cell is not None
         here = getattr(self.robot, "true_pose", self.robot.pose)()  # as the camera sees it
         goals = apply_motion(here, decode_motion(motions))
-        objects = np.array(list(self.robot.object_positions().values())).reshape(-1, 3)
+        objects = np.array(list(self.cell.object_positions().values())).reshape(-1, 3)
         d = np.linalg.norm(goals[:, None, :2] - objects[None, :, :2], axis=2).min(axis=1)
         return 0.05 + 0.9 * np.exp(-((d / self.scale) ** 2))
 
@@ -327,6 +328,8 @@ def main() -> int:
     for session in sessions:
         cell = SimCell(session.robot_id, config.cell_config())
         scale[str(session.robot_id)] = cm_per_pixel(cell)
+        if oracle is not None:
+            oracle.cell = cell
         pushed = config.conditions.push
         acting = policy if pushed is None else PushDuringGrasp(policy, cell, pushed)
         unsensed = config.conditions.unsensed
