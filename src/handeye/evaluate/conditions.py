@@ -88,7 +88,7 @@ class UnsensedArm:
     """A :class:`~handeye.robot.Robot` whose pose reading is off by the smooth field
     ``e(x, y)`` of :class:`~handeye.evaluate.config.UnsensedConfig`: it reports
     ``true - e(true)`` and, asked for ``goal``, reaches ``goal + e(goal)``. The camera,
-    and so every image, sees the true gripper. ``seed`` draws the field (per robot)."""
+    and so every image, sees the true gripper. The robot's id draws its field."""
 
     def __init__(self, robot: Robot, config: UnsensedConfig) -> None:
         self.robot, self.amplitude = robot, config.amplitude
