@@ -290,8 +290,8 @@ def test_unsensed_arm_reports_the_pose_it_believes_and_reaches_the_error_off() -
     e = arm.error(goal[:2])
     assert 0 < np.abs(e).max() <= 0.02
     np.testing.assert_allclose(arm.true_pose(), [*(goal[:2] + e), 0.1, 0.3])  # the camera's
-    # it believes itself near the goal: off by how much e changes over e itself, to second
-    # order (|grad e| <= 2 pi 0.02 / 0.3 = 0.42)
+    # it believes itself near the goal: off by how much e changes across e itself
+    # (|grad e| <= 2 pi 0.02 / 0.3 = 0.42 per axis)
     assert np.abs(arm.pose()[:2] - goal[:2]).max() <= 0.42 * np.linalg.norm(e) + 1e-9
     np.testing.assert_allclose(arm.pose()[2:], goal[2:])
     other = UnsensedArm(FakeRobot(robot_id=1), UnsensedConfig())
