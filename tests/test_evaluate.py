@@ -34,6 +34,7 @@ from handeye.evaluate import (
 from handeye.evaluate.conditions import PushDuringGrasp, UnsensedArm
 from handeye.evaluate.config import PushConfig, UnsensedConfig
 from handeye.evaluate.protocols import AttemptResult, Job, Session
+from handeye.geometry import WorkspaceError
 from handeye.robot import Robot
 from handeye.rollout.policy import Action, Decision, RandomPolicy
 
@@ -294,6 +295,8 @@ def test_unsensed_arm_reports_the_pose_it_believes_and_reaches_the_error_off() -
     # (|grad e| <= 2 pi 0.02 / 0.3 = 0.42 per axis)
     assert np.abs(arm.pose()[:2] - goal[:2]).max() <= 0.42 * np.linalg.norm(e) + 1e-9
     np.testing.assert_allclose(arm.pose()[2:], goal[2:])
+    with pytest.raises(WorkspaceError, match="move_to target"):
+        arm.move_to([0.9, 0.0, 0.1, 0.0])  # outside the box, as the robot would refuse it
     other = UnsensedArm(FakeRobot(robot_id=1), UnsensedConfig())
     assert not np.allclose(other.error(goal[:2]), e)  # each robot its own field
     named = ConditionsConfig.from_names(["unsensed"])

@@ -129,7 +129,7 @@ class UnsensedArm:
         return out
 
     def move_to(self, target: ArrayLike) -> FloatArray:
-        goal = np.array(target, dtype=np.float64)
+        goal = self.robot.workspace.check(target, "move_to target").copy()  # as asked
         goal[:2] += self.error(goal[:2])
         # the error may carry a goal at the box's edge just outside it: the arm stops there
         self.robot.move_to(self.robot.workspace.clip(goal))
