@@ -12,6 +12,7 @@ NO_ACTUATION_ERROR = {
     "actuation_bias_xy": 0.0,
     "actuation_noise_xy": 0.0,
     "actuation_noise_yaw": 0.0,
+    "kinematic_error_xy": 0.0,
 }
 
 

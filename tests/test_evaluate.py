@@ -31,11 +31,9 @@ from handeye.evaluate import (
     run_session,
     wilson_interval,
 )
-from handeye.evaluate.conditions import PushDuringGrasp, UnsensedArm
-from handeye.evaluate.config import PushConfig, UnsensedConfig
+from handeye.evaluate.conditions import PushDuringGrasp
+from handeye.evaluate.config import PushConfig
 from handeye.evaluate.protocols import AttemptResult, Job, Session
-from handeye.geometry import WorkspaceError
-from handeye.robot import Robot
 from handeye.rollout.policy import Action, Decision, RandomPolicy
 
 CATALOGUE = [f"obj-{i:02d}" for i in range(20)]
@@ -282,27 +280,6 @@ def test_push_wrapper_pushes_an_attempt_that_closes_before_its_step() -> None:
     assert name == "obj-00"
 
 
-def test_unsensed_arm_reports_the_pose_it_believes_and_reaches_the_error_off() -> None:
-    robot = FakeRobot()
-    arm = UnsensedArm(robot, UnsensedConfig(amplitude=0.02, wavelength=0.3))
-    assert isinstance(arm, Robot)
-    goal = np.array([0.45, 0.05, 0.1, 0.3])
-    arm.move_to(goal)
-    e = arm.error(goal[:2])
-    assert 0 < np.abs(e).max() <= 0.02
-    np.testing.assert_allclose(arm.true_pose(), [*(goal[:2] + e), 0.1, 0.3])  # the camera's
-    # it believes itself near the goal: off by how much e changes across e itself
-    # (|grad e| <= 2 pi 0.02 / 0.3 = 0.42 per axis)
-    assert np.abs(arm.pose()[:2] - goal[:2]).max() <= 0.42 * np.linalg.norm(e) + 1e-9
-    np.testing.assert_allclose(arm.pose()[2:], goal[2:])
-    with pytest.raises(WorkspaceError, match="move_to target"):
-        arm.move_to([0.9, 0.0, 0.1, 0.0])  # outside the box, as the robot would refuse it
-    other = UnsensedArm(FakeRobot(robot_id=1), UnsensedConfig())
-    assert not np.allclose(other.error(goal[:2]), e)  # each robot its own field
-    named = ConditionsConfig.from_names(["unsensed"])
-    assert named.unsensed == UnsensedConfig() and named.names() == ["unsensed"]
-
-
 def test_evaluate_with_injected_jobs_writes_the_report(tmp_path: Path) -> None:
     cfg = small_config()
 
@@ -366,7 +343,7 @@ def test_tiny_evaluation_in_the_cell(tmp_path: Path, capsys: pytest.CaptureFixtu
     overrides = [
         "--config", str(tmp_path / "tiny.yaml"), "--protocol", "with", "--attempts", "2",
         "--steps", "3", "--workers", "0", "--out", str(tmp_path / "out"), "--json",
-        "--condition", "unsensed",  # the arm's error wraps the cell's robot
+        "--condition", "actuation",  # doubles the arm's errors, the unsensed one too
     ]  # fmt: skip
     (tmp_path / "tiny.yaml").write_text(
         "cell: {camera: {width: 48, height: 48}}\n"
@@ -382,7 +359,8 @@ def test_tiny_evaluation_in_the_cell(tmp_path: Path, capsys: pytest.CaptureFixtu
         assert (out / name).stat().st_size > 0
     data = json.loads((out / "evaluation.json").read_text())
     assert len(data["attempts"]) == 4 and data["cell"]["camera"]["width"] == 48
-    assert data["config"]["conditions"]["unsensed"]["amplitude"] == 0.02
+    assert data["config"]["conditions"]["actuation_scale"] == 2.0
+    assert data["cell"]["variation"]["kinematic_error_xy"] == 0.04
     assert data["cell"]["objects"]["set"] == "novel"
 
 

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from handeye.data.dataset import DENSE_RANGE, GraspSamples, final_pixel
+from handeye.data.dataset import DENSE_RANGE, GraspSamples, final_pixel, motions
 from handeye.data.shards import ShardWriter
 from handeye.data.synthetic import WORKSPACE_HALF, make_records
+from handeye.data.truth import true_poses
 from handeye.geometry import pixels_to_plane, project
 from handeye.model import MODEL_PRESETS, GraspPredictor, ModelConfig, PointerGraspNet, build_model
 from handeye.model.checkpoint import load_checkpoint
@@ -377,3 +378,26 @@ def test_inference_options_are_set_on_a_trained_network(tmp_path: Path) -> None:
         with_options(net, {"head_activation": "elu"}, "test")
     with pytest.raises(ConfigError, match="dense_readout"):
         with_options(net, {"dense_tiebreak": 0.5}, "test")
+
+
+def test_pixels_come_from_the_true_poses_and_motions_from_the_readings(tmp_path: Path) -> None:
+    """Where a record keeps the gripper's true poses (an arm with a kinematic error it
+    cannot sense), the forward model's labels are where the camera saw the gripper."""
+    records = make_records(2, steps=3, size=32)
+    offset = np.array([0.02, -0.01, 0.0, 0.0])
+    for r in records:
+        r.extra["truth"] = {"gripper_at_image": (np.asarray(r.poses) + offset).tolist()}
+    with ShardWriter(tmp_path, {"synthetic": True}, records_per_shard=8) as w:
+        for r in records:
+            w.write(r)
+    samples = GraspSamples(tmp_path, pixels=True, targets=2)
+    for i in range(len(samples)):
+        record, t = records[i // 3], i % 3 + 1
+        poses = np.asarray(record.poses)
+        item = samples[i]
+        np.testing.assert_allclose(item[2].numpy(), motions(poses)[t - 1], atol=1e-6)
+        want = final_pixel(poses[-1] + offset, record.extra) * 32
+        np.testing.assert_allclose(item[4].numpy(), want, atol=1e-4)
+        assert not np.allclose(want, final_pixel(poses[-1], record.extra) * 32, atol=0.1)
+    with pytest.raises(ValueError, match="gripper_at_image"):
+        true_poses(np.zeros((3, 4)), {"truth": {"gripper_at_image": [[0.0] * 4] * 2}})

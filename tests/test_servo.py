@@ -10,7 +10,7 @@ import torch
 from fakes import FakeRobot
 from PIL import Image
 
-from handeye.geometry import encode_motion
+from handeye.geometry import FloatArray, encode_motion
 from handeye.model import GraspNet, GraspPredictor, ModelConfig
 from handeye.model.predictor import Inference
 from handeye.robot import Robot
@@ -249,12 +249,16 @@ def test_servo_decides_alike_on_the_folded_fp32_predictor() -> None:
 def test_ground_truth_is_taken_with_every_frame_and_kept_in_extra() -> None:
     robot, calls = FakeRobot(), []
 
-    def truth() -> dict[str, list[float]]:
-        calls.append(len(robot.history))
-        return {"obj": [0.5, 0.0, float(len(calls))]}
+    class Truth:
+        def object_positions(self) -> dict[str, list[float]]:
+            calls.append(len(robot.history))
+            return {"obj": [0.5, 0.0, float(len(calls))]}
+
+        def true_pose(self) -> FloatArray:
+            return robot.pose() + np.array([0.01, 0.0, 0.0, 0.0])
 
     attempt = run_attempt(
-        robot, RandomPolicy(), np.random.default_rng(0), AttemptConfig(steps=3), truth=truth
+        robot, RandomPolicy(), np.random.default_rng(0), AttemptConfig(steps=3), truth=Truth()
     )
     assert attempt.truth is not None and len(attempt.truth) == len(attempt.images) == 4
     record = attempt.record(
@@ -263,3 +267,5 @@ def test_ground_truth_is_taken_with_every_frame_and_kept_in_extra() -> None:
     )  # fmt: skip
     assert record.extra["k"] == 1
     assert [f["obj"][2] for f in record.extra["truth"]["objects_at_image"]] == [1, 2, 3, 4]
+    true = np.array(record.extra["truth"]["gripper_at_image"])  # I_1..I_T, 1 cm off in x
+    np.testing.assert_allclose(true - attempt.poses, [[0.01, 0, 0, 0]] * 3)

@@ -70,14 +70,6 @@ def test_servo_trace_refuses_the_oracle_head_for_a_baseline() -> None:
     assert out.returncode == 2 and "--oracle-head" in out.stderr
 
 
-def test_servo_trace_runs_an_arm_with_an_unsensed_error() -> None:
-    cmd = [sys.executable, str(SCRIPT), "--method", "servo", "--oracle-head", "--attempts", "1"]
-    out = subprocess.run([*cmd, "--unsensed", "0.03"], capture_output=True, text=True, check=True)
-    result = json.loads(out.stdout[out.stdout.index("{") :])
-    assert result["unsensed_m"] == 0.03 and result["attempts"] == 1
-    assert result["conditions"] == ["unsensed"]
-
-
 def test_servo_trace_sets_evaluation_keys() -> None:
     cmd = [sys.executable, str(SCRIPT), "--method", "servo", "--oracle-head", "--attempts", "1"]
     refine = ["--set", "servo.refine_scale=0.3"]

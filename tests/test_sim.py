@@ -128,6 +128,27 @@ def test_gripper_reaches_random_targets_with_default_actuation_error(make_cell: 
     assert errors[:, 1].max() < NOISY_REACH_YAW
 
 
+def test_the_arm_reads_its_pose_off_by_a_kinematic_error_it_cannot_sense(make_cell: Any) -> None:
+    cell = make_cell(2, objects={"per_bin": 0}, variation={**NO_ACTUATION_ERROR})
+    off = make_cell(2, objects={"per_bin": 0}, variation={"kinematic_error_xy": 0.03})
+    error = off.variation.kinematic_error
+    ws = off.workspace
+    target = np.array([*((np.array(ws.low) + np.array(ws.high)) / 2)[:3], 0.2])
+    target[:2] += [0.03, -0.02]
+    reached = off.move_to(target)
+    # the arm believes itself at the target, as a miscalibrated arm does
+    assert np.linalg.norm(reached[:2] - target[:2]) < NOISY_REACH_POS
+    truly = off.true_pose()
+    assert 0.001 < np.linalg.norm(truly[:2] - reached[:2]) <= 0.03 * np.sqrt(2) + 1e-9
+    np.testing.assert_allclose(error.reading(truly), off.pose()[:2], atol=1e-9)
+    np.testing.assert_allclose(error.truth_of(error.reading(truly)), truly[:2], atol=1e-6)
+    assert abs(truly[2] - reached[2]) < 1e-9  # the height reads true
+    moved = off.move_by([0.0, 0.0, 0.05, 0.0])  # the image sees the true gripper
+    assert np.linalg.norm(moved[:2] - reached[:2]) < NOISY_REACH_POS
+    assert cell.variation.kinematic_error.amplitude == 0
+    np.testing.assert_allclose(cell.move_to(target)[:2], cell.true_pose()[:2])
+
+
 def test_out_of_view_resets_the_arm_posture_and_unwinds_the_gripper_joint(make_cell: Any) -> None:
     """IK's redundancy lets the arm's posture drift over moves and the gripper joint wind
     (each move turns the shortest way); with a gripper that holds nothing, open or closed,

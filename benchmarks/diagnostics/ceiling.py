@@ -22,7 +22,7 @@ from sklearn.ensemble import HistGradientBoostingClassifier
 from sklearn.model_selection import StratifiedKFold, cross_val_predict
 
 from handeye.data.shards import read_records
-from handeye.data.truth import closing_offsets, nearest_object_distances
+from handeye.data.truth import closing_offsets, nearest_object_distances, true_poses
 from handeye.train.metrics import roc_auc
 
 
@@ -36,16 +36,17 @@ def main() -> int:
     by_frame: dict[int, tuple[list[float], list[int]]] = {}
     skipped = 0
     for record in read_records(a.data, columns=[]):
-        x = closing_offsets(record.final_pose, record.extra)
+        closing = true_poses(record.poses, record.extra)[-1]  # where it truly closed
+        x = closing_offsets(closing, record.extra)
         if x is None:
             skipped += 1
             continue
         features.append(x)
         labels.append(record.label)
-        at_i0 = nearest_object_distances(record.final_pose[None, :2], record.extra, frame=0)
+        at_i0 = nearest_object_distances(closing[None, :2], record.extra, frame=0)
         before.append(np.nan if at_i0 is None else at_i0[0])
         for k in range(len(record.extra["truth"]["objects_at_image"])):
-            at = nearest_object_distances(record.final_pose[None, :2], record.extra, frame=k)
+            at = nearest_object_distances(closing[None, :2], record.extra, frame=k)
             if at is not None:
                 by_frame.setdefault(k, ([], []))[0].append(float(at[0]))
                 by_frame[k][1].append(record.label)

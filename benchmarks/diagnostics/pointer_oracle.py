@@ -30,6 +30,7 @@ from torch.utils.data import DataLoader
 
 from handeye.data.dataset import GraspSamples, pose_pixels
 from handeye.data.shards import read_records
+from handeye.data.truth import true_poses
 from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
 from handeye.model.pointer import PointerGraspNet
 from handeye.train.metrics import roc_auc
@@ -141,7 +142,7 @@ def _gripper_in_crop(data: str, samples: GraspSamples, crop: int) -> np.ndarray:
     inside: dict[str, np.ndarray] = {}
     for record in read_records(data, columns=["images"]):
         h, w = record.images[0].shape[:2]
-        uv = pose_pixels(record.poses, record.extra) * np.array([w, h])
+        uv = pose_pixels(true_poses(record.poses, record.extra), record.extra) * np.array([w, h])
         lo = np.array([w - crop, h - crop]) / 2
         inside[record.episode_id] = (uv >= lo).all(1) & (uv <= lo + crop).all(1)
     ids = samples.index.column("episode_id").to_pylist()

@@ -13,7 +13,7 @@ score sits at the network's highest output; ``--out`` keeps the rows.
         [--checkpoint models/handeye-cpu.pt] [--objects train|novel] [--seed 1]
         [--attempts 100] [--model KEY=VALUE] [--ties first|latest] [--random-yaw]
         [--move-first] [--oracle-pixels] [--oracle-head] [--condition NAME] [--push-speed M/S]
-        [--unsensed METRES] [--set KEY=VALUE] [--out ROWS.json]
+        [--set KEY=VALUE] [--out ROWS.json]
 
 ``--model`` sets network config keys at inference (e.g. ``average_radius=1``);
 ``--ties latest`` makes CEM's latest iteration win ties at the best score (its argmax
@@ -25,10 +25,10 @@ command), what a perfect forward model would buy; ``--oracle-head`` replaces the
 network by the simulator's ground truth (a command scores by how near its end's table
 point lies to an object's centre), what a perfect head would buy the servo and open loop.
 ``--condition`` applies one of ``handeye evaluate``'s conditions (``camera``, ``push``,
-``actuation``), as it does; ``--push-speed`` sets the push's speed; ``--unsensed`` gives
-the arm a pose error it cannot sense of this amplitude (``--condition unsensed``: 2 cm;
-:class:`handeye.evaluate.conditions.UnsensedArm`); ``--set`` sets any key of the
-evaluation's config (``EvaluationConfig``), e.g. ``servo.refine_scale=0.3``.
+``actuation``), as it does; ``--push-speed`` sets the push's speed; ``--set`` sets any
+key of the evaluation's config (``EvaluationConfig``), e.g. ``servo.refine_scale=0.3`` or
+``cell.variation.kinematic_error_xy=0`` (the arm's kinematic error, which it cannot
+sense). Closing distances and the oracles use where the gripper truly is.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ from numpy.typing import NDArray
 from handeye.baselines.policies import METHODS, HandEngineeredPolicy
 from handeye.config import ConfigError, config_over, parse_overrides
 from handeye.data.dataset import pose_pixels
-from handeye.evaluate.conditions import PushDuringGrasp, UnsensedArm
+from handeye.evaluate.conditions import PushDuringGrasp
 from handeye.evaluate.config import CONDITIONS, ConditionsConfig, EvaluationConfig
 from handeye.evaluate.protocols import Outcome, evaluated_policy, plan_sessions, run_session
 from handeye.geometry import apply_motion, decode_motion, project
@@ -117,7 +117,8 @@ class OraclePixels:
         step: int,
         rng: np.random.Generator,
     ) -> Action:
-        extra, pose = robot.calibration().to_extra(), robot.pose()
+        extra = robot.calibration().to_extra()
+        pose = getattr(robot, "true_pose", robot.pose)()  # where the camera sees it
 
         def locate(features: object, motions: torch.Tensor) -> torch.Tensor:
             goals = apply_motion(pose, decode_motion(motions[0].float().cpu().numpy()))
@@ -143,7 +144,7 @@ class OracleHead:
         self, i0: NDArray[np.uint8], it: NDArray[np.uint8], motions: NDArray[np.float32]
     ) -> NDArray[np.floating]:
         assert self.robot is not None and self.cell is not None
-        here = getattr(self.robot, "true_pose", self.robot.pose)()  # as the camera sees it
+        here = self.cell.true_pose()  # as the camera sees it
         goals = apply_motion(here, decode_motion(motions))
         objects = np.array(list(self.cell.object_positions().values())).reshape(-1, 3)
         d = np.linalg.norm(goals[:, None, :2] - objects[None, :, :2], axis=2).min(axis=1)
@@ -243,13 +244,6 @@ def main() -> int:
         "--push-speed", type=float, default=None, help="the push's speed, m/s (PushConfig: 1)"
     )
     ap.add_argument(
-        "--unsensed",
-        type=float,
-        default=0.0,
-        metavar="METRES",
-        help="a pose error the arm cannot sense, of this amplitude (UnsensedArm)",
-    )
-    ap.add_argument(
         "--set",
         action="append",
         default=[],
@@ -271,8 +265,6 @@ def main() -> int:
         if conditions["push"] is None:
             ap.error("--push-speed: only with --condition push")
         conditions["push"]["speed"] = a.push_speed
-    if a.unsensed:
-        conditions["unsensed"] = {**(conditions["unsensed"] or {}), "amplitude": a.unsensed}
     if a.random_yaw and a.method != "hand-engineered":
         ap.error("--random-yaw: only with --method hand-engineered")
     base = {
@@ -332,23 +324,16 @@ def main() -> int:
             oracle.cell = cell
         pushed = config.conditions.push
         acting = policy if pushed is None else PushDuringGrasp(policy, cell, pushed)
-        unsensed = config.conditions.unsensed
-        arm: Robot = cell if unsensed is None else UnsensedArm(cell, unsensed)
 
         def attempt(
             rng: np.random.Generator,
             cell: SimCell = cell,
             index: int = session.index,
             acting: Policy = acting,
-            arm: Robot = arm,
         ) -> Outcome:
-            att = run_attempt(
-                arm, acting, rng, config.attempt, cell.held_object, cell.object_positions
-            )
-            closing = att.poses[-1].copy()  # as the robot reported it
-            if isinstance(arm, UnsensedArm):
-                closing[:2] += arm.error(closing[:2])  # where it truly was, to first order
-            assert att.truth is not None
+            att = run_attempt(cell, acting, rng, config.attempt, cell.held_object, cell)
+            assert att.truth is not None and att.true_poses is not None
+            closing = att.true_poses[-1]  # where the gripper truly was
             objects = np.array(list(att.truth[-1].values())).reshape(-1, 3)
             branches = [d.branch for d in att.decisions]
             rows.append(
@@ -390,7 +375,6 @@ def main() -> int:
         "oracle_head": a.oracle_head,
         "conditions": config.conditions.names(),
         "push_speed": None if config.conditions.push is None else config.conditions.push.speed,
-        "unsensed_m": getattr(config.conditions.unsensed, "amplitude", None),
         "set": settings,
         "cm_per_pixel_by_robot": scale,
         **summary(rows, ceiling),

@@ -769,8 +769,8 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
         action="append",
         default=[],
         help="camera (poses outside the training variation), push (objects pushed during "
-        "the grasp), actuation (doubled actuation error), unsensed (a 2 cm pose error the "
-        "arm cannot sense); repeat or comma-separate",
+        "the grasp), actuation (doubled actuation error, the kinematic error the arm cannot "
+        "sense too); repeat or comma-separate",
     )
     p.add_argument(
         "--model",

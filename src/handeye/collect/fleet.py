@@ -280,7 +280,7 @@ class RobotWorker:
             np.random.default_rng(seed),
             cfg.attempt,
             cell.held_object,
-            cell.object_positions,
+            cell,
         )
         record = attempt.record(
             episode_id=eid,

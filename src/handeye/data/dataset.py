@@ -10,7 +10,9 @@ pose at image I_t (``poses[t-1]``), p_T the pose where the gripper closed
 ``GraspSamples(..., pixels=True)`` adds a fifth item: the pixel where p_T appears in
 the image, from the camera calibration a simulated record keeps in ``extra``
 (``camera_T_base``, ``intrinsics``, ``image_size``; the Google data has the first two).
-It is a training label for the ``pointer`` network's forward model only, never an input.
+It is a training label for the ``pointer`` network's forward model only, never an input,
+taken from where the gripper truly was where the record keeps the simulator's ground
+truth (:func:`handeye.data.truth.true_poses`).
 ``targets=K`` adds K more such labels to each sample, from its own attempt: the motion
 from p_t to another pose the attempt passed through, and where that pose appears.
 
@@ -45,7 +47,7 @@ from handeye.data.shards import (
     present_columns,
     read_index,
 )
-from handeye.data.truth import nearest_object_distances
+from handeye.data.truth import nearest_object_distances, true_poses
 from handeye.geometry import encode_motion, motion, pixels_to_plane, project
 
 Sample = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
@@ -286,8 +288,13 @@ class GraspSamples(Dataset[Sample]):
         final = poses[-1] if closing is None else np.asarray(closing, np.float64)
         v = motions(poses, final)
         extra = json.loads(row.get("extra") or "{}") if self.pixels else {}
-        pixel = final_pixel(final, extra) if self.pixels else _NO_PIXEL
-        others = poses if closing is not None else poses[:-1]  # the poses other than p_T
+        # pixels are where the gripper truly was (ground truth where kept), motions are
+        # between the arm's readings, as the network is given them
+        seen = true_poses(poses, extra) if self.pixels else poses
+        pixel = (
+            final_pixel(seen[-1] if closing is None else final, extra) if self.pixels else _NO_PIXEL
+        )
+        others = seen if closing is not None else seen[:-1]  # the poses other than p_T
         way = (poses, pose_pixels(others, extra)) if self.targets else _NO_POSES
         dense = np.zeros((0, 3), np.float32)
         if self.dense:

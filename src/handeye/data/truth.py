@@ -2,7 +2,9 @@
 of an attempt depends on, for diagnostics and training aids only, never a network input.
 
 ``extra["truth"]["objects_at_image"]`` lists, for each frame I_0..I_T, every object's
-position (x, y, z) in the robot's frame by name (:func:`handeye.rollout.episode.run_attempt`).
+position (x, y, z) in the robot's frame by name (:func:`handeye.rollout.episode.run_attempt`);
+``extra["truth"]["gripper_at_image"]``, for each frame I_1..I_T, the gripper's true pose
+(4,), which the arm's own reading (the record's ``poses``) misses by its kinematic error.
 """
 
 from __future__ import annotations
@@ -49,3 +51,18 @@ def nearest_object_distances(
     objects = np.array(list(frames[frame].values()), np.float64).reshape(-1, 3)[:, :2]
     offsets = np.asarray(points, np.float64)[:, None, :2] - objects[None]
     return np.asarray(np.linalg.norm(offsets, axis=2).min(axis=1))
+
+
+def true_poses(poses: NDArray[np.float64], extra: dict[str, Any]) -> NDArray[np.float64]:
+    """Where the gripper truly was at I_1..I_T ``(T, 4)``: the ground truth a record keeps,
+    else its readings ``poses`` (T, 4) (real data, or records without it)."""
+    seen = (extra.get("truth") or {}).get("gripper_at_image")
+    if seen is None:
+        return poses
+    out = np.asarray(seen, np.float64).reshape(-1, 4)
+    if out.shape != poses.shape:
+        raise ValueError(
+            f"extra.truth.gripper_at_image: expected {poses.shape[0]} poses, one per image "
+            f"I_1..I_T, got {out.shape[0]}"
+        )
+    return out

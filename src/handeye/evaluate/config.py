@@ -21,8 +21,8 @@ from handeye.sim.config import CellConfig, ObjectsConfig, Range
 
 Protocol = Literal["without", "with"]
 PROTOCOLS: tuple[Protocol, ...] = ("without", "with")
-Condition = Literal["camera", "push", "actuation", "unsensed"]
-CONDITIONS: tuple[Condition, ...] = ("camera", "push", "actuation", "unsensed")
+Condition = Literal["camera", "push", "actuation"]
+CONDITIONS: tuple[Condition, ...] = ("camera", "push", "actuation")
 
 EVALUATION_FORMAT_VERSION = 1
 
@@ -80,24 +80,13 @@ class CameraShiftConfig(Config):
     camera_position: tuple[Range, Range, Range] = ((0.08, 0.14), (0.10, 0.18), (0.06, 0.10))
 
 
-class UnsensedConfig(Config):
-    """An arm whose own pose reading is off by a smooth field ``e(x, y)`` that it cannot
-    sense, as a miscalibrated arm's kinematics would be: it reports ``true - e`` and, asked
-    for a goal, reaches ``goal + e(goal)``. Per horizontal axis ``e`` is a plane wave of
-    ``amplitude`` metres and ``wavelength`` metres, its direction and phase drawn per robot.
-    The camera sees the gripper where it truly is."""
-
-    amplitude: float = Field(0.02, gt=0.0)
-    wavelength: float = Field(0.3, gt=0.0)
-
-
 class ConditionsConfig(Config):
     """Conditions beyond the paper; the defaults are the paper's (none)."""
 
     camera: CameraShiftConfig | None = None
     push: PushConfig | None = None
-    unsensed: UnsensedConfig | None = None
-    #: multiplies the per-robot actuation bias and the per-move noise ("actuation": 2)
+    #: multiplies the per-robot actuation bias, the per-move noise and the kinematic
+    #: error the arm cannot sense ("actuation": 2)
     actuation_scale: float = Field(1.0, gt=0.0)
 
     @classmethod
@@ -109,12 +98,11 @@ class ConditionsConfig(Config):
         return cls(
             camera=CameraShiftConfig() if "camera" in names else None,
             push=PushConfig() if "push" in names else None,
-            unsensed=UnsensedConfig() if "unsensed" in names else None,
             actuation_scale=2.0 if "actuation" in names else 1.0,
         )
 
     def names(self) -> list[str]:
-        out = [n for n in ("camera", "push", "unsensed") if getattr(self, n) is not None]
+        out = [n for n in ("camera", "push") if getattr(self, n) is not None]
         return out + ([f"actuation x{self.actuation_scale:g}"] if self.actuation_scale != 1 else [])
 
 
@@ -177,7 +165,12 @@ class EvaluationConfig(Config):
         c = self.conditions
         if c.camera is not None:
             data["variation"]["camera_position"] = c.camera.camera_position
-        for key in ("actuation_bias_xy", "actuation_noise_xy", "actuation_noise_yaw"):
+        for key in (
+            "actuation_bias_xy",
+            "actuation_noise_xy",
+            "actuation_noise_yaw",
+            "kinematic_error_xy",
+        ):
             data["variation"][key] *= c.actuation_scale
         return CellConfig.model_validate(data)
 

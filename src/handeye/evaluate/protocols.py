@@ -32,7 +32,7 @@ from handeye.evaluate.config import EvaluationConfig, Protocol
 from handeye.evaluate.stats import wilson_interval
 from handeye.progress import Bar
 from handeye.ray_session import ray_session
-from handeye.robot import Bin, Robot
+from handeye.robot import Bin
 from handeye.rollout.policy import Policy
 from handeye.servo.servo import GraspScorer
 
@@ -213,7 +213,7 @@ def evaluated_policy(
 
 def run_job(job: Job, config: EvaluationConfig, checkpoint: str | None) -> list[AttemptResult]:
     """Run one job in a fresh simulated cell (what a worker does)."""
-    from handeye.evaluate.conditions import PushDuringGrasp, UnsensedArm
+    from handeye.evaluate.conditions import PushDuringGrasp
     from handeye.rollout.episode import run_attempt
     from handeye.sim.cell import SimCell
 
@@ -228,11 +228,9 @@ def run_job(job: Job, config: EvaluationConfig, checkpoint: str | None) -> list[
     cell = SimCell(job.session.robot_id, config.cell_config())
     if config.conditions.push is not None:
         policy = PushDuringGrasp(policy, cell, config.conditions.push)
-    unsensed = config.conditions.unsensed
-    arm: Robot = cell if unsensed is None else UnsensedArm(cell, unsensed)
 
     def attempt(rng: np.random.Generator) -> Outcome:
-        a = run_attempt(arm, policy, rng, config.attempt, cell.held_object)
+        a = run_attempt(cell, policy, rng, config.attempt, cell.held_object)
         return Outcome(a.detection.success, a.detection.lifted_truth, a.detection.held_name)
 
     try:

@@ -47,7 +47,7 @@ def run_demo(
                 np.random.default_rng(seed),
                 attempt_config,
                 cell.held_object,
-                cell.object_positions,
+                cell,
             )
             writer.write(
                 attempt_result.record(

@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,6 +36,19 @@ class AttemptConfig(Config):
     detector: DetectorConfig = DetectorConfig()
 
 
+class GroundTruth(Protocol):
+    """What a simulator knows beside the robot's readings (training aids, never inputs):
+    :class:`handeye.sim.cell.SimCell` is one."""
+
+    def object_positions(self) -> dict[str, list[float]]:
+        """Every object's position (x, y, z) in the robot's frame, by name."""
+        ...
+
+    def true_pose(self) -> FloatArray:
+        """Where the gripper truly is (4,), which the robot's own reading may miss."""
+        ...
+
+
 def start_pose(robot: Robot, rng: np.random.Generator, height: tuple[float, float]) -> FloatArray:
     """A random start pose in the upper part of the workspace, random yaw."""
     pose = robot.workspace.sample(rng)
@@ -54,8 +67,10 @@ def on_table(target: FloatArray, table_height: float) -> FloatArray:
 @dataclass
 class Attempt:
     """What one attempt measured. ``images``/``depths``: T+1 frames (I_0..I_T);
-    ``poses``/``commanded``: (T, 4); ``decisions``: the policy's diagnostics per move;
-    ``truth``: the simulator's object positions at each frame, when asked for."""
+    ``poses``/``commanded``: (T, 4), as the robot reads and commands them;
+    ``decisions``: the policy's diagnostics per move; when asked for, ``truth``: the
+    simulator's object positions at each frame I_0..I_T, and ``true_poses`` (T, 4):
+    where the gripper truly was at I_1..I_T."""
 
     images: list[NDArray[np.uint8]]
     depths: list[NDArray[np.float32]]
@@ -67,6 +82,7 @@ class Attempt:
     started_at: float
     finished_at: float
     truth: list[dict[str, list[float]]] | None = None
+    true_poses: FloatArray | None = None
 
     @property
     def steps(self) -> int:
@@ -96,7 +112,10 @@ class Attempt:
         d = self.detection
         extra = dict(extra or {})
         if self.truth is not None:
-            extra["truth"] = {"objects_at_image": self.truth}
+            truth: dict[str, object] = {"objects_at_image": self.truth}
+            if self.true_poses is not None:
+                truth["gripper_at_image"] = self.true_poses.tolist()
+            extra["truth"] = truth
         return EpisodeRecord(
             episode_id=episode_id,
             robot_id=robot_id,
@@ -129,12 +148,13 @@ def run_attempt(
     rng: np.random.Generator,
     config: AttemptConfig | None = None,
     held_object: Callable[[], str | None] | None = None,
-    truth: Callable[[], dict[str, list[float]]] | None = None,
+    truth: GroundTruth | None = None,
 ) -> Attempt:
     """Run one attempt of at most ``config.steps`` time steps with ``policy``.
 
     ``held_object``: the simulator's ground truth, recorded beside the detector's label.
-    ``truth``: the simulator's object positions (name -> x, y, z), taken with every frame.
+    ``truth``: the simulator's object positions and true gripper pose, taken with every
+    frame.
     """
     cfg = config or AttemptConfig()
     started = time.time()
@@ -142,8 +162,9 @@ def run_attempt(
     robot.move_out_of_view()
     first = robot.observe(depth=True)
     images, depths = [first.rgb], [_depth(first.depth)]
-    seen = [truth()] if truth is not None else None
+    seen = [truth.object_positions()] if truth is not None else None
     poses: list[FloatArray] = []
+    true_poses: list[FloatArray] = []
     commanded: list[FloatArray] = []
     decisions: list[Decision] = []
     robot.move_to(start_pose(robot, rng, cfg.start_height))
@@ -153,7 +174,8 @@ def run_attempt(
         images.append(obs.rgb)
         depths.append(_depth(obs.depth))
         if seen is not None and truth is not None:
-            seen.append(truth())
+            seen.append(truth.object_positions())
+            true_poses.append(truth.true_pose())
         poses.append(robot.pose())
         if t == last:
             commanded.append(poses[-1])  # close without moving
@@ -179,6 +201,7 @@ def run_attempt(
         started_at=started,
         finished_at=time.time(),
         truth=seen,
+        true_poses=np.array(true_poses) if seen is not None else None,
     )
 
 

@@ -7,7 +7,8 @@ bin (:mod:`handeye.sim.world`), the arm (:mod:`handeye.sim.arm`), the camera
 (:mod:`handeye.sim.render`) and the counted, probed physics steps
 (:mod:`handeye.sim.physics`). The robot's base frame is the simulation's world frame.
 The gripper pose is the point between the fingertips (x, y, z) and the yaw of the line
-the fingers close along.
+the fingers close along, as the arm reads it: off the true one by the robot's kinematic
+error (:class:`handeye.sim.variation.KinematicError`), which the arm cannot sense.
 """
 
 from __future__ import annotations
@@ -98,11 +99,20 @@ class SimCell:
         return self._client
 
     def pose(self) -> FloatArray:
+        """The pose the arm reads: the true one off by its kinematic error."""
+        out = self.arm.pose()
+        out[:2] = self.variation.kinematic_error.reading(out)
+        return out
+
+    def true_pose(self) -> FloatArray:
+        """Where the gripper truly is, what the camera sees (simulator ground truth)."""
         return self.arm.pose()
 
     def move_to(self, target: ArrayLike) -> FloatArray:
-        goal = self.workspace.check(target, "move_to target")
-        return self.arm.drive(goal, noisy=True)
+        goal = self.workspace.check(target, "move_to target").copy()
+        goal[:2] = self.variation.kinematic_error.truth_of(goal)
+        self.arm.drive(goal, noisy=True)
+        return self.pose()
 
     def move_by(self, motion: ArrayLike) -> FloatArray:
         delta = as_pose(motion, "move_by motion")
@@ -111,9 +121,10 @@ class SimCell:
         return self.move_to(goal)
 
     def lift(self, height: float) -> FloatArray:
-        goal = self.pose()
+        goal = self.arm.pose()
         goal[2] += float(height)
-        return self.arm.drive(goal, noisy=False, spacing=self._carry_spacing())
+        self.arm.drive(goal, noisy=False, spacing=self._carry_spacing())
+        return self.pose()
 
     def move_out_of_view(self) -> None:
         """Raise the gripper clear of the bin and take it above the bin, out of the

@@ -7,10 +7,11 @@ generator seeded by the robot id alone, so robot K looks the same in every proce
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from handeye.config import CPU_IMAGE_SIZE, PAPER_IMAGE_SIZE, Config, Preset, preset_config
 
@@ -70,11 +71,29 @@ class VariationConfig(Config):
     actuation_bias_xy: float = Field(0.004, ge=0.0)
     actuation_noise_xy: float = Field(0.002, ge=0.0)
     actuation_noise_yaw: float = Field(0.02, ge=0.0)
+    #: miscalibrated kinematics the arm cannot sense
+    #: (:class:`~handeye.sim.variation.KinematicError`): the pose it reads is off by a
+    #: smooth per-robot field of this amplitude (m) and wavelength (m), as a real arm's
+    #: is, and its moves are exact in what it reads. The network sees the true gripper;
+    #: the calibrated baselines miss by the field
+    kinematic_error_xy: float = Field(0.02, ge=0.0)
+    kinematic_wavelength: float = Field(0.3, gt=0.0)
 
     @field_validator("fov_deg", "bin_yaw_deg", "light_color", "light_ambient", "finger_friction")
     @classmethod
     def _ranges(cls, v: Range) -> Range:
         return _check_range("range", v)
+
+    @model_validator(mode="after")
+    def _one_to_one(self) -> VariationConfig:
+        slope = 2 * math.pi * self.kinematic_error_xy / self.kinematic_wavelength
+        if slope > 0.9:  # keeps every reading one true pose, found by fixed-point steps
+            most = 0.9 * self.kinematic_wavelength / (2 * math.pi)
+            raise ValueError(
+                f"variation.kinematic_error_xy: at most 0.9 kinematic_wavelength / (2 pi) = "
+                f"{most:.4g} m, so that a reading is one true pose; got {self.kinematic_error_xy}"
+            )
+        return self
 
 
 class ObjectsConfig(Config):

@@ -6,8 +6,49 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from handeye.sim.config import CellConfig, Range
+
+#: the most fixed-point iterations that invert a kinematic error's reading (each one
+#: shrinks the remaining error by the field's slope, under 0.9: see
+#: :class:`handeye.sim.config.VariationConfig`), and when they stop early (metres)
+_INVERSE_ITERATIONS, _INVERSE_TOLERANCE = 200, 1e-7
+
+
+@dataclass(frozen=True)
+class KinematicError:
+    """A robot's miscalibrated kinematics, which the arm cannot sense: the smooth field
+    e(x, y) = ``amplitude`` * sin(k_i . (x, y) + phase_i) for i = x, y (metres). A gripper
+    truly at x reads x - e(x); a move the arm believes ends at t truly ends at the x whose
+    reading is t. The camera sees the true gripper."""
+
+    amplitude: float
+    waves: tuple[tuple[float, float], tuple[float, float]]  # k_x, k_y (rad/m)
+    phases: tuple[float, float]
+
+    def __call__(self, xy: ArrayLike) -> NDArray[np.float64]:
+        """e at ``xy`` (..., >= 2): the reading's offset from the truth, (..., 2)."""
+        p = np.asarray(xy, np.float64)[..., :2]
+        out: NDArray[np.float64] = self.amplitude * np.sin(
+            p @ np.asarray(self.waves).T + np.asarray(self.phases)
+        )
+        return out
+
+    def reading(self, true_xy: ArrayLike) -> NDArray[np.float64]:
+        """What the arm reads (2,) for a gripper truly at ``true_xy``."""
+        p = np.asarray(true_xy, np.float64)[:2]
+        return p - self(p)
+
+    def truth_of(self, reading_xy: ArrayLike) -> NDArray[np.float64]:
+        """Where the gripper truly is (2,) when the arm reads ``reading_xy``."""
+        t = np.asarray(reading_xy, np.float64)[:2]
+        x = t + self(t)
+        for _ in range(_INVERSE_ITERATIONS if self.amplitude else 0):
+            x, last = t + self(x), x
+            if np.abs(x - last).max() < _INVERSE_TOLERANCE:
+                break
+        return x
 
 
 @dataclass(frozen=True)
@@ -27,6 +68,7 @@ class RobotVariation:
     finger_friction: float
     finger_tip_angle: float
     actuation_bias_xy: tuple[float, float]
+    kinematic_error: KinematicError
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -68,4 +110,20 @@ def sample_variation(robot_id: int, config: CellConfig) -> RobotVariation:
         finger_friction=_u(rng, v.finger_friction),
         finger_tip_angle=_u(rng, v.finger_tip_angle),
         actuation_bias_xy=(float(bias[0]), float(bias[1])),
+        kinematic_error=_kinematic_error(rng, v.kinematic_error_xy, v.kinematic_wavelength),
+    )
+
+
+def _kinematic_error(
+    rng: np.random.Generator, amplitude: float, wavelength: float
+) -> KinematicError:
+    """A field of ``amplitude`` and ``wavelength`` along a random direction per axis,
+    random phases (drawn after every other variation, which stays as it was)."""
+    angles, phases = rng.uniform(0, 2 * math.pi, 2), rng.uniform(0, 2 * math.pi, 2)
+    k = 2 * math.pi / wavelength
+    waves = [(k * math.cos(a), k * math.sin(a)) for a in angles]
+    return KinematicError(
+        amplitude=amplitude,
+        waves=(waves[0], waves[1]),
+        phases=(float(phases[0]), float(phases[1])),
     )
