@@ -60,7 +60,7 @@ def test_first_round_must_be_random() -> None:
 def test_tiny_loop_keeps_every_round_and_summarises(tmp_path: Path) -> None:
     model = ModelConfig(image_size=32, crop_size=28, filters=8, fc_units=8, pool_strides=(2, 2, 2))
     train = resolve_config("cpu", epochs=1, batch_size=8, val_objects=0.0).model_copy(
-        update={"model": model}
+        update={"model": model, "dense_points": 0}
     )
     cell = cell_config(**{"camera.width": 32, "camera.height": 32, "objects.per_bin": 2})
     rounds = schedule(16, refits=2, interleave=0.5)  # random, servo, random, servo, random

@@ -376,8 +376,11 @@ def test_inference_options_are_set_on_a_trained_network(tmp_path: Path) -> None:
         with_options(net, {"filters": 16}, "test")
     with pytest.raises(ConfigError, match="head_activation"):  # same shapes, another function
         with_options(net, {"head_activation": "elu"}, "test")
+    bare = build_model(
+        MODEL_PRESETS["cpu"].model_copy(update={"dense_readout": False, "dense_tiebreak": 0.0})
+    )
     with pytest.raises(ConfigError, match="dense_readout"):
-        with_options(net, {"dense_tiebreak": 0.5}, "test")
+        with_options(bare, {"dense_tiebreak": 0.5}, "test")
 
 
 def test_pixels_come_from_the_true_poses_and_motions_from_the_readings(tmp_path: Path) -> None:

@@ -79,7 +79,8 @@ class ModelConfig(Config):
     #: has pushed since I_0)
     patch_images: Literal["i0", "both"] = "i0"
     #: pointer only: a linear readout of the patch features, trained on dense simulator
-    #: targets (``TrainConfig.dense_points``); a training aid, unused at inference
+    #: targets (``TrainConfig.dense_points``); a training aid, used at inference only
+    #: through ``dense_tiebreak``
     dense_readout: bool = False
     #: pointer only: the forward model of the gripper in the image. ``mlp``: v through an
     #: MLP, added to the image map, then convolutions and an FC to the pixel.
@@ -145,13 +146,16 @@ class ModelConfig(Config):
 
 MODEL_PRESETS: dict[str, ModelConfig] = {
     "paper": ModelConfig(image_size=PAPER_IMAGE_SIZE, crop_size=472, pool_strides=(3, 3, 2)),
-    # the cpu preset's network (BENCHMARKS.md, "Learning": measured against cpu-fig3)
+    # the cpu preset's network (BENCHMARKS.md, "Learning": measured against cpu-fig3);
+    # its dense readout breaks the success head's ties ("The dense readout in the preset")
     "cpu": ModelConfig(
         architecture="pointer",
         image_size=CPU_IMAGE_SIZE,
         crop_size=CPU_IMAGE_SIZE,  # the whole view: no crop
         filters=32,
         forward_model="projective",
+        dense_readout=True,
+        dense_tiebreak=0.5,
     ),
     # Fig. 3 at the cpu preset's image size: what the pointer network replaced there
     "cpu-fig3": ModelConfig(image_size=CPU_IMAGE_SIZE, crop_size=64, pool_strides=(2, 2, 2)),

@@ -139,10 +139,13 @@ def _cpu() -> ReproduceConfig:
     4 x 30 without replacement).
 
     Where it differs from the paper's recipe, each measured (BENCHMARKS.md, "Learning"):
-    the pointer network instead of Fig. 3 (``handeye.model.pointer``); 14,000 of the
-    random attempts close in on one point with T = 3 (short moves down to the table, like
-    the servo's) and 2,000 make the default policy's uniform jumps with T = 3, instead of
-    uniform jumps with T = 2 throughout; 89% of the attempts random instead of half (the
+    the pointer network instead of Fig. 3 (``handeye.model.pointer``), with the dense
+    readout trained on the simulator's distances to the nearest object (a training aid,
+    ``train.dense_points``) and breaking the success head's ties at inference
+    (``model.dense_tiebreak``); 14,000 of the random attempts close in on one point
+    with T = 3 (short moves down to the table, like the servo's) and 2,000 make the
+    default policy's uniform jumps with T = 3, instead of uniform jumps with T = 2
+    throughout; 89% of the attempts random instead of half (the
     network's AUC still rises from 4,000 to 16,000 random attempts, the servo rounds cost
     the most time per attempt); the saved weights are a moving average of the trained
     ones, warmed up (``train.ema_decay``, ``train.ema_warmup``); each refit starts from

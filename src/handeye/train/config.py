@@ -98,7 +98,12 @@ class TrainConfig(Config):
 
 TRAIN_PRESETS: dict[str, TrainConfig] = {
     "cpu": TrainConfig(
-        name="cpu", model=MODEL_PRESETS["cpu"], epochs=10, batch_size=32, pointer_jitter=1.5
+        name="cpu",
+        model=MODEL_PRESETS["cpu"],
+        epochs=10,
+        batch_size=32,
+        pointer_jitter=1.5,
+        dense_points=8,
     ),
     # the paper's Fig. 3 at the cpu preset's size: the measured alternative to ``cpu``
     "cpu-fig3": TrainConfig(
