@@ -346,6 +346,9 @@ def test_dense_tiebreak_prefers_the_nearest_object_among_tied_commands() -> None
     torch.testing.assert_close(
         torch.sigmoid(logits), torch.sigmoid(model.success[2].bias) - 0.01 * readout
     )
+    with torch.no_grad():  # the probability (validation, handeye score) has no tie-break
+        probability = model(x.expand(16, -1, -1, -1), v[0])
+    torch.testing.assert_close(probability, model.success[2].bias.expand(16))
 
 
 def test_inference_options_are_set_on_a_trained_network(tmp_path: Path) -> None:

@@ -98,10 +98,12 @@ class ModelConfig(Config):
     #: output is capped at sigmoid(its output bias), reached wherever every hidden unit
     #: is off, and CEM's best commands tie there; ``elu`` keeps it graded
     head_activation: Literal["relu", "elu"] = "relu"
-    #: pointer with ``dense_readout`` only: at inference, the success probability minus
-    #: this times the dense readout (the predicted distance to the nearest object's
-    #: centre, scaled to [0, 1]): of the commands the success head scores alike, the one
-    #: nearest an object's centre wins; 0 leaves the head alone
+    #: pointer with ``dense_readout`` only: the scores the servo and open loop rank
+    #: commands by (``GraspPredictor.score``) are the success probability minus this
+    #: times the dense readout (the predicted distance to the nearest object's centre,
+    #: scaled to [0, 1]): of the commands the success head scores alike, the one nearest
+    #: an object's centre wins; 0 leaves the head alone. The network's probability
+    #: (validation, ``handeye score``) is the success head's alone
     dense_tiebreak: float = Field(default=0.0, ge=0.0)
 
     @model_validator(mode="after")

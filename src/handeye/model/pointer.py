@@ -162,10 +162,12 @@ class PointerGraspNet(nn.Module):
         return out.reshape(b, k)
 
     def head(self, features: PointerFeatures, motions: Tensor) -> Tensor:
-        """motions: (B, N, 5) -> logits (B, N), at the predicted pixels; with
-        ``average_radius`` r, the logit of the mean probability over the 3x3 grid of
+        """motions: (B, N, 5) -> the logits (B, N) commands are ranked by
+        (:meth:`handeye.model.predictor.GraspPredictor.score`), at the predicted pixels;
+        with ``average_radius`` r, the logit of the mean probability over the 3x3 grid of
         pixels r apart centred there; with ``dense_tiebreak`` w, of that probability
-        minus w times the dense readout there."""
+        minus w times the dense readout there, no longer a probability (:meth:`forward`
+        gives the success probability's logit without it)."""
         pixels = self.locate(features, motions)
         logits = self._averaged(features, motions, pixels)
         w = self.config.dense_tiebreak
@@ -208,7 +210,8 @@ class PointerGraspNet(nn.Module):
         dense: Tensor | None = None,
         targets: Tensor | None = None,
     ) -> Tensor | PointerOutputs:
-        """images: (B, 6, s, s), motions: (B, 5) -> logits (B,).
+        """images: (B, 6, s, s), motions: (B, 5) -> logits (B,) of the success
+        probability (no ``dense_tiebreak``: that acts in :meth:`head` alone).
 
         With ``teacher`` (B, 2) (training): the success head reads the patch at the
         teacher's pixel where it is finite, at the predicted one elsewhere (the
@@ -217,8 +220,8 @@ class PointerGraspNet(nn.Module):
         to, and with ``dense`` pixels (B, K', 2) their dense readout (:meth:`dense`)."""
         features = self.trunk(images)
         v = motions.unsqueeze(1)
-        if teacher is None:
-            return self.head(features, v).squeeze(1)
+        if teacher is None:  # the success probability's logit: no tie-break in it
+            return self._averaged(features, v, self.locate(features, v)).squeeze(1)
         goals = v if targets is None else torch.cat([v, targets], 1)
         pixels = self.locate(features, goals)
         forced = torch.where(teacher.isfinite(), teacher, pixels[:, 0].detach())
