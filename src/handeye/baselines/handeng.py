@@ -187,7 +187,8 @@ def min_area_rectangle(xy: FloatArray) -> tuple[FloatArray, float, float, float]
         lo, hi = local.min(axis=0), local.max(axis=0)
         area = float(np.prod(hi - lo))
         if best is None or area < best[0]:
-            best = (area, float(a), rot.T @ ((lo + hi) / 2), *(hi - lo))
+            dx, dy = hi - lo
+            best = (area, float(a), rot.T @ ((lo + hi) / 2), float(dx), float(dy))
     assert best is not None  # a hull has at least three edges
     _, a, centre, ex, ey = best
     long_axis = a if ex >= ey else a + np.pi / 2
