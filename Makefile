@@ -11,10 +11,11 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m pip install -q -c constraints.txt -e ".[dev]"
 	touch $(STAMP)
 
-# Table 1 with replacement on novel objects, with the network shipped in models/
+# Table 1 with replacement on novel objects, with the network shipped in models/, on
+# robots held out of training (ids 100-103, the default) and the first report seed
 demo: $(STAMP)
 	$(VENV)/bin/handeye evaluate --checkpoint models/handeye-cpu.pt --protocol with \
-		--workers 2 --out runs/table1
+		--workers 2 --seed 1000 --out runs/table1
 
 test: $(STAMP)
 	$(VENV)/bin/pytest -q

@@ -134,7 +134,10 @@ def test_sessions_are_method_independent_and_split_evenly() -> None:
     with_ = [s for s in sessions if s.protocol == "with"]
     without = [s for s in sessions if s.protocol == "without"]
     assert [len(s.attempt_seeds) for s in with_] == [10, 10, 5]
-    assert [s.robot_id for s in with_] == [0, 1, 2]
+    # robots held out of every training fleet by default; first_robot 0: the fleet's
+    assert [s.robot_id for s in with_] == [100, 101, 102]
+    fleet = plan_sessions(small_config(first_robot=0), CATALOGUE)
+    assert [s.robot_id for s in fleet if s.protocol == "with"] == [0, 1, 2]
     assert len(without) == 2 and all(len(s.objects) == 4 for s in without)
     assert all(len(set(s.objects)) == len(s.objects) for s in sessions)
     seeds = [x for s in sessions for x in s.attempt_seeds]
@@ -377,7 +380,7 @@ def test_ray_workers_give_the_same_sessions_as_in_process(tmp_path: Path) -> Non
     parallel = evaluate(cfg.model_copy(update={"workers": 2}), None, tmp_path / "ray")
     key = [(a.session, a.attempt, a.robot_id, a.seed) for a in local.attempts]
     assert [(a.session, a.attempt, a.robot_id, a.seed) for a in parallel.attempts] == key
-    assert {a.robot_id for a in parallel.attempts} == {0, 1}
+    assert {a.robot_id for a in parallel.attempts} == {100, 101}
 
 
 def test_the_command_line_help_renders() -> None:

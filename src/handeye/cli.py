@@ -697,8 +697,16 @@ def _evaluation_flags(p: argparse.ArgumentParser, protocol: str) -> None:
     )
     p.add_argument("--objects", default=None, choices=["train", "novel"], help="(novel)")
     p.add_argument("--steps", type=steps_int, default=None, help="T: step limit per attempt (10)")
-    p.add_argument("--robots", type=positive_int, default=None, help="robot ids 0..R-1 (4)")
-    p.add_argument("--seed", type=nonnegative_int, default=None, help="(0)")
+    p.add_argument("--robots", type=positive_int, default=None, help="R robots (4)")
+    p.add_argument(
+        "--first-robot",
+        type=nonnegative_int,
+        default=None,
+        help="robot ids F..F+R-1 (100: held out of every training fleet; 0: the fleet's)",
+    )
+    p.add_argument(
+        "--seed", type=nonnegative_int, default=None, help="design seeds 0-99; report 1000- (0)"
+    )
     p.add_argument("--success", default=None, choices=["truth", "detector"], help="(truth)")
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
 
@@ -719,6 +727,7 @@ def _evaluation_overrides(a: argparse.Namespace, prefix: str = "") -> dict[str, 
         "cell.objects.set": a.objects,
         "attempt.steps": a.steps,
         "robots": a.robots,
+        "first_robot": a.first_robot,
         "seed": a.seed,
         "success": a.success,
         "ray_address": a.ray_address,

@@ -26,6 +26,15 @@ CONDITIONS: tuple[Condition, ...] = ("camera", "push", "actuation")
 
 EVALUATION_FORMAT_VERSION = 1
 
+#: the first robot id of an evaluation by default: robots 100.. are in no recipe's
+#: training fleet (fleets use ids 0..R-1, 14 at most), so a headline figure measures
+#: cameras, lighting, bins and kinematic errors the network never saw
+HELD_OUT_FIRST_ROBOT = 100
+#: evaluation seeds: design seeds (0..99) for tuning and diagnostics; report seeds, fixed
+#: before the changes they judge, for the README's and BENCHMARKS.md's headline figures
+#: alone (``make demo`` runs the first)
+REPORT_SEEDS: tuple[int, ...] = (1000, 1001, 1002)
+
 
 class WithReplacementConfig(Config):
     """Grasping with replacement: a grasped object is dropped back into the bin."""
@@ -117,8 +126,10 @@ class EvaluationConfig(Config):
     protocols: list[Protocol] = Field(default_factory=lambda: list(PROTOCOLS))
     #: mixed into every session's bin fill and every attempt's seed
     seed: int = Field(0, ge=0)
-    #: session k runs on robot k mod R (robot ids 0..R-1, the training fleet's first R)
+    #: session k runs on robot ``first_robot + k mod robots``; the default robots are held
+    #: out of every training fleet (:data:`HELD_OUT_FIRST_ROBOT`); 0: the fleet's first R
     robots: int = Field(4, ge=1)
+    first_robot: int = Field(HELD_OUT_FIRST_ROBOT, ge=0, le=100_000)
     with_replacement: WithReplacementConfig = WithReplacementConfig()
     without_replacement: WithoutReplacementConfig = WithoutReplacementConfig()
     attempt: AttemptConfig = AttemptConfig(steps=10)

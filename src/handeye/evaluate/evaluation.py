@@ -13,7 +13,11 @@ from pathlib import Path
 from handeye import __version__
 from handeye.baselines.policies import NEEDS_NETWORK
 from handeye.config import ConfigError, check_image_size
-from handeye.evaluate.config import EVALUATION_FORMAT_VERSION, EvaluationConfig
+from handeye.evaluate.config import (
+    EVALUATION_FORMAT_VERSION,
+    HELD_OUT_FIRST_ROBOT,
+    EvaluationConfig,
+)
 from handeye.evaluate.protocols import (
     AttemptResult,
     JobRunner,
@@ -73,8 +77,11 @@ class EvaluationResult:
 def _title(config: EvaluationConfig) -> str:
     conditions = config.conditions.names()
     extra = f"; conditions: {', '.join(conditions)}" if conditions else ""
+    first = config.first_robot
+    held = "held out" if first >= HELD_OUT_FIRST_ROBOT else "fleet ids"
     return (
-        f"Failure rates on {config.cell.objects.set} objects, 95% Wilson intervals "
+        f"Failure rates on {config.cell.objects.set} objects, robots {first}-"
+        f"{first + config.robots - 1} ({held}), seed {config.seed}, 95% Wilson intervals "
         f"(success: {config.success}){extra}"
     )
 

@@ -64,7 +64,7 @@ def plan_sessions(config: EvaluationConfig, catalogue: Sequence[str]) -> list[Se
     """Every session of the configured protocols, from the object set ``catalogue`` (names).
 
     With replacement: ``attempts`` split into sessions of ``session_attempts``; without:
-    one session per repetition. Session k runs on robot k mod ``robots``.
+    one session per repetition. Session k runs on robot ``first_robot + k mod robots``.
     """
     out: list[Session] = []
     for protocol in config.protocols:
@@ -90,7 +90,7 @@ def plan_sessions(config: EvaluationConfig, catalogue: Sequence[str]) -> list[Se
                 Session(
                     protocol=protocol,
                     index=s,
-                    robot_id=s % config.robots,
+                    robot_id=config.first_robot + s % config.robots,
                     objects=tuple(catalogue[int(i)] for i in pick),
                     fill_seed=derive_seed(config.seed, key, s, 1),
                     attempt_seeds=tuple(

@@ -36,7 +36,7 @@ from handeye.config import (
     merge,
     preset_config,
 )
-from handeye.evaluate.config import EvaluationConfig, Protocol
+from handeye.evaluate.config import REPORT_SEEDS, EvaluationConfig, Protocol
 from handeye.evaluate.evaluation import evaluate
 from handeye.evaluate.study import PAPER_FRACTIONS, StudyConfig, data_study, fraction_name
 from handeye.model.config import ModelConfig, with_inference_options
@@ -174,7 +174,7 @@ def _cpu() -> ReproduceConfig:
             refit_epochs=1,
             train=train,
         ),
-        evaluation=EvaluationConfig(workers=2),
+        evaluation=EvaluationConfig(workers=2, seed=REPORT_SEEDS[0]),
     )
 
 
@@ -185,7 +185,9 @@ def _paper() -> ReproduceConfig:
     return ReproduceConfig(
         name="paper",
         loop=loop,
-        evaluation=EvaluationConfig.model_validate({"workers": 14, "cell": {"camera": camera}}),
+        evaluation=EvaluationConfig.model_validate(
+            {"workers": 14, "seed": REPORT_SEEDS[0], "cell": {"camera": camera}}
+        ),
     )
 
 
