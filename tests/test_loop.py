@@ -150,5 +150,24 @@ def test_loop_command_builds_the_schedule_its_flags_ask_for(
     assert config.robots == 2 and config.train.epochs == 1
     assert main([*args, "--warm-start", "--refit-epochs", "2"]) == 0
     assert got[-1].refit_epochs == 2 and got[-1].train.epochs == 1
-    assert main(args) == 0  # the paper's shape by default
-    assert got[-1].rounds == schedule(16) and not got[-1].warm_start and got[-1].seed == 0
+    assert main(args) == 0  # the preset's rounds, scaled: T, policy and approach kept
+    preset = loop_config("cpu").rounds
+    assert [r.attempts for r in got[-1].rounds] == [8, 2, 2, 2, 2]
+    shape = [(r.steps, r.policy, r.random_approach) for r in got[-1].rounds]
+    assert shape == [(r.steps, r.policy, r.random_approach) for r in preset]
+    assert shape[0] == (3, "random", 0.5)  # the preset's closing-in first round
+    assert not got[-1].warm_start and got[-1].seed == 0
+
+
+def test_scale_rounds_keeps_every_round_and_the_total() -> None:
+    from handeye.pipelines.loop import RoundSpec, scale_rounds
+
+    rounds = [RoundSpec(attempts=14000, steps=3, policy="random", random_approach=0.5)]
+    rounds += [RoundSpec(attempts=500, steps=t, policy="servo") for t in (5, 6, 8, 10)]
+    for total in (5, 7, 100, 1601, 16001):
+        scaled = scale_rounds(rounds, total)
+        assert sum(r.attempts for r in scaled) == total and min(r.attempts for r in scaled) >= 1
+        assert [r.steps for r in scaled] == [3, 5, 6, 8, 10]
+    assert [r.attempts for r in scale_rounds(rounds, 320)] == [280, 10, 10, 10, 10]
+    with pytest.raises(ValueError, match="at least 5 attempts"):
+        scale_rounds(rounds, 4)

@@ -861,7 +861,10 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
     )
     p.add_argument("--config", default=None, help="YAML with LoopConfig keys over the preset")
     p.add_argument(
-        "--attempts", type=positive_int, default=None, help="total attempts over all rounds"
+        "--attempts",
+        type=positive_int,
+        default=None,
+        help="total attempts over all rounds, each round keeping its share, T and policy",
     )
     p.add_argument("--robots", type=positive_int, default=None, help="(the preset's)")
     p.add_argument("--epochs", type=positive_int, default=None, help="epochs per refit")
@@ -887,13 +890,18 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster")
 
     def run(a: argparse.Namespace) -> int:
-        from handeye.pipelines.loop import loop_config, run_loop, schedule
+        from handeye.pipelines.loop import loop_config, run_loop, scale_rounds, schedule
 
         preset = loop_config(a.preset, a.config)
         over: dict[str, object] = {}
-        if a.attempts is not None or a.interleave:
+        if a.interleave:
             total = a.attempts or sum(r.attempts for r in preset.rounds)
             over["rounds"] = schedule(total, interleave=a.interleave)
+        elif a.attempts is not None:  # the preset's rounds, each with its share
+            try:
+                over["rounds"] = scale_rounds(preset.rounds, a.attempts)
+            except ValueError as e:
+                p.error(f"--attempts: {e}")
         if a.warm_start:
             over["warm_start"] = True
         if a.refit_epochs is not None:

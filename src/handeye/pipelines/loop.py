@@ -133,6 +133,23 @@ def schedule(
     return rounds
 
 
+def scale_rounds(rounds: list[RoundSpec], total: int) -> list[RoundSpec]:
+    """``rounds`` with ``total`` attempts in all, each round's share of them kept (largest
+    remainders rounded up, at least one each) and its T, policy and approach unchanged:
+    a preset's schedule at another size."""
+    if total < len(rounds):
+        raise ValueError(f"expected at least {len(rounds)} attempts, one per round, got {total}")
+    weights = [r.attempts for r in rounds]
+    exact = [total * w / sum(weights) for w in weights]
+    counts = [max(1, int(x)) for x in exact]
+    by_remainder = sorted(range(len(rounds)), key=lambda i: int(exact[i]) - exact[i])
+    for i in by_remainder[: total - sum(counts)]:
+        counts[i] += 1
+    while sum(counts) > total:  # the rounds raised to one came out of the largest
+        counts[counts.index(max(counts))] -= 1
+    return [r.model_copy(update={"attempts": n}) for r, n in zip(rounds, counts, strict=True)]
+
+
 def _share(n: int, parts: int, r: int) -> int:
     """Part r (1-based) of n split into ``parts`` near-equal whole parts."""
     return n // parts + (1 if r <= n % parts else 0)
