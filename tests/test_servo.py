@@ -118,6 +118,20 @@ def test_move_branch_executes_v_star() -> None:
     assert np.isclose(np.cos(step.target[3] - expected[3]), 1.0)
 
 
+def test_move_clearance_keeps_a_move_above_the_table() -> None:
+    """v*'s horizontal move and yaw, its height raised to the clearance where it was lower."""
+    raised = 0
+    for seed in range(5):
+        _, free = decide(ConstScorer(close=0.6, move=0.9), seed)
+        robot, step = decide(ConstScorer(close=0.6, move=0.9), seed, move_clearance=0.05)
+        assert step.branch == "move"
+        np.testing.assert_allclose(step.target[[0, 1, 3]], free.target[[0, 1, 3]])
+        floor = robot.table_height + 0.05
+        assert step.target[2] == pytest.approx(max(free.target[2], floor))
+        raised += free.target[2] < floor
+    assert raised  # some v* went lower than the clearance
+
+
 def test_thresholds_are_config() -> None:
     _, step = decide(ConstScorer(close=0.6, move=0.9), close_ratio=0.6)
     assert step.branch == "close"

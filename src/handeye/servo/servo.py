@@ -66,6 +66,10 @@ class ServoConfig(Config):
     ``cem.init_yaw_std``): later decisions refine around the gripper instead of searching
     the whole workspace again. None: every decision searches alike (the paper's CEM,
     whose first Gaussian's width the paper does not give)."""
+    move_clearance: float | None = Field(default=None, ge=0.0)
+    """A move (the third branch) keeps the gripper at least this high above the table
+    (metres), so that it does not sweep objects aside on its way; closing still descends
+    straight down. None: v*'s sampled height, as Algorithm 1 executes it."""
     close_scored_as: Literal["descent", "no_motion"] = "descent"
     """What g scores as "close now": ``descent``, the paper's ∅ projected to the table
     height as every command is (the move straight down that closing executes, a command
@@ -140,6 +144,9 @@ def servo_step(
         target[2] = np.clip(z, workspace.low[2], workspace.high[2])
     else:
         branch = "move"
+        if config.move_clearance is not None:
+            z = max(target[2], table_height + config.move_clearance)
+            target[2] = np.clip(z, workspace.low[2], workspace.high[2])
     return ServoStep(step, branch, p0, target, p, p_close, p_best, res)
 
 
