@@ -10,7 +10,9 @@ import argparse
 import contextlib
 import json
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -1022,18 +1024,45 @@ def error_line(error: BaseException) -> str:
     return one_line(str(error)) or type(error).__name__
 
 
+class Interrupted(BaseException):
+    """SIGTERM, raised where the command is, as Ctrl-C's KeyboardInterrupt is."""
+
+
+def _terminate(signum: int, frame: object) -> NoReturn:
+    raise Interrupted(signum)
+
+
+def interrupted_line(prog: str, signum: int, out: str | None) -> str:
+    """What an interrupted command says: the signal, and where its finished work is kept
+    (every long command writes each finished piece at once, so a rerun continues)."""
+    kept = f" in {out}" if out else ""
+    return (
+        f"{prog}: interrupted by {signal.Signals(signum).name}; everything finished is kept"
+        f"{kept}; the same command again continues from there"
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """The error boundary: a named error (:class:`HandeyeError`) is a bad input, told in
     one line ``handeye CMD: error: ...`` on stderr with exit status 2; ``--debug`` or
-    HANDEYE_DEBUG=1 shows its traceback instead. Any other exception is a bug and keeps
-    its traceback."""
+    HANDEYE_DEBUG=1 shows its traceback instead. Ctrl-C (SIGINT) and SIGTERM are one line
+    too, with exit status 128 + the signal's number (130, 143). Any other exception is a
+    bug and keeps its traceback."""
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
     _import_pybullet_quietly()
     out = getattr(args, "out", None)
     fresh = Path(out) if isinstance(out, str) and not Path(out).exists() else None
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
         return int(args._run(args) or 0)
+    except (KeyboardInterrupt, Interrupted) as e:
+        if debug:
+            raise
+        signum = e.args[0] if isinstance(e, Interrupted) else signal.SIGINT
+        print(interrupted_line(args._prog, signum, out), file=sys.stderr)
+        return 128 + int(signum)
     except HandeyeError as e:
         if fresh is not None and fresh.is_dir() and not any(fresh.iterdir()):
             fresh.rmdir()  # a refused command leaves no empty --out behind
@@ -1041,6 +1070,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"{args._prog}: error: {error_line(e)}", file=sys.stderr)
         return 2
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":
