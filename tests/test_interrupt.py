@@ -76,7 +76,10 @@ def test_ctrl_c_of_collect_keeps_its_shards_and_a_rerun_finishes(tmp_path: Path)
     out = tmp_path / "data"
     argv = [*HANDEYE, "collect", "--robots", "1", "--attempts", "40", "--steps", "2"]
     argv += ["--records-per-shard", "2", "--out", str(out)]
-    first_shard = lambda: out.is_dir() and len(list_shards(out)) >= 1  # noqa: E731
+
+    def first_shard() -> bool:
+        return out.is_dir() and len(list_shards(out)) >= 1
+
     rc, err = interrupt_when(argv, first_shard, signal.SIGINT)
     assert rc == 128 + signal.SIGINT, err
     said_once(err, signal.SIGINT)
