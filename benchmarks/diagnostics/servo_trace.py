@@ -50,7 +50,13 @@ from handeye.config import ConfigError, config_over, parse_overrides
 from handeye.data.dataset import pose_pixels
 from handeye.evaluate.conditions import PushDuringGrasp
 from handeye.evaluate.config import CONDITIONS, ConditionsConfig, EvaluationConfig
-from handeye.evaluate.protocols import Outcome, evaluated_policy, plan_sessions, run_session
+from handeye.evaluate.protocols import (
+    Outcome,
+    Session,
+    evaluated_policy,
+    plan_sessions,
+    run_session,
+)
 from handeye.geometry import apply_motion, decode_motion, project
 from handeye.model.checkpoint import resolve_checkpoint
 from handeye.model.predictor import GraspPredictor
@@ -222,13 +228,60 @@ def head_ceiling(scorer: GraspPredictor) -> float | None:
     return float(torch.sigmoid(success[-1].bias.detach()))
 
 
+def add_session_arguments(ap: argparse.ArgumentParser, objects: str) -> None:
+    """The flags that pick Table 1's with-replacement sessions and the network, and keep
+    the rows (``failures.py`` takes them too): --checkpoint, --objects, --seed,
+    --attempts, --set, --out."""
+    ap.add_argument("--checkpoint", default="models/handeye-cpu.pt")
+    ap.add_argument("--objects", default=objects, choices=["train", "novel"])
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--attempts", type=int, default=100, help="attempts (the protocol's 100)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an evaluation config key, e.g. servo.cem.init_std_fraction=0.15 or first_robot=0",
+    )
+    ap.add_argument("--out", default=None, help="write every attempt's row here (JSON)")
+
+
+def session_plan(
+    ap: argparse.ArgumentParser,
+    a: argparse.Namespace,
+    methods: list[str],
+    conditions: dict[str, Any] | None = None,
+) -> tuple[EvaluationConfig, dict[str, Any], list[Session]]:
+    """The evaluation's config from :func:`add_session_arguments`' flags (``--set`` on
+    top; a bad key is ``ap.error``), the ``--set`` keys, and its with-replacement
+    sessions: the attempts ``handeye evaluate --protocol with`` runs."""
+    try:
+        settings = parse_overrides(a.set)
+    except ConfigError as e:
+        ap.error(f"--set: {e}")
+    base: dict[str, Any] = {
+        "methods": methods,
+        "protocols": ["with"],
+        "seed": a.seed,
+        "with_replacement": {"attempts": a.attempts},
+        "workers": 1,
+        "cell": {"objects": {"set": a.objects}},
+    }
+    if conditions is not None:
+        base["conditions"] = conditions
+    try:
+        config = config_over(EvaluationConfig, base, None, settings, where="--set")
+    except ConfigError as e:
+        ap.error(str(e))
+    catalogue = [object_name(p) for p in object_set(a.objects)]
+    sessions = [s for s in plan_sessions(config, catalogue) if s.protocol == "with"]
+    return config, settings, sessions
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--method", default="servo", choices=METHODS)
-    ap.add_argument("--checkpoint", default="models/handeye-cpu.pt")
-    ap.add_argument("--objects", default="train", choices=["train", "novel"])
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--attempts", type=int, default=100, help="attempts (the protocol's 100)")
+    add_session_arguments(ap, objects="train")
     ap.add_argument("--model", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--ties", default="first", choices=["first", "latest"])
     ap.add_argument("--random-yaw", action="store_true")
@@ -243,23 +296,11 @@ def main() -> int:
     ap.add_argument(
         "--push-speed", type=float, default=None, help="the push's speed, m/s (PushConfig: 1)"
     )
-    ap.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="an evaluation config key, e.g. servo.cem.init_std_fraction=0.15",
-    )
-    ap.add_argument("--out", default=None, help="write every attempt's row here (JSON)")
     a = ap.parse_args()
     try:
         changes = parse_overrides(a.model)
     except ConfigError as e:
         ap.error(f"--model: {e}")
-    try:
-        settings = parse_overrides(a.set)
-    except ConfigError as e:
-        ap.error(f"--set: {e}")
     conditions = ConditionsConfig.from_names(a.condition).model_dump()
     if a.push_speed is not None:
         if conditions["push"] is None:
@@ -267,21 +308,7 @@ def main() -> int:
         conditions["push"]["speed"] = a.push_speed
     if a.random_yaw and a.method != "hand-engineered":
         ap.error("--random-yaw: only with --method hand-engineered")
-    base = {
-        "methods": [a.method],
-        "protocols": ["with"],
-        "seed": a.seed,
-        "with_replacement": {"attempts": a.attempts},
-        "workers": 1,
-        "cell": {"objects": {"set": a.objects}},
-        "conditions": conditions,
-    }
-    try:
-        config = config_over(EvaluationConfig, base, None, settings, where="--set")
-    except ConfigError as e:
-        ap.error(str(e))
-    catalogue = [object_name(p) for p in object_set(a.objects)]
-    sessions = [s for s in plan_sessions(config, catalogue) if s.protocol == "with"]
+    config, settings, sessions = session_plan(ap, a, [a.method], conditions)
     if a.oracle_head and (a.method not in ("servo", "open-loop") or a.oracle_pixels):
         ap.error("--oracle-head: only with the servo or open loop, without --oracle-pixels")
     needs = a.method in ("servo", "open-loop") and not a.oracle_head
