@@ -620,6 +620,11 @@ def _servo(p: argparse.ArgumentParser) -> Handler:
 # ---------------------------------------------------------------- collect (the fleet)
 
 
+def _first_robot_flag(p: argparse.ArgumentParser, help: str) -> None:
+    """``--first-robot``: robot ids from F (collect: a machine's share; evaluate: which)."""
+    p.add_argument("--first-robot", type=nonnegative_int, default=None, help=help)
+
+
 @command(
     "collect",
     "grasp attempts from a fleet of simulated robots (Ray actors) into shards",
@@ -627,12 +632,7 @@ def _servo(p: argparse.ArgumentParser) -> Handler:
 )
 def _collect(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--robots", type=positive_int, default=14, help="R robots, one actor each (14)")
-    p.add_argument(
-        "--first-robot",
-        type=nonnegative_int,
-        default=None,
-        help="robot ids from this one (0): another machine's share of one dataset",
-    )
+    _first_robot_flag(p, "robot ids from this one (0): another machine's share of one dataset")
     p.add_argument(
         "--attempts", type=positive_int, required=True, help="N in total; a rerun continues"
     )
@@ -700,11 +700,8 @@ def _evaluation_flags(p: argparse.ArgumentParser, protocol: str) -> None:
     p.add_argument("--objects", default=None, choices=["train", "novel"], help="(novel)")
     p.add_argument("--steps", type=steps_int, default=None, help="T: step limit per attempt (10)")
     p.add_argument("--robots", type=positive_int, default=None, help="R robots (4)")
-    p.add_argument(
-        "--first-robot",
-        type=nonnegative_int,
-        default=None,
-        help="robot ids F..F+R-1 (100: held out of every training fleet; 0: the fleet's)",
+    _first_robot_flag(
+        p, "robot ids F..F+R-1 (100: held out of every training fleet; 0: the fleet's)"
     )
     p.add_argument(
         "--seed", type=nonnegative_int, default=None, help="design seeds 0-99; report 1000- (0)"
