@@ -1,32 +1,44 @@
 """The grasp network's typed config and its named presets.
 
-Two presets, one architecture (every layer of the paper's Fig. 3 is always there):
+Three presets, two architectures (``ModelConfig.architecture``; why ``cpu`` differs from
+the paper, each difference with its measurement: docs/recipes.md):
 
 ``paper``
+    Fig. 3 (:class:`handeye.model.network.GraspNet`, every layer of the paper's figure):
     512x512 stored images, 472x472 random crops (§3.1). The paper does not give the
     pooling strides; we read its pools as non-overlapping (stride = kernel: 3, 3, 2),
     which gives maps 472 -> conv1 236 -> pool1 79 -> pool2 27 -> pool3 14.
 
 ``cpu``
-    72x72 stored images, 64x64 crops: an 8-pixel margin (11% of the side; the paper's
-    is 40 of 512, 8%) for a similar translation jitter. The only change is the
-    pooling strides, (2, 2, 2) instead of (3, 3, 2): with stride 3 a 64-pixel input
-    would shrink to 32 -> 11 -> 4 -> 2, and the motor command would be added to a 4x4
-    map, too coarse to localise the gripper against the objects. Stride 2 keeps the
+    The pointer network (:class:`handeye.model.pointer.PointerGraspNet`): 64x64 stored
+    images seen whole (no crop), 32 filters, the projective forward model
+    (``forward_model="projective"``), and the dense readout (``dense_readout``), which
+    breaks the success head's ties at inference (``dense_tiebreak=0.5``).
+
+``cpu-fig3``
+    Fig. 3 at the ``cpu`` size, what the pointer network replaced there: 64x64 stored
+    images seen whole (``crop_size`` 64). Beside the size, the one change from ``paper``
+    is the pooling strides, (2, 2, 2) instead of (3, 3, 2): with stride 3 a 64-pixel
+    input would shrink to 32 -> 11 -> 4 -> 2, and the motor command would be added to a
+    4x4 map, too coarse to localise the gripper against the objects. Stride 2 keeps the
     map where v_t joins at 8x8 (64 -> conv1 32 -> pool1 16 -> pool2 8 -> pool3 4), one
     cell per 8 input pixels, finer than the paper's one per 17.5 (27 cells over 472).
-    64 was chosen by measurement against 48 and 96 crops of the same 4,000 attempts
-    (``benchmarks/resolution.py``, BENCHMARKS.md): 48 lost validation quality (best
-    val loss 0.343 against the base rate's 0.347, AUC 0.59); 96 gained a little over 64
-    (0.321 against 0.325, AUC 0.69 against 0.66, within one run's epoch-to-epoch swing)
-    at 2.8x the training cost per image (67 against 187 images/s on 2 CPU cores).
 
-Both presets feed the motor FC dx, dy, dz divided by ``motion_scale`` (0.1 m), so that
-the translation, which decides where the gripper closes, enters at the same O(1) scale as
-sin/cos of the yaw and as the image features it is added to. The paper does not say how
-it scales v_t; in metres (``motion_scale=1``) a move of a few centimetres changes the
-motor FC's output by a few hundredths, and Adam's steps of about ``lr`` per weight take
-thousands of steps just to bring it to the features' scale.
+The side 64 was chosen on Fig. 3, when it was the ``cpu`` preset and cropped 64 of 72,
+by measurement against 48 and 96 crops of the same 4,000 attempts
+(``benchmarks/diagnostics/resolution.py``; docs/notes/learning-history.md, "The cpu
+preset's resolution"): 48 lost validation quality (best val loss 0.343 against the base
+rate's 0.347, AUC 0.59); 96 gained a little over 64 (0.321 against 0.325, AUC 0.69
+against 0.66, within one run's epoch-to-epoch swing) at 2.8x the training cost per image
+(67 against 187 images/s on 2 CPU cores).
+
+Every preset feeds the network dx, dy, dz divided by ``motion_scale`` (0.1 m): Fig. 3's
+motor FC and the pointer network's forward model alike. The translation, which decides
+where the gripper closes, then enters at the same O(1) scale as sin/cos of the yaw and as
+the image features it is added to. The paper does not say how it scales v_t; in metres
+(``motion_scale=1``) a move of a few centimetres changes the motor FC's output by a few
+hundredths, and Adam's steps of about ``lr`` per weight take thousands of steps just to
+bring it to the features' scale.
 """
 
 from __future__ import annotations
