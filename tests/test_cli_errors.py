@@ -5,6 +5,7 @@ the file, key or flag at fault, exit status 2, no traceback and nothing left beh
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -353,3 +354,27 @@ def test_evaluate_refuses_a_network_option_that_reshapes_its_layers(
     line = refused([*argv, "--model", "filters=4"], capsys, "model options")
     assert "layers" in line and not (tmp_path / "o").exists()
     refused([*argv, "--model", "filters"], capsys, "--model")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.mark.parametrize(
+    "command",
+    [["collect", "--attempts", "1"], ["evaluate", "--methods", "random", "--workers", "2"]],
+)
+def test_a_ray_address_where_nothing_listens_is_one_line_not_a_hang(
+    command: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    address = f"127.0.0.1:{free_port()}"
+    argv = [*command, "--out", str(out), "--ray-address", address]
+    line = refused(argv, capsys, "--ray-address")
+    assert address in line and "no Ray cluster answers" in line
+    assert nothing_in(out)
+    refused(
+        ["collect", "--attempts", "1", "--out", str(out), "--ray-address", "x"], capsys, "HOST:PORT"
+    )

@@ -10,8 +10,35 @@ module.
 from __future__ import annotations
 
 import contextlib
+import socket
 from collections.abc import Iterator
 from typing import Any
+
+from handeye.errors import HandeyeError
+
+#: how long a cluster's address gets to answer before it is refused (seconds)
+CONNECT_TIMEOUT = 5.0
+
+
+class RayAddressError(RuntimeError, HandeyeError):
+    """``--ray-address`` names no running cluster."""
+
+
+def check_address(address: str, timeout: float = CONNECT_TIMEOUT) -> None:
+    """Refuse at once an address ``HOST:PORT`` (or ``ray://HOST:PORT``) where nothing
+    listens, instead of Ray's minutes of retries; ``auto`` is left to Ray."""
+    if address == "auto":
+        return
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        raise RayAddressError(f"--ray-address {address!r}: expected HOST:PORT or 'auto'")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as e:
+        raise RayAddressError(
+            f"--ray-address {address}: no Ray cluster answers there ({e.strerror or e}); "
+            "start one with `ray start --head --port PORT` and pass the address it prints"
+        ) from None
 
 
 @contextlib.contextmanager
@@ -38,6 +65,7 @@ def ray_session(
         return
     kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": log_to_driver}
     if address is not None:
+        check_address(address)
         kwargs["address"] = address
     elif num_cpus is not None:
         kwargs["num_cpus"] = num_cpus
