@@ -189,7 +189,7 @@ def main() -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="a model config key set on every preset (repeatable), e.g. average_radius=2; "
+        help="a model config key set on every preset (repeatable), e.g. forward_model=mlp; "
         "the result's name says which",
     )
     a = ap.parse_args()

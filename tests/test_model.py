@@ -193,6 +193,23 @@ def test_bad_checkpoints_name_file_and_problem(tmp_path: Path) -> None:
         load_checkpoint(tmp_path / "mixed.pt")
 
 
+def test_a_removed_setting_loads_only_with_the_behaviour_that_remains(tmp_path: Path) -> None:
+    """A checkpoint written before a switch was removed loads when it stored the value
+    whose behaviour remains, and is refused, naming the key, when it stored another."""
+    from handeye.model.config import RETIRED_KEYS
+
+    good = save_checkpoint(tmp_path / "good.pt", _trained_like(TINY))
+    raw = torch.load(good, weights_only=True)
+    stored = json.loads(raw["model_config"])
+    for key, kept in RETIRED_KEYS.items():
+        torch.save({**raw, "model_config": json.dumps({**stored, key: kept})}, tmp_path / "old.pt")
+        assert load_checkpoint(tmp_path / "old.pt").config == TINY
+        other = json.dumps({**stored, key: f"not {kept}"})
+        torch.save({**raw, "model_config": other}, tmp_path / "gone.pt")
+        with pytest.raises(CheckpointError, match=rf"gone\.pt: model_config: {key}=.*removed"):
+            load_checkpoint(tmp_path / "gone.pt")
+
+
 # Largest |p - p_reference| each inference path may differ by (predictor.py's docstring).
 TOLERANCE = {"reference": 1e-6, "fp32": 1e-5, "bf16": 1e-2}
 

@@ -252,32 +252,6 @@ def test_projective_forward_model_is_a_pinhole_camera_of_the_move() -> None:
     np.testing.assert_allclose(got, uv / 16 - 1, atol=1e-4)
 
 
-def test_average_radius_averages_the_probability_over_nine_pixels() -> None:
-    """head() with average_radius r: the mean probability of score() at the predicted
-    pixel moved by -r, 0, +r pixels along x and y; 0 gives score() there alone."""
-    torch.manual_seed(0)
-    plain = build_model(SMALL).eval()
-    averaged = build_model(SMALL.model_copy(update={"average_radius": 3})).eval()
-    averaged.load_state_dict(plain.state_dict())
-    images, v = torch.randn(2, 6, 32, 32), torch.randn(2, 4, 5)
-    with torch.no_grad():
-        features = plain.trunk(images)
-        pixels = plain.locate(features, v)
-        alone = plain.score(features, v, pixels)
-        np.testing.assert_allclose(plain.head(features, v), alone)
-        shift = 3 * 2 / SMALL.crop_size
-        probs = [
-            torch.sigmoid(plain.score(features, v, pixels + torch.tensor([dx, dy]) * shift))
-            for dx in (-1, 0, 1)
-            for dy in (-1, 0, 1)
-        ]
-        want = torch.stack(probs).mean(0)
-        got = torch.sigmoid(averaged.head(features, v))
-        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-6)
-        assert not torch.allclose(got, torch.sigmoid(alone), atol=1e-4)
-        np.testing.assert_allclose(torch.sigmoid(averaged(images, v[:, 0])), got[:, 0], rtol=1e-4)
-
-
 def test_pointer_jitter_moves_only_the_teacher_pixel_the_head_reads() -> None:
     """train_step's jitter: the teacher-forced pixels are the true ones plus noise of that
     standard deviation; the forward model's loss still aims at the true pixels."""
@@ -303,30 +277,6 @@ def test_pointer_jitter_moves_only_the_teacher_pixel_the_head_reads() -> None:
     torch.testing.assert_close(exact, truth)
     assert abs(float((jittered - truth).std()) - 0.1) < 0.01
     assert abs(float((jittered - truth).mean())) < 0.01
-
-
-def test_elu_head_stays_graded_where_the_relu_head_is_capped() -> None:
-    """Where every hidden unit of the success MLP is off, the ReLU head outputs its bias
-    for every command (CEM's best commands tie); the ELU head still tells them apart."""
-    x, v = torch.randn(1, 6, 32, 32), torch.randn(1, 16, 5)
-    for activation in ("relu", "elu"):
-        torch.manual_seed(0)
-        model = build_model(SMALL.model_copy(update={"head_activation": activation})).eval()
-        hidden: list[torch.Tensor] = []
-        hook = model.success[0].register_forward_hook(
-            lambda _m, _i, out, kept=hidden: kept.append(out.clone())
-        )
-        with torch.no_grad():
-            features = model.trunk(x)
-            model.head(features, v)
-            model.success[0].bias -= hidden[0].amax(0) + 0.1  # every unit off, not saturated
-            logits = model.head(features, v)[0]
-        hook.remove()
-        assert (hidden[1] < 0).all()
-        if activation == "relu":
-            torch.testing.assert_close(logits, model.success[2].bias.expand(16))
-        else:
-            assert logits.std() > 1e-3
 
 
 def test_dense_tiebreak_prefers_the_nearest_object_among_tied_commands() -> None:
@@ -362,23 +312,23 @@ def test_inference_options_are_set_on_a_trained_network(tmp_path: Path) -> None:
     net = build_model(MODEL_PRESETS["cpu"])
     path = save_checkpoint(tmp_path / "cpu.pt", net)
     plain = GraspPredictor.from_checkpoint(path, inference="reference")
-    averaged = GraspPredictor.from_checkpoint(
-        path, inference="reference", options={"average_radius": 1}
+    untied = GraspPredictor.from_checkpoint(
+        path, inference="reference", options={"dense_tiebreak": 0.0}
     )
-    assert averaged.config.average_radius == 1 and plain.config.average_radius == 0
-    assert averaged.version == f"{plain.version}+average_radius=1"
-    kept = averaged.model.state_dict()
+    assert untied.config.dense_tiebreak == 0.0 and plain.config.dense_tiebreak == 0.5
+    assert untied.version == f"{plain.version}+dense_tiebreak=0.0"
+    kept = untied.model.state_dict()
     for name, weights in plain.model.state_dict().items():
         assert torch.equal(weights, kept[name]), name
     rng = np.random.default_rng(0)
     s = plain.config.image_size
     img = rng.integers(0, 255, (s, s, 3), dtype=np.uint8)
     moves = rng.normal(0, 0.05, (4, 5)).astype(np.float32)
-    assert not np.allclose(plain.score(img, img, moves), averaged.score(img, img, moves))
+    assert not np.allclose(plain.score(img, img, moves), untied.score(img, img, moves))
     with pytest.raises(ConfigError, match="layers"):
         with_options(net, {"filters": 16}, "test")
-    with pytest.raises(ConfigError, match="head_activation"):  # same shapes, another function
-        with_options(net, {"head_activation": "elu"}, "test")
+    with pytest.raises(ConfigError, match="motion_scale"):  # same shapes, another function
+        with_options(net, {"motion_scale": 1.0}, "test")
     bare = build_model(
         MODEL_PRESETS["cpu"].model_copy(update={"dense_readout": False, "dense_tiebreak": 0.0})
     )

@@ -71,18 +71,3 @@ def test_several_checkpoints_in_one_call_score_as_they_do_alone(
     assert main(["score", str(data), "--checkpoint", str(pointer), "--checkpoint", str(fig3)]) == 0
     table = capsys.readouterr().out.splitlines()
     assert any(line.split()[0] == "auc_moving" and len(line.split()) == 3 for line in table)
-
-
-def test_inference_options_are_set_on_the_scored_network(
-    trained: tuple[Path, Path, Path], capsys: pytest.CaptureFixture[str]
-) -> None:
-    data, pointer, _ = trained
-    assert main(["score", str(data), "--checkpoint", str(pointer), "--json"]) == 0
-    plain = json.loads(capsys.readouterr().out)
-    argv = ["score", str(data), "--checkpoint", str(pointer), "--model", "average_radius=2"]
-    assert main([*argv, "--json"]) == 0
-    averaged = json.loads(capsys.readouterr().out)
-    assert averaged["loss"] != plain["loss"]  # the 3x3 average scores other patches
-    refused = ["score", str(data), "--checkpoint", str(pointer), "--model", "filters=4"]
-    assert main(refused) == 2  # an option that would change the layers
-    assert "--model" in capsys.readouterr().err

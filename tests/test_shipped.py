@@ -8,7 +8,7 @@ from pathlib import Path
 
 from handeye.model import MODEL_PRESETS, GraspPredictor, load_checkpoint
 from handeye.pipelines.reproduce import REPRODUCE_PRESETS
-from handeye.train import TrainConfig
+from handeye.train.config import stored_config
 
 SHIPPED = Path(__file__).resolve().parents[1] / "models" / "handeye-cpu.pt"
 
@@ -24,7 +24,7 @@ def test_shipped_model_matches_its_record_and_loads() -> None:
     # with the preset's recipe (the final fit is a refit: loop.refit_epochs epochs)
     expected = {**preset.loop.train.model_dump(mode="json"), "epochs": preset.loop.refit_epochs}
     # read as a config: keys added since the record was written take their defaults
-    recorded = TrainConfig.model_validate(record["run"]["config"]).model_dump(mode="json")
+    recorded = stored_config(record["run"]["config"], "record").model_dump(mode="json")
     assert {k: recorded[k] for k in expected} == expected
     commands = [c.split()[:4] for c in record["commands"]]
     assert commands[0] == ["handeye", "reproduce", "--preset", "cpu"]

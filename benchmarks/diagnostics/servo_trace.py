@@ -12,14 +12,18 @@ score sits at the network's highest output; ``--out`` keeps the rows.
     .venv/bin/python benchmarks/diagnostics/servo_trace.py [--method servo]
         [--checkpoint models/handeye-cpu.pt] [--objects train|novel] [--seed 1]
         [--attempts 100] [--model KEY=VALUE] [--ties first|latest] [--random-yaw]
-        [--move-first] [--oracle-pixels] [--oracle-head] [--condition NAME] [--push-speed M/S]
+        [--move-first] [--servo-yaw network|random|planner] [--oracle-pixels]
+        [--oracle-head] [--condition NAME] [--push-speed M/S]
         [--set KEY=VALUE] [--out ROWS.json]
 
-``--model`` sets network config keys at inference (e.g. ``average_radius=1``);
+``--model`` sets network config keys at inference (e.g. ``dense_tiebreak=0``);
 ``--ties latest`` makes CEM's latest iteration win ties at the best score (its argmax
 takes the first otherwise); ``--random-yaw`` replaces the hand-engineered grasp's yaw
 by a uniform one (how much the yaw buys); ``--move-first`` makes the servo execute v*
-where its first decision would close from the start pose; ``--oracle-pixels`` replaces
+where its first decision would close from the start pose; ``--servo-yaw`` replaces the
+yaw of every servo target by a uniform one or by the planner's grasp yaw for the object
+segmented in I_0's depth nearest the target (how much a yaw-aware head could buy);
+``--oracle-pixels`` replaces
 the pointer network's forward model by the camera calibration (the true pixel of every
 command), what a perfect forward model would buy; ``--oracle-head`` replaces the whole
 network by the simulator's ground truth (a command scores by how near its end's table
@@ -45,6 +49,13 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from handeye.baselines.handeng import (
+    GraspObject,
+    HandEngConfig,
+    find_objects,
+    grasp_pose,
+    scene_points,
+)
 from handeye.baselines.policies import METHODS, HandEngineeredPolicy
 from handeye.config import ConfigError, config_over, parse_overrides
 from handeye.data.dataset import pose_pixels
@@ -176,6 +187,66 @@ class WithRobot:
         return self.policy.act(robot, i0, it, step, rng)
 
 
+class FirstDepth:
+    """A cell as a :class:`Robot`, every call forwarded to it; keeps the first depth image
+    it is asked for (I_0's, taken with the arm out of view)."""
+
+    def __init__(self, cell: SimCell) -> None:
+        self.cell = cell
+        self.depth: NDArray[np.floating] | None = None
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.cell, name)
+
+    def observe(self, depth: bool = False) -> Any:
+        obs = self.cell.observe(depth)
+        if depth and self.depth is None:
+            self.depth = obs.depth
+        return obs
+
+
+@dataclass
+class YawOverride:
+    """Any policy with the yaw of every target replaced: ``random``, uniform (from a
+    generator of its own, so that the policy's draws stay as they were); ``planner``, the
+    hand-engineered grasp's yaw for the object segmented in I_0's depth (the calibration
+    known) whose footprint centre lies nearest the target, where one lies within 5 cm.
+    Its robot must be a :class:`FirstDepth`."""
+
+    policy: Policy
+    mode: str
+    config: HandEngConfig
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.rng = np.random.default_rng([self.seed, 0x9A3])
+        self.objects: list[GraspObject] = []
+
+    def act(
+        self,
+        robot: Robot,
+        i0: NDArray[np.uint8],
+        it: NDArray[np.uint8],
+        step: int,
+        rng: np.random.Generator,
+    ) -> Action:
+        action = self.policy.act(robot, i0, it, step, rng)
+        target = np.array(action.target, np.float64)
+        if self.mode == "random":
+            target[3] = self.rng.uniform(-np.pi, np.pi)
+        else:
+            if step == 0:
+                assert isinstance(robot, FirstDepth) and robot.depth is not None
+                args = (robot.workspace, robot.table_height, self.config)
+                points = scene_points(robot.depth, robot.calibration(), *args)
+                self.objects = find_objects(points, *args)
+            near = [o for o in self.objects if np.hypot(*(o.centre - target[:2])) < 0.05]
+            if near:
+                obj = min(near, key=lambda o: float(np.hypot(*(o.centre - target[:2]))))
+                target[3] = grasp_pose(obj, robot.workspace, robot.table_height, self.config)[3]
+        return Action(target, action.close, action.info)
+
+
 class RandomYaw(HandEngineeredPolicy):
     """The hand-engineered grasp at a uniform yaw."""
 
@@ -223,7 +294,7 @@ def head_ceiling(scorer: GraspPredictor) -> float | None:
     """A pointer network's ReLU head: sigmoid of the success MLP's output bias, its
     output with every hidden unit off (None for other networks)."""
     success = getattr(scorer.model, "success", None)
-    if success is None or scorer.config.head_activation != "relu":
+    if success is None:
         return None
     return float(torch.sigmoid(success[-1].bias.detach()))
 
@@ -287,6 +358,12 @@ def main() -> int:
     ap.add_argument("--random-yaw", action="store_true")
     ap.add_argument("--move-first", action="store_true", help="the servo never closes first")
     ap.add_argument(
+        "--servo-yaw",
+        default="network",
+        choices=["network", "random", "planner"],
+        help="the servo's yaw: its own, uniform, or the planner's for the object nearest",
+    )
+    ap.add_argument(
         "--oracle-pixels", action="store_true", help="the calibration in place of the forward model"
     )
     ap.add_argument(
@@ -340,6 +417,10 @@ def main() -> int:
         policy = OraclePixels(policy, scorer)
     if oracle is not None:
         policy = WithRobot(policy, oracle)
+    if a.servo_yaw != "network":
+        if a.method != "servo":
+            ap.error("--servo-yaw: only with --method servo")
+        policy = YawOverride(policy, a.servo_yaw, config.hand_engineered, a.seed)
     if a.random_yaw:
         policy = RandomYaw(config.pregrasp_height, config.hand_engineered)
     rows: list[dict[str, Any]] = []
@@ -358,7 +439,8 @@ def main() -> int:
             index: int = session.index,
             acting: Policy = acting,
         ) -> Outcome:
-            att = run_attempt(cell, acting, rng, config.attempt, cell.held_object, cell)
+            robot = FirstDepth(cell)
+            att = run_attempt(robot, acting, rng, config.attempt, cell.held_object, cell)
             assert att.truth is not None and att.true_poses is not None
             closing = att.true_poses[-1]  # where the gripper truly was
             objects = np.array(list(att.truth[-1].values())).reshape(-1, 3)
@@ -398,6 +480,7 @@ def main() -> int:
         "ties": a.ties,
         "random_yaw": a.random_yaw,
         "move_first": a.move_first,
+        "servo_yaw": a.servo_yaw,
         "oracle_pixels": a.oracle_pixels,
         "oracle_head": a.oracle_head,
         "conditions": config.conditions.names(),

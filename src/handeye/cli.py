@@ -508,28 +508,13 @@ def _score(p: argparse.ArgumentParser) -> Handler:
         "(then --json prints a list, in order)",
     )
     p.add_argument("--seed", type=nonnegative_int, default=0, help="the v_t shuffle's seed")
-    p.add_argument(
-        "--model",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="a network option set at inference on every checkpoint, e.g. average_radius=1 "
-        "(repeatable)",
-    )
     p.add_argument("--json", action="store_true", help="print one JSON document")
 
     def run(a: argparse.Namespace) -> int:
-        from handeye.config import ConfigError, parse_overrides
         from handeye.train.score import score_many
 
-        try:
-            options = parse_overrides(a.model)
-        except ConfigError as e:
-            p.error(f"--model: {e}")
         with _stdout_to_stderr() if a.json else contextlib.nullcontext():
-            results = score_many(
-                a.checkpoint, a.data, seed=a.seed, options=options, where="--model"
-            )
+            results = score_many(a.checkpoint, a.data, seed=a.seed)
         if a.json:
             _print_json(results[0] if len(results) == 1 else results)
             return 0
@@ -801,7 +786,7 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
         default=[],
         metavar="KEY=VALUE",
         help="a network option set at inference for servo and open loop, e.g. "
-        "average_radius=1 (repeatable)",
+        "dense_tiebreak=0 (repeatable)",
     )
     p.add_argument("--config", default=None, help="YAML with EvaluationConfig keys")
     p.add_argument("--out", required=True, help="directory for the table, CSV, plot and JSON")

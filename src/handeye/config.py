@@ -145,6 +145,21 @@ def preset_config(
     return config_over(cls, base.model_dump(), path, overrides, where=where)
 
 
+def drop_retired(data: Mapping[str, Any], retired: Mapping[str, Any], where: str) -> dict[str, Any]:
+    """A stored config's keys (e.g. a checkpoint's) without the switches since removed:
+    ``retired`` maps each to the value whose behaviour is the one that remains. A stored
+    value other than that asked for a behaviour this handeye no longer has: a
+    :class:`ConfigError` naming ``where`` and the key."""
+    out = dict(data)
+    for key, kept in retired.items():
+        if key in out and out.pop(key) != kept:
+            raise ConfigError(
+                f"{where}: {key}={data[key]!r} is a removed setting (this handeye has only "
+                f"the behaviour of {key}={kept!r}); use the handeye version that wrote it"
+            )
+    return out
+
+
 def check_image_size(width: int, height: int, size: int, *, images: str, fix: str) -> None:
     """Refuse ``width`` x ``height`` images (``images`` says whose: a camera, a dataset)
     for a network that takes ``size`` x ``size`` ones, with a :class:`ConfigError` that

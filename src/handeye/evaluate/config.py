@@ -146,7 +146,7 @@ class EvaluationConfig(Config):
     #: the planning baselines' pre-grasp height above the table (metres)
     pregrasp_height: float = Field(0.10, ge=0.0)
     #: network config keys set on the checkpoint's network for servo and open loop,
-    #: options that act at inference only, e.g. ``{average_radius: 1}``
+    #: options that act at inference only, e.g. ``{dense_tiebreak: 0}``
     model: dict[str, Any] = Field(default_factory=dict)
     #: parallel workers (Ray tasks, one cell each); 0 or 1: in this process
     workers: int = Field(0, ge=0)

@@ -22,9 +22,10 @@ from typing import Any
 import torch
 from pydantic import ValidationError
 
+from handeye.config import ConfigError, drop_retired
 from handeye.errors import HandeyeError
 from handeye.model.build import GraspModel, build_model
-from handeye.model.config import ModelConfig
+from handeye.model.config import RETIRED_KEYS, ModelConfig
 
 CHECKPOINT_FORMAT = "handeye.grasp-net"
 CHECKPOINT_FORMAT_VERSION = 2  # 2: the motor input is scaled (ModelConfig.motion_scale)
@@ -151,7 +152,12 @@ def load_checkpoint(
     if missing:
         raise CheckpointError(f"{p}: missing fields {missing}")
     try:
-        config = ModelConfig.model_validate(json.loads(raw["model_config"]))
+        stored = json.loads(raw["model_config"])
+        if not isinstance(stored, dict):
+            raise TypeError(f"expected a JSON object, got {type(stored).__name__}")
+        config = ModelConfig.model_validate(drop_retired(stored, RETIRED_KEYS, "model_config"))
+    except ConfigError as e:  # a removed setting with another value than the one kept
+        raise CheckpointError(f"{p}: {e}") from None
     except (ValidationError, json.JSONDecodeError, TypeError) as e:
         raise CheckpointError(f"{p}: model_config is not a valid ModelConfig: {e}") from None
     if expected is not None and config != expected:

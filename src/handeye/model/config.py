@@ -56,7 +56,12 @@ POOL_KERNELS = (3, 3, 2)  # pool1, pool2, pool3 of Fig. 3
 
 
 #: the config keys that act at inference only: a trained network takes them unchanged
-INFERENCE_OPTIONS = ("average_radius", "dense_tiebreak")
+INFERENCE_OPTIONS = ("dense_tiebreak",)
+
+
+#: switches removed after their experiments were measured, each with the stored value whose
+#: behaviour remains (:func:`handeye.config.drop_retired`); git and docs/notes keep them
+RETIRED_KEYS: dict[str, Any] = {"average_radius": 0, "head_activation": "relu"}
 
 
 def conv1_out(size: int) -> int:
@@ -101,15 +106,6 @@ class ModelConfig(Config):
     #: (1 + A_z v): a pinhole camera's image of the point v away from the gripper, so
     #: exact for any length of move once q and A are right (no calibration is input)
     forward_model: Literal["mlp", "projective"] = "mlp"
-    #: pointer only: at inference (and validation), the success probability averaged
-    #: over the predicted pixel and its 8 neighbours this many pixels away, a 3x3 grid,
-    #: for where the forward model errs; 0 reads the predicted pixel alone. Training
-    #: reads one patch either way
-    average_radius: int = Field(default=0, ge=0)
-    #: pointer only: the success MLP's hidden activation. With ``relu`` the head's
-    #: output is capped at sigmoid(its output bias), reached wherever every hidden unit
-    #: is off, and CEM's best commands tie there; ``elu`` keeps it graded
-    head_activation: Literal["relu", "elu"] = "relu"
     #: pointer with ``dense_readout`` only: the scores the servo and open loop rank
     #: commands by (``GraspPredictor.score``) are the success probability minus this
     #: times the dense readout (the predicted distance to the nearest object's centre,
@@ -180,7 +176,7 @@ def with_inference_options(
     config: ModelConfig, changes: Mapping[str, Any], where: str
 ) -> ModelConfig:
     """``config`` with :data:`INFERENCE_OPTIONS` keys ``changes`` set (e.g.
-    ``{"average_radius": 1}``); any other key is refused, since it changes the trained
+    ``{"dense_tiebreak": 0}``); any other key is refused, since it changes the trained
     network's layers or function (a :class:`ConfigError` naming ``where``)."""
     other = sorted(set(changes) - set(INFERENCE_OPTIONS))
     if other:

@@ -103,7 +103,7 @@ class PointerGraspNet(nn.Module):
         )
         self.success = nn.Sequential(
             nn.Linear(c * (p // 4) ** 2 + 2, config.fc_units),
-            nn.ELU() if config.head_activation == "elu" else nn.ReLU(inplace=True),
+            nn.ReLU(inplace=True),
             nn.Linear(config.fc_units, 1),
         )
         features = c * (p // 4) ** 2
@@ -164,30 +164,16 @@ class PointerGraspNet(nn.Module):
     def head(self, features: PointerFeatures, motions: Tensor) -> Tensor:
         """motions: (B, N, 5) -> the logits (B, N) commands are ranked by
         (:meth:`handeye.model.predictor.GraspPredictor.score`), at the predicted pixels;
-        with ``average_radius`` r, the logit of the mean probability over the 3x3 grid of
-        pixels r apart centred there; with ``dense_tiebreak`` w, of that probability
-        minus w times the dense readout there, no longer a probability (:meth:`forward`
-        gives the success probability's logit without it)."""
+        with ``dense_tiebreak`` w, of the success probability minus w times the dense
+        readout there, no longer a probability (:meth:`forward` gives the success
+        probability's logit without it)."""
         pixels = self.locate(features, motions)
-        logits = self._averaged(features, motions, pixels)
+        logits = self.score(features, motions, pixels)
         w = self.config.dense_tiebreak
         if not w:
             return logits
         p = torch.sigmoid(logits.float()) - w * self.dense(features[1], pixels).float()
         return torch.logit(p.clamp(1e-6, 1 - 1e-6)).to(logits.dtype)
-
-    def _averaged(self, features: PointerFeatures, motions: Tensor, pixels: Tensor) -> Tensor:
-        """Logits (B, N) at ``pixels``, averaged per ``average_radius``."""
-        r = self.config.average_radius
-        if r == 0:
-            return self.score(features, motions, pixels)
-        b, n = motions.shape[:2]
-        steps = torch.tensor([-1.0, 0.0, 1.0], device=pixels.device, dtype=pixels.dtype)
-        grid = torch.cartesian_prod(steps, steps) * (2 * r / self.config.crop_size)  # (9, 2)
-        around = (pixels[:, :, None] + grid).reshape(b, n * 9, 2)
-        logits = self.score(features, motions.repeat_interleave(9, 1), around)
-        mean = torch.sigmoid(logits.float()).reshape(b, n, 9).mean(2)
-        return torch.logit(mean, eps=1e-6).to(logits.dtype)
 
     @overload
     def forward(self, images: Tensor, motions: Tensor) -> Tensor: ...
@@ -221,7 +207,7 @@ class PointerGraspNet(nn.Module):
         features = self.trunk(images)
         v = motions.unsqueeze(1)
         if teacher is None:  # the success probability's logit: no tie-break in it
-            return self._averaged(features, v, self.locate(features, v)).squeeze(1)
+            return self.score(features, v, self.locate(features, v)).squeeze(1)
         goals = v if targets is None else torch.cat([v, targets], 1)
         pixels = self.locate(features, goals)
         forced = torch.where(teacher.isfinite(), teacher, pixels[:, 0].detach())

@@ -118,7 +118,7 @@ class GraspPredictor:
         options: Mapping[str, Any] | None = None,
     ) -> GraspPredictor:
         """The network of checkpoint ``path``; ``options``: model config keys set at
-        inference (:func:`~handeye.model.build.with_options`, e.g. ``average_radius``),
+        inference (:func:`~handeye.model.build.with_options`, e.g. ``dense_tiebreak``),
         recorded in the version."""
         ckpt = load_checkpoint(path)
         if not options:

@@ -13,13 +13,15 @@ either (the paper tests on novel objects; its robots differ in camera pose and w
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import Field, model_validator
 
-from handeye.config import Config, preset_config
+from handeye.config import Config, config_over, drop_retired, preset_config
 from handeye.model.config import MODEL_PRESETS, ModelConfig
+from handeye.model.config import RETIRED_KEYS as RETIRED_MODEL_KEYS
 
 TRAIN_FORMAT_VERSION = 1
 
@@ -122,3 +124,18 @@ def resolve_config(
     ``overrides`` (``None`` values are ignored, so CLI flags left unset keep the preset)."""
     given = {k: v for k, v in overrides.items() if v is not None}
     return preset_config(TrainConfig, TRAIN_PRESETS, preset, path, given, what="train")
+
+
+#: switches removed after their experiments were measured, each with the stored value whose
+#: behaviour remains (:func:`handeye.config.drop_retired`); git and docs/notes keep them
+RETIRED_KEYS: dict[str, Any] = {}
+
+
+def stored_config(data: Mapping[str, Any], where: str) -> TrainConfig:
+    """A train config an earlier run recorded (a checkpoint's, a run's ``config.json``):
+    its removed switches dropped where they held the behaviour that remains, any other
+    value refused (a :class:`~handeye.config.ConfigError` naming ``where`` and the key)."""
+    top = drop_retired(data, RETIRED_KEYS, where)
+    if isinstance(top.get("model"), Mapping):
+        top["model"] = drop_retired(top["model"], RETIRED_MODEL_KEYS, f"{where}: model")
+    return config_over(TrainConfig, top, where=where)

@@ -7,7 +7,7 @@ tells where a motion leads loses AUC there; one that judges the scene alone does
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +18,6 @@ from torch.utils.data import Dataset
 
 from handeye.data.dataset import GraspSamples, Sample, Source
 from handeye.data.shards import read_index
-from handeye.model.build import with_options
 from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
 from handeye.train.trainer import validation_metrics
 
@@ -67,14 +66,11 @@ def score_many(
     seed: int = 0,
     cache_mb: int = 1024,
     device: str = "cpu",
-    options: Mapping[str, Any] | None = None,
-    where: str = "options",
 ) -> list[dict[str, Any]]:
     """:func:`score` for several networks on the same samples, in one call: the dataset
     is read (and, where it fits in ``cache_mb``, decoded) once per image size, and every
-    network sees the same v_t shuffle. ``options``: inference options set on every
-    network (:func:`handeye.model.build.with_options`; ``where`` names them in errors),
-    e.g. ``{"average_radius": 1}``."""
+    network sees the same v_t shuffle. The figures are of the success probability, which
+    no inference option changes (``dense_tiebreak`` acts on the servo's ranking alone)."""
     index = read_index(data)
     frames = int(np.asarray(index.column("steps").to_numpy()).sum() + index.num_rows)
     dev = torch.device(device)
@@ -84,8 +80,6 @@ def score_many(
     for checkpoint in checkpoints:
         path = resolve_checkpoint(checkpoint)
         model = load_checkpoint(path).model
-        if options:
-            model = with_options(model, options, where)
         key = (model.config.image_size, model.config.architecture == "pointer")
         if key not in loaded:
             size, pointer = key

@@ -62,7 +62,7 @@ from handeye.model.checkpoint import (
 from handeye.model.network import crop_at, normalize, pair, random_offsets
 from handeye.model.pointer import PointerGraspNet
 from handeye.progress import Bar
-from handeye.train.config import TRAIN_FORMAT_VERSION, TrainConfig
+from handeye.train.config import TRAIN_FORMAT_VERSION, TrainConfig, stored_config
 from handeye.train.metrics import classification_metrics, log_loss, roc_auc
 
 if TYPE_CHECKING:
@@ -360,7 +360,7 @@ def _progress(enabled: bool) -> Bar:
 def _check_resume(config: TrainConfig, stored: dict[str, Any] | None, path: Path) -> None:
     if stored is None:
         raise TrainError(f"{path}: no train_config in the checkpoint; cannot resume from it")
-    old = TrainConfig.model_validate(stored).model_dump()
+    old = stored_config(stored, f"{path}: train_config").model_dump()
     new = config.model_dump()
     diff = {k: (old[k], new[k]) for k in new if old[k] != new[k] and k not in RESUMABLE_CHANGES}
     if diff:
