@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+import pytest
 import torch
 
+from handeye.baselines.handeng import HandEngConfig, find_objects, grasp_pose, scene_points
 from handeye.model import MODEL_PRESETS, build_model
 from handeye.model.checkpoint import save_checkpoint
+from handeye.rollout.policy import Action
+from handeye.sim.cell import SimCell
 
 SCRIPT = Path(__file__).parents[1] / "benchmarks" / "diagnostics" / "servo_trace.py"
 
@@ -78,3 +84,36 @@ def test_servo_trace_sets_evaluation_keys() -> None:
     assert result["set"] == {"servo.refine_scale": 0.3} and result["attempts"] == 1
     bad = subprocess.run([*cmd, "--set", "servo.refine=0.3"], capture_output=True, text=True)
     assert bad.returncode == 2 and "--set" in bad.stderr and "refine" in bad.stderr
+
+
+def test_servo_yaw_override_takes_the_planners_yaw_for_the_nearest_object() -> None:
+    """``--servo-yaw planner``: a target near an object segmented in I_0's depth gets the
+    planner's grasp yaw for it; ``random`` changes the yaw and nothing else."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.syspath_prepend(str(SCRIPT.parent))
+        trace = importlib.import_module("servo_trace")
+    cell = SimCell(0)
+    try:
+        cell.fill(cell.sample_object_names(np.random.default_rng(0)), seed=0)
+        robot = trace.FirstDepth(cell)
+        robot.move_out_of_view()
+        robot.observe(depth=True)
+        cfg = HandEngConfig()
+        args = (cell.workspace, cell.table_height, cfg)
+        obj = find_objects(scene_points(robot.depth, cell.calibration(), *args), *args)[0]
+        aim = np.array([*obj.centre, cell.table_height + 0.05, 3.0])
+
+        class Aim:
+            def act(self, *_: object) -> Action:
+                return Action(aim.copy(), False, None)
+
+        image = np.zeros((2, 2, 3), np.uint8)
+        rng = np.random.default_rng(1)
+        planner = trace.YawOverride(Aim(), "planner", cfg)
+        got = planner.act(robot, image, image, 0, rng).target
+        assert got[3] == pytest.approx(grasp_pose(obj, *args)[3])
+        assert np.array_equal(got[:3], aim[:3])
+        uniform = trace.YawOverride(Aim(), "random", cfg).act(robot, image, image, 0, rng).target
+        assert uniform[3] != aim[3] and np.array_equal(uniform[:3], aim[:3])
+    finally:
+        cell.close()
