@@ -15,7 +15,7 @@ import torch
 from handeye.baselines.handeng import HandEngConfig, find_objects, grasp_pose, scene_points
 from handeye.model import MODEL_PRESETS, build_model
 from handeye.model.checkpoint import save_checkpoint
-from handeye.rollout.policy import Action
+from handeye.rollout.policy import Action, Decision
 from handeye.sim.cell import SimCell
 
 SCRIPT = Path(__file__).parents[1] / "benchmarks" / "diagnostics" / "servo_trace.py"
@@ -105,7 +105,7 @@ def test_servo_yaw_override_takes_the_planners_yaw_for_the_nearest_object() -> N
 
         class Aim:
             def act(self, *_: object) -> Action:
-                return Action(aim.copy(), False, None)
+                return Action(aim.copy(), False, Decision(0, "move", aim, aim))
 
         image = np.zeros((2, 2, 3), np.uint8)
         rng = np.random.default_rng(1)
