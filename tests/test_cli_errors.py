@@ -138,7 +138,6 @@ def test_the_installed_command_prints_one_line(tmp_path: Path) -> None:
         (["cameras", "--robots", "0"], "--robots"),
         (["train", "DATA", "--fraction", "0"], "--fraction"),
         (["train", "DATA", "--lr", "-1"], "--lr"),
-        (["train", "DATA", "--positive-weight", "0"], "--positive-weight"),
         (["evaluate", "--attempts", "0"], "--attempts"),
         (["loop", "--interleave", "2"], "--interleave"),
         (["data-study", "DATA", "--fractions", "0.5,0"], "--fractions"),

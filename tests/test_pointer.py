@@ -32,8 +32,8 @@ def test_cpu_preset_is_the_pointer_network_with_its_shapes() -> None:
     assert model.locate((fmap, i0), v[:, None].expand(3, 7, 5)).shape == (3, 7, 2)
     assert model.head((fmap, i0), torch.randn(3, 7, 5)).shape == (3, 7)
     assert model(x, v).shape == (3,)
-    out = model(x, v, torch.full((3, 2), float("nan")), targets=torch.randn(3, 4, 5))
-    assert out.logits.shape == (3,) and out.pixels.shape == (3, 5, 2) and out.dense is None
+    out = model(x, v, torch.full((3, 2), float("nan")))
+    assert out.logits.shape == (3,) and out.pixels.shape == (3, 1, 2) and out.dense is None
 
 
 def test_patches_from_both_images_carry_six_channels() -> None:
@@ -145,7 +145,7 @@ def test_dense_targets_measure_the_distance_to_the_nearest_object(tmp_path: Path
     seen = []
     for i in range(0, len(samples), 3):
         item = samples[i]
-        assert len(item) == 9
+        assert len(item) == 7
         pixels, targets = item[5].numpy(), item[6].numpy()
         assert pixels.shape == (5, 2) and targets.shape == (5,)
         assert ((pixels >= 3) & (pixels <= 29)).all()
@@ -175,7 +175,6 @@ def test_dense_targets_train_the_patch_readout(tmp_path: Path) -> None:
         val_robots=[],
         val_objects=0.0,
         dense_points=8,
-        forward_targets=2,  # beside the dense targets: both in one training pass
     )
     result = train(config, tmp_path / "data", tmp_path / "run", progress=False)
     net = load_checkpoint(result.last).model
@@ -190,35 +189,6 @@ def test_dense_targets_train_the_patch_readout(tmp_path: Path) -> None:
     assert err < 0.6 * (targets - targets.mean()).pow(2).mean(), float(err)
     with pytest.raises(ValueError, match="dense_readout"):
         TrainConfig(model=SMALL, dense_points=8)
-
-
-def test_forward_targets_are_the_attempts_own_other_poses(tmp_path: Path) -> None:
-    with ShardWriter(tmp_path, {"synthetic": True}, records_per_shard=8) as w:
-        for r in make_records(4, steps=4, size=32):
-            w.write(r)
-    records = make_records(4, steps=4, size=32)
-    samples = GraspSamples(tmp_path, pixels=True, targets=5)
-    for i in range(len(samples)):
-        record, t = records[i // 4], i % 4 + 1
-        poses = np.asarray(record.poses)
-        *_, goals, goal_px = samples[i]
-        assert goals.shape == (5, 5) and goal_px.shape == (5, 2)
-        known = goal_px.isfinite().all(1).numpy()
-        assert known.sum() == 3  # the 3 poses other than p_T; the fifth row is padding
-        torch.testing.assert_close(goals[~known], torch.tensor([[0.0, 0, 0, 0, 1]] * 2))
-        want = {tuple(np.round(p, 5)) for p in poses[:3]}
-        got = set()
-        for g, px in zip(goals[known].numpy(), goal_px[known].numpy(), strict=True):
-            reached = poses[t - 1, :3] + g[:3]
-            got.add(tuple(np.round([*reached, 0.0], 5)[:3]))
-            np.testing.assert_allclose(
-                px / 32, final_pixel(np.array([*reached, 0.0]), record.extra), atol=1e-5
-            )
-        assert got == {w[:3] for w in want}
-    with pytest.raises(ValueError, match="pixels=True"):
-        GraspSamples(tmp_path, targets=2)
-    with pytest.raises(ValueError, match="forward_targets"):
-        TrainConfig(model=MODEL_PRESETS["cpu-fig3"], forward_targets=2)
 
 
 def test_projective_forward_model_is_a_pinhole_camera_of_the_move() -> None:
@@ -346,7 +316,7 @@ def test_pixels_come_from_the_true_poses_and_motions_from_the_readings(tmp_path:
     with ShardWriter(tmp_path, {"synthetic": True}, records_per_shard=8) as w:
         for r in records:
             w.write(r)
-    samples = GraspSamples(tmp_path, pixels=True, targets=2)
+    samples = GraspSamples(tmp_path, pixels=True)
     for i in range(len(samples)):
         record, t = records[i // 3], i % 3 + 1
         poses = np.asarray(record.poses)

@@ -6,7 +6,6 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 from torch.utils.data import Subset
@@ -26,7 +25,7 @@ from handeye.model import (
     save_checkpoint,
 )
 from handeye.train import TRAIN_PRESETS, TrainConfig, TrainError, fit, resolve_config, train
-from handeye.train.trainer import Batch, ResumableSampler, positive_weight, train_step
+from handeye.train.trainer import ResumableSampler
 
 SIZE = 20
 TINY = TrainConfig(
@@ -198,6 +197,22 @@ def test_refusals(data: Path, tmp_path: Path) -> None:
         TrainConfig.model_validate({**TINY.model_dump(), "learning_rate": 1.0})
 
 
+def test_a_config_recorded_before_a_switch_was_removed() -> None:
+    """A run's recorded config (a checkpoint's, a shipped record's) reads with its removed
+    keys dropped where they held the behaviour that remains; any other value is refused."""
+    from handeye.model.config import RETIRED_KEYS as MODEL_KEYS
+    from handeye.train.config import RETIRED_KEYS, stored_config
+
+    old = {**TINY.model_dump(), **RETIRED_KEYS}
+    old["model"] = {**old["model"], **MODEL_KEYS}
+    assert stored_config(old, "run") == TINY
+    for key in RETIRED_KEYS:
+        with pytest.raises(ConfigError, match=rf"run: {key}=.*removed"):
+            stored_config({**old, key: 7}, "run")
+    with pytest.raises(ConfigError, match=r"run: model: average_radius=2 is a removed"):
+        stored_config({**old, "model": {**old["model"], "average_radius": 2}}, "run")
+
+
 def test_sampler_shards_and_skips() -> None:
     full = list(ResumableSampler(10, seed=3))
     assert sorted(full) == list(range(10))
@@ -235,41 +250,6 @@ def test_resolve_config_layers_preset_yaml_and_flags(tmp_path: Path) -> None:
         resolve_config("big")
 
 
-class _Constant(torch.nn.Module):
-    """g = sigmoid(b) whatever the input: the loss's optimum is the base rate."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.b = torch.nn.Parameter(torch.zeros(()))
-
-    def forward(self, images: torch.Tensor, motions: torch.Tensor) -> torch.Tensor:
-        return self.b.expand(len(images))
-
-
-@pytest.mark.parametrize("weight", [1.0, 4.0])
-def test_weighted_successes_keep_the_logit_calibrated(weight: float) -> None:
-    model = _Constant()
-    opt = torch.optim.Adam(model.parameters(), lr=0.05)
-    y = (torch.arange(100) < 20).float()  # 20% successes
-    batch = Batch(torch.zeros(100, 6, 2, 2), torch.zeros(100, 5), y)
-    for _ in range(400):
-        train_step(model, opt, batch, positive_weight=weight)
-    assert torch.sigmoid(model.b).item() == pytest.approx(0.2, abs=0.01)
-
-
-def test_balanced_weight_is_failures_over_successes(data: Path) -> None:
-    samples = GraspSamples(data)
-    y = np.array([float(samples[i][3]) for i in range(len(samples))])
-    assert samples.labels().tolist() == y.tolist()
-    config = TINY.model_copy(update={"positive_weight": "balanced"})
-    assert positive_weight(config, samples) == pytest.approx((y == 0).sum() / y.sum())
-    pick = [i for i in range(len(y)) if y[i] == 1][:2] + [i for i in range(len(y)) if y[i] == 0]
-    assert positive_weight(config, Subset(samples, pick)) == pytest.approx((y == 0).sum() / 2)
-    assert positive_weight(TINY, samples) == 1.0
-    with pytest.raises(ConfigError, match="positive_weight"):
-        resolve_config("cpu", positive_weight=-1.0)
-
-
 def test_init_starts_a_new_run_from_a_checkpoints_weights(data: Path, tmp_path: Path) -> None:
     first = train(TINY.model_copy(update={"epochs": 1}), data, tmp_path / "a", progress=False)
     still = TINY.model_copy(update={"lr": 1e-12})  # one step that cannot move the weights
@@ -284,18 +264,6 @@ def test_init_starts_a_new_run_from_a_checkpoints_weights(data: Path, tmp_path: 
     other = TINY.model_copy(update={"model": TINY.model.model_copy(update={"filters": 4})})
     with pytest.raises(CheckpointError, match="does not match"):
         train(other, data, tmp_path / "d", init=tmp_path / "a", max_steps=1, progress=False)
-
-
-def test_final_step_repeat_lists_the_last_steps_again(data: Path, tmp_path: Path) -> None:
-    config = TINY.model_copy(update={"epochs": 1, "final_step_repeat": 3})
-    train(config, data, tmp_path / "run", max_steps=1, progress=False)
-    run = json.loads((tmp_path / "run" / "config.json").read_text())
-    plain = len(
-        GraspSamples(
-            data, attempts=json.loads((tmp_path / "run" / "splits.json").read_text())["train"]
-        )
-    )
-    assert run["train_samples"] == plain + 2 * run["train_attempts"]  # one last step each
 
 
 def test_the_pointer_network_learns_where_the_motion_ends(tmp_path: Path) -> None:

@@ -4,12 +4,12 @@ Trains the ``cpu`` preset on the last step of every attempt (t = T: the gripper 
 table, v_T = "close now", so only I_0 and I_T carry the answer), with the trainer's own
 split (held-out robot and objects), and prints the validation AUC per epoch and one JSON
 line at the end. ``--positive-repeat K`` lists every success K times in the training set
-(oversampling); ``--positive-weight`` uses the trainer's weighted loss instead.
+(oversampling).
 ``--from-end K`` takes the step K before the last instead (K = 1: the last move, t = T - 1,
 where v_t says where on the table the gripper will close).
 
     .venv/bin/python benchmarks/diagnostics/final_step.py DATA --out RUN [--epochs 8]
-        [--positive-repeat 1] [--positive-weight 1] [--from-end 0]
+        [--positive-repeat 1] [--from-end 0]
 """
 
 from __future__ import annotations
@@ -32,10 +32,9 @@ def main() -> None:
     ap.add_argument("--out", required=True)
     ap.add_argument("--epochs", type=int, default=8)
     ap.add_argument("--positive-repeat", type=int, default=1)
-    ap.add_argument("--positive-weight", type=float, default=1.0)
     ap.add_argument("--from-end", type=int, default=0, help="0: t = T, 1: t = T - 1, ...")
     a = ap.parse_args()
-    config = resolve_config("cpu", epochs=a.epochs, positive_weight=a.positive_weight)
+    config = resolve_config("cpu", epochs=a.epochs)
     index = read_index(a.data)
     if min(index.column("steps").to_pylist()) <= a.from_end:
         raise SystemExit(f"{a.data}: --from-end {a.from_end} needs attempts of more steps")
@@ -57,7 +56,6 @@ def main() -> None:
         "train_samples": len(picked),
         "train_successes": int(success.sum()),
         "positive_repeat": a.positive_repeat,
-        "positive_weight": a.positive_weight,
         "from_end": a.from_end,
         "val_auc_per_epoch": aucs,
         "val_loss_per_epoch": [round(h["val/loss"], 4) for h in result.history],

@@ -410,18 +410,6 @@ def _data_resize(p: argparse.ArgumentParser) -> Handler:
 # ---------------------------------------------------------------- train (g(I_t, v_t))
 
 
-def _weight(text: str) -> float | str:
-    """``--positive-weight``: 'balanced' or a number."""
-    if text == "balanced":
-        return text
-    try:
-        return positive_float(text)
-    except argparse.ArgumentTypeError:
-        raise argparse.ArgumentTypeError(
-            f"expected a number > 0 or 'balanced', got {text!r}"
-        ) from None
-
-
 @command(
     "train",
     "fit the grasp success network g(I_t, v_t) to a dataset of attempts",
@@ -441,12 +429,6 @@ def _train(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--batch-size", type=positive_int, default=None, help="(default: the preset's)")
     p.add_argument(
         "--lr", type=positive_float, default=None, help="Adam learning rate (the preset's)"
-    )
-    p.add_argument(
-        "--positive-weight",
-        type=_weight,
-        default=None,
-        help="the successes' loss weight: a number, or 'balanced' (failures / successes)",
     )
     p.add_argument("--seed", type=nonnegative_int, default=None, help="(default: the preset's)")
     p.add_argument(
@@ -471,7 +453,6 @@ def _train(p: argparse.ArgumentParser) -> Handler:
             epochs=a.epochs,
             batch_size=a.batch_size,
             lr=a.lr,
-            positive_weight=a.positive_weight,
             seed=a.seed,
             num_workers=a.workers,
         )

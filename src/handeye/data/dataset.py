@@ -13,8 +13,6 @@ the image, from the camera calibration a simulated record keeps in ``extra``
 It is a training label for the ``pointer`` network's forward model only, never an input,
 taken from where the gripper truly was where the record keeps the simulator's ground
 truth (:func:`handeye.data.truth.true_poses`).
-``targets=K`` adds K more such labels to each sample, from its own attempt: the motion
-from p_t to another pose the attempt passed through, and where that pose appears.
 
 Splits take the index from :func:`handeye.data.shards.read_index` and return disjoint
 ``(train, val)`` lists of episode ids, in index order.
@@ -23,7 +21,6 @@ Splits take the index from :func:`handeye.data.shards.read_index` and return dis
 from __future__ import annotations
 
 import json
-import math
 import os
 import zlib
 from collections import OrderedDict
@@ -53,19 +50,9 @@ from handeye.geometry import encode_motion, motion, pixels_to_plane, project
 Sample = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
 Source = str | Path | Sequence[str | Path]
 # frames (PNG bytes or arrays), v, label, p_T's pixel as a fraction of the image (u, v),
-# the dense targets (K, 3): pixel as a fraction of the image (u, v), target; the poses at
-# the images (T, 4) and the pixels of the first P of them, those other than p_T (P, 2)
-_Row = tuple[
-    list[Any],
-    NDArray[np.float32],
-    float,
-    NDArray[np.float32],
-    NDArray[np.float32],
-    NDArray[np.float64],
-    NDArray[np.float32],
-]
+# the dense targets (K, 3): pixel as a fraction of the image (u, v), target
+_Row = tuple[list[Any], NDArray[np.float32], float, NDArray[np.float32], NDArray[np.float32]]
 _NO_PIXEL = np.full(2, np.nan, np.float32)
-_NO_POSES = (np.zeros((0, 4)), np.zeros((0, 2), np.float32))
 #: dense targets: the nearest object's distance is clipped here and scaled to [0, 1]
 DENSE_RANGE = 0.1
 
@@ -129,12 +116,8 @@ class GraspSamples(Dataset[Sample]):
     ``(u, v)`` of p_T in the stored image (:func:`final_pixel`), NaN where unknown.
     With ``dense=K`` (and ``pixels``) two more: ``dense_pixels`` float32 ``(K, 2)``, K
     pixels of I_0 at least ``dense_margin`` inside its edges, and ``dense_targets``
-    ``(K,)`` (:func:`dense_targets`), NaN where unknown. With ``targets=K`` (and
-    ``pixels``) two more: ``target_motions`` float32 ``(K, 5)``, encoded motions from p_t
-    to K poses of the attempt other than p_T (drawn anew on every read, without
-    repeats), and ``target_pixels`` ``(K, 2)``, where those poses appear (NaN rows where
-    unknown or where the attempt has fewer than K such poses). With ``pixels`` an item
-    always has these nine parts, the ones not asked for with K = 0 rows.
+    ``(K,)`` (:func:`dense_targets`), NaN where unknown. With ``pixels`` an item always
+    has these seven parts, the dense ones with K = 0 rows when not asked for.
 
     Only the index stays in memory; an item reads its attempt's row group on demand and
     keeps the last ``lru_rows`` attempts (still PNG-encoded) in a
@@ -155,14 +138,12 @@ class GraspSamples(Dataset[Sample]):
         pixels: bool = False,
         dense: int = 0,
         dense_margin: int = 0,
-        targets: int = 0,
     ) -> None:
-        if (dense or targets) and not pixels:
+        if dense and not pixels:
             raise ValueError(
-                "GraspSamples: dense and forward targets come with pixels=True (a pointer network)"
+                "GraspSamples: dense targets come with pixels=True (a pointer network)"
             )
         self.pixels, self.dense, self.dense_margin = pixels, dense, dense_margin
-        self.targets = targets
         index = read_index(root_or_shards, on_error)
         ids = index.column("episode_id").to_pylist()
         shards = index.column("shard").to_pylist()
@@ -206,7 +187,7 @@ class GraspSamples(Dataset[Sample]):
         if not -len(self) <= i < len(self):
             raise IndexError(f"GraspSamples: index {i} out of range for {len(self)} samples")
         a, t = int(self._attempt[i]), int(self._t[i])
-        frames, v, label, pixel, dense, poses, pose_px = self._row(a)
+        frames, v, label, pixel, dense = self._row(a)
         i0 = _chw(frames[0])
         item = (
             i0,
@@ -218,21 +199,11 @@ class GraspSamples(Dataset[Sample]):
             return item
         size = torch.tensor([i0.shape[2], i0.shape[1]], dtype=torch.float32)  # (W, H)
         d = torch.from_numpy(dense)
-        goals = torch.zeros(self.targets, 5)
-        goals[:, 4] = 1.0  # "close now" where the attempt has too few poses
-        goal_px = torch.full((self.targets, 2), math.nan)
-        if self.targets:  # nothing drawn per item unless asked for
-            pick = torch.randperm(len(pose_px))[: self.targets].numpy()
-            moves = encode_motion(motion(poses[t - 1 : t], poses[pick]))
-            goals[: len(pick)] = torch.from_numpy(moves)
-            goal_px[: len(pick)] = torch.from_numpy(pose_px[pick]) * size
         return (  # type: ignore[return-value]
             *item,
             torch.from_numpy(pixel) * size,
             d[:, :2] * size,
             d[:, 2],
-            goals,
-            goal_px,
         )
 
     def labels(self) -> NDArray[np.float64]:
@@ -294,8 +265,6 @@ class GraspSamples(Dataset[Sample]):
         pixel = (
             final_pixel(seen[-1] if closing is None else final, extra) if self.pixels else _NO_PIXEL
         )
-        others = seen if closing is not None else seen[:-1]  # the poses other than p_T
-        way = (poses, pose_pixels(others, extra)) if self.targets else _NO_POSES
         dense = np.zeros((0, 3), np.float32)
         if self.dense:
             size = extra.get("image_size") or decode_rgb(row["images"][0]).shape[1::-1]
@@ -308,7 +277,7 @@ class GraspSamples(Dataset[Sample]):
                 self.dense_margin,
                 zlib.crc32(eid.encode()),
             )
-        return row["images"], v, float(row["label"]), pixel, dense, *way
+        return row["images"], v, float(row["label"]), pixel, dense
 
 
 def _chw(frame: bytes | NDArray[np.uint8]) -> torch.Tensor:

@@ -36,8 +36,8 @@ PointerFeatures = tuple[Tensor, Tensor]  # (map (B, C, s/4, s/4), patch images (
 
 
 class PointerOutputs(NamedTuple):
-    """A training pass: ``logits`` (B,); ``pixels`` (B, 1 + K, 2), the predicted pixel of
-    p_T and of the K target motions' poses; ``dense`` (B, K') readout or None."""
+    """A training pass: ``logits`` (B,); ``pixels`` (B, 1, 2), the predicted pixel of
+    p_T; ``dense`` (B, K) readout or None."""
 
     logits: Tensor
     pixels: Tensor
@@ -185,7 +185,6 @@ class PointerGraspNet(nn.Module):
         motions: Tensor,
         teacher: Tensor,
         dense: Tensor | None = None,
-        targets: Tensor | None = None,
     ) -> PointerOutputs: ...
 
     def forward(
@@ -194,7 +193,6 @@ class PointerGraspNet(nn.Module):
         motions: Tensor,
         teacher: Tensor | None = None,
         dense: Tensor | None = None,
-        targets: Tensor | None = None,
     ) -> Tensor | PointerOutputs:
         """images: (B, 6, s, s), motions: (B, 5) -> logits (B,) of the success
         probability (no ``dense_tiebreak``: that acts in :meth:`head` alone).
@@ -202,14 +200,13 @@ class PointerGraspNet(nn.Module):
         With ``teacher`` (B, 2) (training): the success head reads the patch at the
         teacher's pixel where it is finite, at the predicted one elsewhere (the
         prediction detached there), and the result is :class:`PointerOutputs`: the
-        logits, the predicted pixels of p_T and of the poses ``targets`` (B, K, 5) leads
-        to, and with ``dense`` pixels (B, K', 2) their dense readout (:meth:`dense`)."""
+        logits, the predicted pixel of p_T, and with ``dense`` pixels (B, K, 2) their dense
+        readout (:meth:`dense`)."""
         features = self.trunk(images)
         v = motions.unsqueeze(1)
         if teacher is None:  # the success probability's logit: no tie-break in it
             return self.score(features, v, self.locate(features, v)).squeeze(1)
-        goals = v if targets is None else torch.cat([v, targets], 1)
-        pixels = self.locate(features, goals)
+        pixels = self.locate(features, v)
         forced = torch.where(teacher.isfinite(), teacher, pixels[:, 0].detach())
         logits = self.score(features, v, forced.unsqueeze(1)).squeeze(1)
         readout = None if dense is None else self.dense(features[1], dense)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any
 
 from pydantic import Field, model_validator
 
@@ -35,7 +35,6 @@ class TrainConfig(Config):
     batch_size: int = Field(default=32, ge=1)
     lr: float = Field(default=1e-3, gt=0)
     lr_decay: float = Field(default=0.9, gt=0, le=1)  # multiplies lr after every epoch
-    weight_decay: float = Field(default=0.0, ge=0)
     #: 0: off; else the weights validated and saved (``best.pt``, ``last.pt``'s model)
     #: are an exponential moving average of the training weights (and batch-norm
     #: statistics), updated every step with this decay; the training weights themselves
@@ -47,12 +46,6 @@ class TrainConfig(Config):
     #: than keeping its untrained start; a fit from ``init``'s trained weights averages
     #: with them at ``ema_decay`` from the first step
     ema_warmup: bool = False
-    #: the successes' weight in the loss (the logit stays calibrated, see ``train_step``);
-    #: "balanced" = failures / successes in the training set
-    positive_weight: Annotated[float, Field(gt=0)] | Literal["balanced"] = 1.0
-    #: list each attempt's last step (t = T) this many times in the training set: the
-    #: step whose image decides the grasp, against T - 1 moving steps
-    final_step_repeat: int = Field(default=1, ge=1)
     #: pointer networks: the weight of the forward model's loss (squared error of the
     #: predicted pixel of p_T, in crop coordinates [-1, 1]) beside the success loss
     pointer_weight: float = Field(default=1.0, ge=0)
@@ -68,10 +61,6 @@ class TrainConfig(Config):
     #: object (simulator ground truth, a training aid), and that loss's weight
     dense_points: int = Field(default=0, ge=0)
     dense_weight: float = Field(default=1.0, ge=0)
-    #: pointer networks: K more forward-model targets per training sample beside p_T,
-    #: from its own attempt: the motion from p_t to another pose the attempt passed
-    #: through (drawn anew each epoch) and that pose's pixel (calibrated data only)
-    forward_targets: int = Field(default=0, ge=0)
     seed: int = 0
     # validation split: None = the highest robot id when there are >= 2 robots
     val_robots: list[int] | None = None
@@ -93,8 +82,6 @@ class TrainConfig(Config):
             self.model.architecture == "pointer" and self.model.dense_readout
         ):
             raise ValueError("dense_points: needs a pointer model with dense_readout: true")
-        if self.forward_targets and self.model.architecture != "pointer":
-            raise ValueError("forward_targets: needs a pointer model (architecture: pointer)")
         return self
 
 
@@ -128,7 +115,12 @@ def resolve_config(
 
 #: switches removed after their experiments were measured, each with the stored value whose
 #: behaviour remains (:func:`handeye.config.drop_retired`); git and docs/notes keep them
-RETIRED_KEYS: dict[str, Any] = {}
+RETIRED_KEYS: dict[str, Any] = {
+    "positive_weight": 1.0,
+    "final_step_repeat": 1,
+    "forward_targets": 0,
+    "weight_decay": 0.0,
+}
 
 
 def stored_config(data: Mapping[str, Any], where: str) -> TrainConfig:

@@ -37,7 +37,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeRemaini
 from torch import nn
 from torch.nn.functional import binary_cross_entropy_with_logits
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
-from torch.utils.data import DataLoader, Dataset, Sampler, Subset
+from torch.utils.data import DataLoader, Dataset, Sampler
 
 from handeye.config import check_image_size
 from handeye.data.dataset import (
@@ -150,9 +150,7 @@ class Batch:
     """Network inputs: images (B, 6, crop, crop) float, motions (B, 5), labels (B,), and
     for pointer networks the pixel of p_T (B, 2) in the crop's [-1, 1] coordinates (NaN
     where the data has no calibration), else None; then also the dense targets' pixels
-    (B, K, 2) in the same coordinates and the targets (B, K), and the forward model's
-    further targets: motions (B, K', 5) and the pixels they lead to (B, K', 2); K and K'
-    may be 0."""
+    (B, K, 2) in the same coordinates and the targets (B, K); K may be 0."""
 
     images: torch.Tensor
     motions: torch.Tensor
@@ -160,8 +158,6 @@ class Batch:
     pixels: torch.Tensor | None = None
     dense_pixels: torch.Tensor | None = None
     dense_targets: torch.Tensor | None = None
-    target_motions: torch.Tensor | None = None
-    target_pixels: torch.Tensor | None = None
 
 
 def prepare_batch(
@@ -172,8 +168,8 @@ def prepare_batch(
 ) -> Batch:
     """Dataset items -> network inputs: random crops with ``generator`` (training), centre
     crops without (validation, as the predictor does), normalised, on ``device``. The
-    pixels of ``GraspSamples(pixels=True)``'s further items (p_T's, the dense targets',
-    the forward targets') follow the crop."""
+    pixels of ``GraspSamples(pixels=True)``'s further items (p_T's, the dense targets')
+    follow the crop."""
     i0, it, v, y = batch[:4]
     images = pair(i0, it)
     b, _, h, w = images.shape
@@ -183,15 +179,13 @@ def prepare_batch(
         tops, lefts = [(h - crop) // 2] * b, [(w - crop) // 2] * b
     images = crop_at(images, tops, lefts, crop)
     corner = torch.tensor([lefts, tops], dtype=torch.float32).T  # (B, 2): x, y
-    located: list[torch.Tensor | None] = [None] * 5
+    located: list[torch.Tensor | None] = [None] * 3
     if len(batch) > 4:
-        _, _, _, _, pixel, dense_px, dense, goals, goal_px = batch
+        _, _, _, _, pixel, dense_px, dense = batch
         located = [
             (pixel - corner) / crop * 2 - 1,
             (dense_px - corner[:, None]) / crop * 2 - 1,
             dense,
-            goals,
-            (goal_px - corner[:, None]) / crop * 2 - 1,
         ]
     return Batch(
         normalize(images.to(device, non_blocking=True)),
@@ -206,7 +200,6 @@ def train_step(
     optimizer: torch.optim.Optimizer,
     batch: Batch,
     amp: bool = False,
-    positive_weight: float = 1.0,
     pointer: tuple[float, float, float] = (1.0, 0.5, 0.0),
     generator: torch.Generator | None = None,
     dense_weight: float = 1.0,
@@ -214,14 +207,9 @@ def train_step(
     """One optimizer step on a prepared batch -> (success loss, logits (B,)), both
     detached.
 
-    ``positive_weight`` w weighs the successes' cross-entropy w times, on the logit
-    shifted by log w: the weighted loss is minimised by logit + log w = log(w p / (1 - p)),
-    so the network's own logit stays log(p / (1 - p)), calibrated for the servo's fixed
-    thresholds, while the rare successes pull w times harder.
-
     A batch with pixels trains a pointer network: ``pointer`` = (weight of the forward
-    model's squared pixel error, over p_T's pixel and the further targets', the
-    teacher-forcing fraction and the teacher pixel's noise in crop coordinates), see
+    model's squared pixel error at p_T's pixel, the teacher-forcing fraction and the
+    teacher pixel's noise in crop coordinates), see
     :class:`TrainConfig`; dense targets add
     ``dense_weight`` times the dense readout's squared error."""
     x, v, y = batch.images, batch.motions, batch.labels
@@ -242,20 +230,14 @@ def train_step(
                 assert batch.dense_targets is not None
                 known = batch.dense_targets.isfinite() & batch.dense_pixels.isfinite().all(-1)
                 where = torch.where(known[..., None], batch.dense_pixels, 0.0)
-            goals = batch.target_motions
-            if goals is not None and not goals.shape[1]:
-                goals = None
-            out = model(x, v, forced, where, goals)
+            out = model(x, v, forced, where)
             logits = out.logits
             if out.dense is not None and known is not None:
                 aux = dense_weight * _masked_mean(out.dense.float() - batch.dense_targets, known)
             truth = batch.pixels[:, None]
-            if out.pixels.shape[1] > 1 and batch.target_pixels is not None:
-                truth = torch.cat([truth, batch.target_pixels], 1)
             seen = truth.isfinite().all(-1, keepdim=True)
             aux = aux + weight * _masked_mean(out.pixels.float() - truth, seen)
-    w = torch.tensor(positive_weight, device=logits.device)  # w = 1: the plain loss
-    loss = binary_cross_entropy_with_logits(logits.float() + w.log(), y, pos_weight=w)
+    loss = binary_cross_entropy_with_logits(logits.float(), y)
     optimizer.zero_grad(set_to_none=True)
     (loss + aux).backward()
     optimizer.step()
@@ -266,26 +248,6 @@ def _masked_mean(err: torch.Tensor, known: torch.Tensor) -> torch.Tensor:
     """The sum of ``err``'s squares where ``known`` (broadcast to it) over the number of
     known entries of ``known``: per known pixel row for a (B, 1) mask of (B, 2) errors."""
     return torch.where(known, err, 0.0).pow(2).sum() / known.sum().clamp(min=1)
-
-
-def sample_labels(data: Dataset[Sample]) -> NDArray[np.float64]:
-    """Every sample's label, without decoding images for :class:`GraspSamples` (and
-    subsets of one); other datasets are read item by item."""
-    if isinstance(data, GraspSamples):
-        return data.labels()
-    if isinstance(data, Subset) and isinstance(data.dataset, GraspSamples):
-        return data.dataset.labels()[np.asarray(data.indices, dtype=np.int64)]
-    return np.array([float(data[i][3]) for i in range(len(data))])  # type: ignore[arg-type]
-
-
-def positive_weight(config: TrainConfig, data: Dataset[Sample]) -> float:
-    """The config's ``positive_weight``; ``"balanced"``: failures / successes of ``data``
-    (1 when either is absent)."""
-    if config.positive_weight != "balanced":
-        return float(config.positive_weight)
-    y = sample_labels(data)
-    pos = float(y.sum())
-    return (len(y) - pos) / pos if 0 < pos < len(y) else 1.0
 
 
 def validation_metrics(
@@ -487,7 +449,7 @@ def _setup(
     if d.world_size > 1:
         ids = [d.local_rank] if dev.type == "cuda" else None
         model = nn.parallel.DistributedDataParallel(net, device_ids=ids)
-    optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)
     run = _Run(config, net, model, optimizer, scheduler, crop_rng, average, from_init)
     if ckpt is not None:
@@ -504,7 +466,7 @@ def _setup(
 
 
 def _open_run_dir(
-    out: Path, run: _Run, d: _Dist, weight: float, run_info: dict[str, Any] | None, resume: bool
+    out: Path, run: _Run, d: _Dist, run_info: dict[str, Any] | None, resume: bool
 ) -> SummaryWriter | None:
     """Rank 0: ``config.json`` written and the TensorBoard writer (a resumed run's later
     scalars purged); other ranks: None."""
@@ -516,7 +478,6 @@ def _open_run_dir(
         "checkpoint_format_version": CHECKPOINT_FORMAT_VERSION,
         "config": run.config.model_dump(mode="json"),
         "world_size": d.world_size,
-        "positive_weight": weight,
         **(run_info or {}),
     }
     (out / "config.json").write_text(json.dumps(info, indent=2, sort_keys=True))
@@ -544,7 +505,6 @@ class _Loop:
     sampler: ResumableSampler
     dev: torch.device
     d: _Dist
-    weight: float
     writer: SummaryWriter | None
     max_steps: int | None
     last_path: Path
@@ -581,7 +541,6 @@ def _train_epoch(run: _Run, loop: _Loop, bar: Bar) -> _Epoch:
             run.optimizer,
             batch,
             amp,
-            loop.weight,
             pointer,
             generator=run.crop_rng,
             dense_weight=config.dense_weight,
@@ -688,11 +647,10 @@ def fit(
         raise TrainError(f"{out}: the training set is empty")
     if last_path.exists() and not resume:
         raise TrainError(f"{out}: already holds a run (last.pt); pass --resume or a new --out")
-    weight = positive_weight(config, train_set)
     run = _setup(config, last_path, d, dev, resume, init)
-    writer = _open_run_dir(out, run, d, weight, run_info, resume)
+    writer = _open_run_dir(out, run, d, run_info, resume)
     sampler = ResumableSampler(n_train, config.seed, d.rank, d.world_size)
-    loop = _Loop(train_set, sampler, dev, d, weight, writer, max_steps, last_path)
+    loop = _Loop(train_set, sampler, dev, d, writer, max_steps, last_path)
     started = time.perf_counter()
     trained = run.history[-1].get("seconds", 0.0) if run.history else 0.0
     console = Console()
@@ -770,7 +728,7 @@ def _sample_sets(
     side: int,
 ) -> tuple[Dataset[Sample], GraspSamples | None]:
     """The training samples (with the pointer's labels and dense targets as the config
-    asks, last steps repeated) and the validation samples (None without any)."""
+    asks) and the validation samples (None without any)."""
     pixels = config.model.architecture == "pointer"  # the forward model's labels
     samples = GraspSamples(
         data_dir,
@@ -779,16 +737,11 @@ def _sample_sets(
         pixels=pixels,
         dense=config.dense_points,
         dense_margin=side - config.model.crop_size,  # inside every random crop
-        targets=config.forward_targets,
     )
-    train_set: Dataset[Sample] = samples
-    if config.final_step_repeat > 1:  # each attempt's last step listed that many times
-        extra = np.flatnonzero(samples.final_step()).tolist() * (config.final_step_repeat - 1)
-        train_set = Subset(samples, list(range(len(samples))) + extra)
     val_set = (
         GraspSamples(data_dir, attempts=val_ids, cache=cache, pixels=pixels) if val_ids else None
     )
-    return train_set, val_set
+    return samples, val_set
 
 
 def train(
