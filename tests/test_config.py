@@ -99,3 +99,20 @@ def test_the_command_line_offers_the_preset_tables_names() -> None:
     for (command, dest), table in tables.items():
         action = next(a for a in sub.choices[command]._actions if a.dest == dest)  # type: ignore[attr-defined]
         assert list(action.choices) == list(table)
+
+
+def test_a_recorded_evaluation_reads_without_its_removed_switches() -> None:
+    """An ``evaluation.json`` written before a switch was removed reads as today's config
+    where it held the behaviour that remains; another value is refused, naming the key."""
+    from handeye.evaluate.config import RETIRED_KEYS, EvaluationConfig, stored_evaluation
+
+    config = EvaluationConfig(seed=3)
+    old = config.model_dump(mode="json")
+    for block, keys in RETIRED_KEYS.items():
+        old[block] = {**old[block], **keys}
+    assert stored_evaluation(old, "evaluation.json") == config
+    block, keys = next(iter(RETIRED_KEYS.items()))
+    key = next(iter(keys))
+    other = {**old, block: {**old[block], key: "something else"}}
+    with pytest.raises(ConfigError, match=rf"evaluation\.json: {block}: {key}=.*removed"):
+        stored_evaluation(other, "evaluation.json")

@@ -73,17 +73,12 @@ def test_close_branch_descends_and_closes() -> None:
     assert "close" in [k for k, _ in robot.history]
 
 
-@pytest.mark.parametrize("scored_as", ["descent", "no_motion"])
-def test_close_now_is_scored_as_the_descent_to_the_table_or_as_no_motion(
-    scored_as: str,
-) -> None:
+def test_close_now_is_scored_as_the_descent_to_the_table() -> None:
     scorer = ConstScorer(close=0.95, move=1.0)
-    robot, step = decide(scorer, close_scored_as=scored_as)
+    robot, step = decide(scorer)
     close_now = scorer.seen[-1]  # after CEM's batches, the one "close now" command
     assert close_now.shape == (1, 5)
     expected = encode_motion(np.array([[0.0, 0.0, robot.table_height - 0.2, 0.0]]))
-    if scored_as == "no_motion":
-        expected = CLOSE_NOW
     np.testing.assert_allclose(close_now, expected, atol=1e-6)
     assert step.branch == "close"
 

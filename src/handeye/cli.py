@@ -703,7 +703,8 @@ def _evaluation_overrides(a: argparse.Namespace, prefix: str = "") -> dict[str, 
 def _claim_evaluation(out: Path, config: dict[str, Any], checkpoint: str | None) -> None:
     """Refuse an ``--out`` that holds an evaluation of other settings (its tables would be
     overwritten); say so on stderr when a rerun goes on with finished sessions there."""
-    from handeye.config import WHERE_IT_RUNS, ConfigError
+    from handeye.config import WHERE_IT_RUNS, ConfigError, drop_retired
+    from handeye.evaluate.config import RETIRED_KEYS
     from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
 
     def what(c: dict[str, Any]) -> dict[str, Any]:
@@ -715,6 +716,8 @@ def _claim_evaluation(out: Path, config: dict[str, Any], checkpoint: str | None)
             earlier = json.loads(report.read_text())
         except json.JSONDecodeError as e:
             raise ConfigError(f"{report}: not readable JSON ({e}); use another --out") from None
+        # written before a switch was removed: read without it where it held today's behaviour
+        stored = drop_retired(earlier.get("config", {}), RETIRED_KEYS, str(report))
         ckpt = None if checkpoint is None else str(resolve_checkpoint(checkpoint))
         needs = any(m in ("servo", "open-loop") for m in config.get("methods", []))
         # the same file may hold another network since (a new shipped model)
@@ -722,10 +725,10 @@ def _claim_evaluation(out: Path, config: dict[str, Any], checkpoint: str | None)
         same_ckpt = not needs or (
             earlier.get("checkpoint") == ckpt and earlier.get("model_version") == version
         )
-        if what(earlier.get("config", {})) != what(config) or not same_ckpt:
+        if what(stored) != what(config) or not same_ckpt:
             diff = sorted(
-                k for k in set(config) | set(earlier.get("config", {}))
-                if k not in WHERE_IT_RUNS and config.get(k) != earlier.get("config", {}).get(k)
+                k for k in set(config) | set(stored)
+                if k not in WHERE_IT_RUNS and config.get(k) != stored.get(k)
             ) + ([] if same_ckpt else ["--checkpoint"])  # fmt: skip
             raise ConfigError(
                 f"--out {out}: holds an evaluation of other settings ({', '.join(diff)} "

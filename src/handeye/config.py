@@ -147,12 +147,18 @@ def preset_config(
 
 def drop_retired(data: Mapping[str, Any], retired: Mapping[str, Any], where: str) -> dict[str, Any]:
     """A stored config's keys (e.g. a checkpoint's) without the switches since removed:
-    ``retired`` maps each to the value whose behaviour is the one that remains. A stored
-    value other than that asked for a behaviour this handeye no longer has: a
-    :class:`ConfigError` naming ``where`` and the key."""
+    ``retired`` maps each to the value whose behaviour is the one that remains, or a
+    nested block's name to its own such mapping. A stored value other than that asked for
+    a behaviour this handeye no longer has: a :class:`ConfigError` naming ``where`` and
+    the (dotted) key."""
     out = dict(data)
     for key, kept in retired.items():
-        if key in out and out.pop(key) != kept:
+        if key not in out:
+            continue
+        if isinstance(kept, Mapping):  # a nested block
+            if isinstance(out[key], Mapping):
+                out[key] = drop_retired(out[key], kept, f"{where}: {key}")
+        elif out.pop(key) != kept:
             raise ConfigError(
                 f"{where}: {key}={data[key]!r} is a removed setting (this handeye has only "
                 f"the behaviour of {key}={kept!r}); use the handeye version that wrote it"

@@ -6,6 +6,7 @@ Everything that changes a result is here and is written next to it (``evaluation
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
@@ -14,8 +15,9 @@ from pydantic import Field, field_validator, model_validator
 from handeye.baselines.handeng import HandEngConfig
 from handeye.baselines.open_loop import OpenLoopConfig
 from handeye.baselines.policies import METHODS, Method
-from handeye.config import Config, load_config
+from handeye.config import Config, config_over, drop_retired, load_config
 from handeye.rollout.episode import AttemptConfig
+from handeye.servo.servo import RETIRED_KEYS as SERVO_RETIRED
 from handeye.servo.servo import ServoConfig
 from handeye.sim.config import CellConfig, ObjectsConfig, Range
 
@@ -184,6 +186,18 @@ class EvaluationConfig(Config):
         ):
             data["variation"][key] *= c.actuation_scale
         return CellConfig.model_validate(data)
+
+
+#: the removed switches of the config's blocks (:func:`handeye.config.drop_retired`)
+RETIRED_KEYS: dict[str, Any] = {"servo": SERVO_RETIRED}
+
+
+def stored_evaluation(data: Mapping[str, Any], where: str) -> EvaluationConfig:
+    """An evaluation config an earlier run recorded (an ``evaluation.json``'s): its
+    removed switches dropped where they held the behaviour that remains, any other value
+    refused (a :class:`~handeye.config.ConfigError` naming ``where`` and the key)."""
+    kept = drop_retired(data, RETIRED_KEYS, where)
+    return config_over(EvaluationConfig, kept, where=where)
 
 
 def evaluation_config(path: str | Path | None = None, **overrides: object) -> EvaluationConfig:

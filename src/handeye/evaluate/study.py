@@ -33,7 +33,11 @@ from handeye.config import (
 )
 from handeye.data.dataset import Source, split_by_order
 from handeye.data.shards import read_index
-from handeye.evaluate.config import EVALUATION_FORMAT_VERSION, EvaluationConfig
+from handeye.evaluate.config import (
+    EVALUATION_FORMAT_VERSION,
+    EvaluationConfig,
+    stored_evaluation,
+)
 from handeye.evaluate.evaluation import evaluate
 from handeye.evaluate.protocols import JobRunner, Rate, table_columns
 from handeye.evaluate.report import csv_table, markdown_table
@@ -187,7 +191,7 @@ def read_rates(path: Path, config: EvaluationConfig) -> tuple[Path | None, list[
             f"{path}: format_version {data.get('format_version')!r}, "
             f"expected {EVALUATION_FORMAT_VERSION}"
         )
-    stored = EvaluationConfig.model_validate(data["config"])
+    stored = stored_evaluation(data["config"], f"{path}: config")
     theirs, mine = (c.model_dump(mode="json", exclude=_NOT_COMPARED) for c in (stored, config))
     differs = [k for k in mine if theirs[k] != mine[k]]
     for key in ("methods", "protocols"):

@@ -2,8 +2,9 @@
 
 One decision (:func:`servo_step`): infer v* by CEM with the network g, then compare
 "close now" against v*: ``p = g(I_t, ∅) / g(I_t, v*)`` where ∅, no motion, is projected
-to the table height as every command is: the move straight down to the table
-(``ServoConfig.close_scored_as``; ``"no_motion"`` scores (0, 0, 0, 0, 1) instead).
+to the table height as every command is: the move straight down to the table that
+closing executes, a command like those the network was trained on (∅ as it is,
+(0, 0, 0, 0, 1), was measured and removed: docs/recipes.md, "Close now").
 
 - ``p > close_ratio`` (0.9): close the gripper;
 - ``p <= raise_ratio`` (0.5): execute v*'s horizontal and yaw part with the gripper raised
@@ -20,7 +21,7 @@ that reaches its step limit the same way (descend, close), lifts and detects suc
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal, Protocol, runtime_checkable
+from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -50,6 +51,11 @@ class GraspScorer(Protocol):
         ...
 
 
+#: switches removed after their experiments were measured, each with the stored value whose
+#: behaviour remains (:func:`handeye.config.drop_retired`)
+RETIRED_KEYS: dict[str, Any] = {"close_scored_as": "descent"}
+
+
 class ServoConfig(Config):
     """Every number of Algorithm 1 and App. A."""
 
@@ -70,12 +76,6 @@ class ServoConfig(Config):
     """A move (the third branch) keeps the gripper at least this high above the table
     (metres), so that it does not sweep objects aside on its way; closing still descends
     straight down. None: v*'s sampled height, as Algorithm 1 executes it."""
-    close_scored_as: Literal["descent", "no_motion"] = "descent"
-    """What g scores as "close now": ``descent``, the paper's ∅ projected to the table
-    height as every command is (the move straight down that closing executes, a command
-    like those the network was trained on); ``no_motion``, ∅ as it is, (0, 0, 0, 0, 1),
-    which a network trained on attempts that always close on the table has seen only
-    there (measured against each other in BENCHMARKS.md, "Learning")."""
 
     @model_validator(mode="after")
     def _ordered(self) -> ServoConfig:
@@ -128,9 +128,8 @@ def servo_step(
 
     res = cem(score, p0, workspace, table_height, rng, search_config(config, step), allowed)
     closing = closing_pose(p0, workspace, table_height)
-    descent = encode_motion((closing - p0)[None])
-    close_now = CLOSE_NOW if config.close_scored_as == "no_motion" else descent
-    p_close = float(np.asarray(scorer.score(i0, it, close_now)).reshape(-1)[0])
+    descent = encode_motion((closing - p0)[None])  # ∅, projected to the table
+    p_close = float(np.asarray(scorer.score(i0, it, descent)).reshape(-1)[0])
     p_best = res.best_score
     p = p_close / max(p_best, 1e-12)
     target = apply_motion(p0, res.best_motion)

@@ -127,7 +127,5 @@ def stored_config(data: Mapping[str, Any], where: str) -> TrainConfig:
     """A train config an earlier run recorded (a checkpoint's, a run's ``config.json``):
     its removed switches dropped where they held the behaviour that remains, any other
     value refused (a :class:`~handeye.config.ConfigError` naming ``where`` and the key)."""
-    top = drop_retired(data, RETIRED_KEYS, where)
-    if isinstance(top.get("model"), Mapping):
-        top["model"] = drop_retired(top["model"], RETIRED_MODEL_KEYS, f"{where}: model")
-    return config_over(TrainConfig, top, where=where)
+    kept = drop_retired(data, {**RETIRED_KEYS, "model": RETIRED_MODEL_KEYS}, where)
+    return config_over(TrainConfig, kept, where=where)
