@@ -139,7 +139,6 @@ def test_the_installed_command_prints_one_line(tmp_path: Path) -> None:
         (["train", "DATA", "--fraction", "0"], "--fraction"),
         (["train", "DATA", "--lr", "-1"], "--lr"),
         (["evaluate", "--attempts", "0"], "--attempts"),
-        (["loop", "--interleave", "2"], "--interleave"),
         (["data-study", "DATA", "--fractions", "0.5,0"], "--fractions"),
         (["data", "show", "DATA", "--out", "g.png", "--attempts", "0"], "--attempts"),
     ],

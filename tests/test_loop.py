@@ -10,7 +10,7 @@ import pytest
 from handeye.config import ConfigError
 from handeye.data.shards import read_index
 from handeye.model.config import ModelConfig
-from handeye.pipelines.loop import LoopConfig, loop_config, run_loop, schedule
+from handeye.pipelines.loop import LoopConfig, RoundSpec, loop_config, run_loop, schedule
 from handeye.sim.config import cell_config
 from handeye.train.config import TrainConfig, resolve_config
 
@@ -30,15 +30,15 @@ def test_schedule_is_half_random_and_t_grows_to_ten() -> None:
     assert all(r.random_approach == 0 for r in cpu[1:])
 
 
-def test_interleaved_schedule_stays_half_random_with_later_random_rounds_closing_in() -> None:
-    rounds = schedule(1000, interleave=0.5, random_approach=0.5)
-    assert sum(r.attempts for r in rounds) == 1000
-    assert sum(r.attempts for r in rounds if r.policy == "random") == 500
-    assert rounds[0].attempts == 250 and rounds[0].steps == 2 and rounds[0].random_approach == 0
-    later = rounds[1:]
-    assert [r.policy for r in later] == ["servo", "random"] * 4
-    assert [r.steps for r in later] == [4, 4, 6, 6, 8, 8, 10, 10]
-    assert all(r.random_approach == 0.5 for r in later if r.policy == "random")
+def _mixed() -> list[RoundSpec]:
+    """16 attempts: random, servo, random closing in, servo, random closing in (T = 2, 6,
+    6, 10, 10): random rounds after servo rounds, which are not refit before."""
+    shapes = [(4, 2, "random", 0.0), (4, 6, "servo", 0.0), (2, 6, "random", 0.5)]
+    shapes += [(4, 10, "servo", 0.0), (2, 10, "random", 0.5)]
+    return [RoundSpec(attempts=n, steps=t, policy=p, random_approach=a) for n, t, p, a in shapes]
+
+
+def test_a_servo_round_may_not_close_in() -> None:
     with pytest.raises(ValueError, match="random_approach"):
         LoopConfig.model_validate(
             {
@@ -63,7 +63,7 @@ def test_tiny_loop_keeps_every_round_and_summarises(tmp_path: Path) -> None:
         update={"model": model, "dense_points": 0}
     )
     cell = cell_config(**{"camera.width": 32, "camera.height": 32, "objects.per_bin": 2})
-    rounds = schedule(16, refits=2, interleave=0.5)  # random, servo, random, servo, random
+    rounds = _mixed()
     config = loop_config("cpu", robots=2, rounds=rounds, warm_start=True, cell=cell, train=train)
     rows = run_loop(config, tmp_path, progress=False)
     index = read_index(tmp_path / "data")
@@ -112,7 +112,7 @@ def test_rounds_pass_seed_approach_and_the_previous_network_to_collection_and_re
     monkeypatch.setattr(loop, "_write_summary", lambda out, rows: None)
     config = loop_config(
         "cpu",
-        rounds=schedule(16, refits=2, interleave=0.5),
+        rounds=_mixed(),
         seed=7,
         warm_start=True,
         refit_epochs=1,
@@ -143,9 +143,8 @@ def test_loop_command_builds_the_schedule_its_flags_ask_for(
     got: list[LoopConfig] = []
     monkeypatch.setattr(loop, "run_loop", lambda config, out, ray_address: got.append(config))
     args = ["loop", "--out", str(tmp_path), "--attempts", "16", "--robots", "2", "--epochs", "1"]
-    assert main([*args, "--interleave", "0.5", "--warm-start", "--seed", "3"]) == 0
+    assert main([*args, "--warm-start", "--seed", "3"]) == 0
     config = got[-1]
-    assert config.rounds == schedule(16, interleave=0.5)
     assert config.warm_start and config.seed == 3 and config.train.seed == 3
     assert config.robots == 2 and config.train.epochs == 1
     assert main([*args, "--warm-start", "--refit-epochs", "2"]) == 0

@@ -837,13 +837,6 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--robots", type=positive_int, default=None, help="(the preset's)")
     p.add_argument("--epochs", type=positive_int, default=None, help="epochs per refit")
     p.add_argument(
-        "--interleave",
-        type=probability,
-        default=0.0,
-        help="fraction of the random attempts moved after each servo round, closing in with "
-        "that round's T (default 0: all random attempts first, as in the paper)",
-    )
-    p.add_argument(
         "--warm-start", action="store_true", help="start each refit from the previous network"
     )
     p.add_argument(
@@ -858,14 +851,11 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster")
 
     def run(a: argparse.Namespace) -> int:
-        from handeye.pipelines.loop import loop_config, run_loop, scale_rounds, schedule
+        from handeye.pipelines.loop import loop_config, run_loop, scale_rounds
 
         preset = loop_config(a.preset, a.config)
         over: dict[str, object] = {}
-        if a.interleave:
-            total = a.attempts or sum(r.attempts for r in preset.rounds)
-            over["rounds"] = schedule(total, interleave=a.interleave)
-        elif a.attempts is not None:  # the preset's rounds, each with its share
+        if a.attempts is not None:  # the preset's rounds, each with its share
             try:
                 over["rounds"] = scale_rounds(preset.rounds, a.attempts)
             except ValueError as e:

@@ -4,11 +4,11 @@ Round 0 collects with random motor commands and T = 2. Before each servo round t
 network is refit to all data so far, and the fleet collects with the latest network
 (ε-greedy servo, ε = 0.1) while T grows towards 10; about half of all attempts are
 random. After the last round the network is fitted once more to everything: that is the
-loop's final model. Options, off in every loop preset: random rounds after the first
-(closing in, ``schedule(..., interleave=f)``) and refits that start from the previous
-network (``warm_start``; the ``cpu`` reproduce preset uses it). Every round's data (one
-dataset directory, rounds told apart by the record's ``round``), model and metrics are
-kept; ``summary.md``/``summary.json`` put them in one table, and ``summary.png`` plots
+loop's final model. ``rounds`` may list any sequence of random and servo rounds (the
+``cpu`` reproduce preset has two random rounds first); refits may start from the
+previous network (``warm_start``; the ``cpu`` reproduce preset uses it). Every round's
+data (one dataset directory, rounds told apart by the record's ``round``), model and
+metrics are kept; ``summary.md``/``summary.json`` put them in one table, and ``summary.png`` plots
 the success rate by round and policy. Running the same command again continues where it
 stopped.
 """
@@ -88,32 +88,19 @@ def schedule(
     refits: int = 4,
     first_steps: int = 2,
     last_steps: int = 10,
-    interleave: float = 0.0,
-    random_approach: float = 0.5,
     first_approach: float = 0.0,
 ) -> list[RoundSpec]:
     """The paper's shape: half of ``total`` random with T = ``first_steps``, the other half
     split over ``refits`` servo rounds whose T grows evenly to ``last_steps``.
 
     ``first_approach`` > 0: the first round's random moves close in on one point (the
-    ``cpu`` preset's exploration, short moves down to the table like the servo's).
-
-    ``interleave`` = f > 0 moves the fraction f of the random half out of the first round:
-    after each servo round comes a random round with the same T whose moves close in on
-    one point (``random_approach``), so the data stays about half random and every refit
-    also sees random attempts with T > 2."""
+    ``cpu`` preset's exploration, short moves down to the table like the servo's)."""
     if total < 2 * refits:
         raise ValueError(f"schedule: total attempts {total} too few for {refits} refits")
-    if not 0.0 <= interleave < 1.0:
-        raise ValueError(f"schedule: interleave expected in [0, 1), got {interleave}")
     random_half = total // 2
-    later = round(random_half * interleave)
     rounds = [
         RoundSpec(
-            attempts=random_half - later,
-            steps=first_steps,
-            policy="random",
-            random_approach=first_approach,
+            attempts=random_half, steps=first_steps, policy="random", random_approach=first_approach
         )
     ]
     for r in range(1, refits + 1):
@@ -121,15 +108,6 @@ def schedule(
         rounds.append(
             RoundSpec(attempts=_share(total - random_half, refits, r), steps=steps, policy="servo")
         )
-        if later:
-            rounds.append(
-                RoundSpec(
-                    attempts=_share(later, refits, r),
-                    steps=steps,
-                    policy="random",
-                    random_approach=random_approach,
-                )
-            )
     return rounds
 
 
