@@ -28,7 +28,7 @@ The grasp yaw makes that direction the rectangle's short axis, reduced to [-pi/2
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -66,7 +66,13 @@ class HandEngConfig(Config):
     finger_depth: float = Field(default=0.02, ge=0.0)
     """How far below an object's top the fingers close (never below the table)."""
     yaw_offset: float = 0.0
-    choose: Literal["highest", "largest"] = "highest"
+    """A physical constant of the gripper (0 for the simulated Kuka's): the yaw at which its
+    fingers close along the robot's x axis; another arm's gripper sets its own."""
+
+
+#: switches removed after their experiments were measured, each with the stored value whose
+#: behaviour remains (:func:`handeye.config.drop_retired`)
+RETIRED_KEYS: dict[str, Any] = {"choose": "highest"}
 
 
 @dataclass(frozen=True)
@@ -249,14 +255,11 @@ def plan_grasp(
     config: HandEngConfig | None = None,
 ) -> HandEngGrasp | None:
     """The whole pipeline: depth ``(H, W)`` metres -> a grasp, or None if nothing graspable
-    is seen (e.g. an empty bin). Picks the highest (or largest) object."""
+    is seen (e.g. an empty bin). Picks the highest object (the top of a pile)."""
     cfg = config or HandEngConfig()
     points = scene_points(depth, calibration, workspace, table_height, cfg)
     objects = find_objects(points, workspace, table_height, cfg)
     if not objects:
         return None
-    if cfg.choose == "highest":
-        target = max(objects, key=lambda o: o.top)
-    else:
-        target = max(objects, key=lambda o: o.num_points)
+    target = max(objects, key=lambda o: o.top)
     return HandEngGrasp(grasp_pose(target, workspace, table_height, cfg), target, objects)

@@ -12,6 +12,7 @@ from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
+from handeye.baselines.handeng import RETIRED_KEYS as HANDENG_RETIRED
 from handeye.baselines.handeng import HandEngConfig
 from handeye.baselines.open_loop import OpenLoopConfig
 from handeye.baselines.policies import METHODS, Method
@@ -189,7 +190,7 @@ class EvaluationConfig(Config):
 
 
 #: the removed switches of the config's blocks (:func:`handeye.config.drop_retired`)
-RETIRED_KEYS: dict[str, Any] = {"servo": SERVO_RETIRED}
+RETIRED_KEYS: dict[str, Any] = {"servo": SERVO_RETIRED, "hand_engineered": HANDENG_RETIRED}
 
 
 def stored_evaluation(data: Mapping[str, Any], where: str) -> EvaluationConfig:
