@@ -4,10 +4,16 @@ the file, key or flag at fault, exit status 2, no traceback and nothing left beh
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import shutil
+import signal
 import socket
 import subprocess
 import sys
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -376,3 +382,78 @@ def test_a_ray_address_where_nothing_listens_is_one_line_not_a_hang(
     refused(
         ["collect", "--attempts", "1", "--out", str(out), "--ray-address", "x"], capsys, "HOST:PORT"
     )
+
+
+# ---------------------------------------------------------------- a cluster from `ray start`
+
+
+def kill_processes_under(root: Path) -> None:
+    """SIGKILL every process whose command line names ``root`` (what ``ray start`` left
+    running there), each by its id; never ``ray stop``, which stops every Ray instance on
+    the machine."""
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        with contextlib.suppress(OSError, ValueError):
+            if str(root).encode() in cmdline.read_bytes():
+                os.kill(int(cmdline.parent.name), signal.SIGKILL)
+
+
+@pytest.fixture(scope="module")
+def ray_start_head() -> Iterator[str]:
+    """``ray start --head --port P --num-cpus 1`` as docs/scaling.md says, its files in a
+    private temp dir (RAY_TMPDIR too: no other Ray on the machine finds this one); the
+    address ``127.0.0.1:P``. Its processes are killed at the end, even on a failure."""
+    root = Path(tempfile.mkdtemp(prefix="hx", dir="/tmp"))  # short: socket paths
+    port = free_port()
+    argv = [
+        str(Path(sys.executable).parent / "ray"), "start", "--head", "--port", str(port),
+        "--num-cpus", "1", "--temp-dir", str(root), "--include-dashboard", "false",
+        "--disable-usage-stats", "--ray-client-server-port", str(free_port()),
+        "--dashboard-agent-listen-port", str(free_port()),
+    ]  # fmt: skip
+    try:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setenv("RAY_TMPDIR", str(root))
+            started = subprocess.run(argv, capture_output=True, text=True, timeout=180)
+            assert started.returncode == 0, started.stdout + started.stderr
+            yield f"127.0.0.1:{port}"
+    finally:
+        kill_processes_under(root)
+        shutil.rmtree(root, ignore_errors=True)
+
+
+@pytest.mark.ray
+@pytest.mark.sim
+def test_collect_on_a_cluster_from_ray_start_head(
+    ray_start_head: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import ray
+
+    from handeye.data.shards import read_index
+
+    out = tmp_path / "ds"
+    argv = ["collect", "--robots", "1", "--attempts", "2", "--steps", "2", "--out", str(out)]
+    assert main([*argv, "--ray-address", ray_start_head]) == 0, capsys.readouterr().err
+    ids = sorted(read_index(out).column("episode_id").to_pylist())
+    assert ids == ["r0-robot000-00000000", "r0-robot000-00000001"]
+    assert not ray.is_initialized()  # the command's session ended with it
+
+
+@pytest.mark.ray
+def test_a_cluster_of_another_ray_version_is_named_in_one_line(
+    ray_start_head: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import ray
+    import ray._private.utils as ray_utils
+
+    py = ".".join(map(str, sys.version_info[:3]))
+    # this process claims other versions: Ray's own check on connecting then refuses it
+    monkeypatch.setattr(ray_utils, "compute_version_info", lambda: ("2.0.0", "3.9.1"))
+    out = tmp_path / "ds"
+    argv = ["collect", "--attempts", "1", "--out", str(out), "--ray-address", ray_start_head]
+    line = refused(argv, capsys, f"--ray-address {ray_start_head}")
+    assert f"the cluster runs Ray {ray.__version__} on Python {py}" in line
+    assert "this process Ray 2.0.0 on Python 3.9.1" in line
+    assert not ray.is_initialized() and nothing_in(out)

@@ -10,6 +10,8 @@ module.
 from __future__ import annotations
 
 import contextlib
+import logging
+import re
 import socket
 from collections.abc import Iterator
 from typing import Any
@@ -22,6 +24,33 @@ CONNECT_TIMEOUT = 5.0
 
 class RayAddressError(RuntimeError, HandeyeError):
     """``--ray-address`` names no running cluster."""
+
+
+class RayVersionError(RuntimeError, HandeyeError):
+    """The cluster at ``--ray-address`` runs another Ray or Python version than this
+    process."""
+
+
+#: Ray's own words when a driver's Ray or Python version differs from the cluster's
+#: (``ray._private.utils.check_version_info``): the cluster's versions, then this process's
+_MISMATCH = re.compile(
+    r"Version mismatch:.*?Ray: (?P<ray>\S+)\s+Python: (?P<python>\S+)"
+    r".*?Ray: (?P<my_ray>\S+)\s+Python: (?P<my_python>\S+)",
+    re.DOTALL,
+)
+
+
+def version_mismatch(address: str, error: Exception) -> RayVersionError | None:
+    """Ray's multi-line version mismatch as one line naming both sides' versions; None
+    for any other error."""
+    m = _MISMATCH.search(str(error))
+    if m is None:
+        return None
+    return RayVersionError(
+        f"--ray-address {address}: the cluster runs Ray {m['ray']} on Python {m['python']}, "
+        f"this process Ray {m['my_ray']} on Python {m['my_python']}; install the same Ray "
+        "and Python on every node and where handeye runs"
+    )
 
 
 def check_address(address: str, timeout: float = CONNECT_TIMEOUT) -> None:
@@ -66,10 +95,19 @@ def ray_session(
     kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": log_to_driver}
     if address is not None:
         check_address(address)
-        kwargs["address"] = address
+        # Ray's INFO lines on connecting ("Connecting to existing Ray cluster ...") would
+        # precede a refusal's one line
+        kwargs.update(address=address, logging_level=logging.WARNING)
     elif num_cpus is not None:
         kwargs["num_cpus"] = num_cpus
-    ray.init(**kwargs)
+    try:
+        ray.init(**kwargs)
+    except RuntimeError as e:
+        mismatch = None if address is None else version_mismatch(address, e)
+        if mismatch is None:
+            raise
+        ray.shutdown()  # the half-made connection
+        raise mismatch from None
     try:
         yield True
     finally:

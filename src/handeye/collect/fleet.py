@@ -15,7 +15,11 @@ robot, each holding its own :class:`~handeye.sim.cell.SimCell` and its own shard
   replies say when its buffer reached the disk. A robot whose worker dies (or whose attempt
   raises) is re-created; the attempts it had not written yet are re-queued, after
   checking the robot's shards on disk. A robot that fails more than ``max_restarts``
-  times stops the collection with its last error.
+  times stops the collection with its last error. Robots that Ray cannot place (a lost
+  node's robots with no CPU left for them) stop it after ``placement_timeout`` seconds
+  without a reply, naming them, instead of waiting forever.
+- A cluster: before any attempt, every node with CPUs must read a marker the driver
+  wrote into the output directory (:func:`handeye.collect.nodes.nodes_not_seeing`).
 - The driver only sees small :class:`AttemptSummary` replies; images never leave the
   actor. Ray is imported when a collection starts, not with this module.
 """
@@ -38,6 +42,7 @@ import numpy as np
 from pydantic import Field
 
 from handeye import __version__
+from handeye.collect.nodes import MARKER_PREFIX, nodes_not_seeing
 from handeye.config import Config, ConfigError, check_image_size, load_config
 from handeye.data.shards import episode_ids, list_shards, read_index, shard_config
 from handeye.errors import HandeyeError
@@ -106,6 +111,9 @@ class CollectConfig(Config):
     queued_calls: int = Field(2, ge=1)
     #: Ray CPUs reserved per robot actor; None: the cluster's CPUs shared evenly, at most 1
     cpus_per_robot: float | None = Field(None, gt=0.0)
+    #: seconds robots may wait for Ray to place them (a lost node's robots, no CPU free)
+    #: while no robot replies, before the collection stops naming them
+    placement_timeout: float = Field(300.0, gt=0.0)
 
     @property
     def policy(self) -> str:
@@ -181,7 +189,8 @@ class AttemptSummary:
     ``upkeep``: what the cell's maintenance after the attempt did (swap, repairs).
     ``seconds``/``cpu_seconds``: the call's wall and process CPU time in the robot's
     process, ``write_seconds`` the part spent encoding and writing the record (what
-    ``benchmarks/collect.py`` splits the fleet's time by)."""
+    ``benchmarks/collect.py`` splits the fleet's time by); ``node``: the Ray node the
+    robot runs on (empty outside Ray)."""
 
     attempt: int
     episode_id: str
@@ -194,6 +203,7 @@ class AttemptSummary:
     seconds: float = 0.0
     cpu_seconds: float = 0.0
     write_seconds: float = 0.0
+    node: str = ""
 
 
 @dataclass(frozen=True)
@@ -256,6 +266,7 @@ class RobotWorker:
 
         self.robot_id = robot_id
         self.config = config
+        self.node = _node_id()
         self.cell = SimCell(robot_id, config.cell)
         self.policy, self.model_version = _make_policy(config)
         self.writer = ShardWriter(
@@ -312,6 +323,7 @@ class RobotWorker:
             seconds=time.perf_counter() - start,
             cpu_seconds=time.process_time() - start_cpu,
             write_seconds=write_seconds,
+            node=self.node,
         )
 
     def _maintain(self, seed: int) -> list[str]:
@@ -334,6 +346,24 @@ class RobotWorker:
         before = len(self.writer.paths)
         self.writer.close()
         return [str(p) for p in self.writer.paths[before:]]
+
+
+def _has_worker(actor: ActorHandle) -> bool:
+    """Whether Ray has given ``actor`` a worker process (which may still be starting), or
+    has not placed it yet. Ray's own actor table says so (``ray._private.state``: no public
+    API does without the dashboard); where that private API has changed, False."""
+    try:
+        from ray._private.state import actors
+
+        return bool(actors(actor._actor_id.hex()).get("Pid"))
+    except (ImportError, AttributeError, KeyError, TypeError):
+        return False
+
+
+def _node_id() -> str:
+    import ray
+
+    return ray.get_runtime_context().get_node_id() if ray.is_initialized() else ""
 
 
 def _make_policy(config: CollectConfig) -> tuple[Any, str | None]:
@@ -428,6 +458,17 @@ def _check_seeded_ids(out: Path, config: CollectConfig, done: set[str]) -> None:
         )
 
 
+def _check_nodes_see(out: Path) -> None:
+    """Every node that can run a robot must see ``out`` at the same path."""
+    unseen = nodes_not_seeing(out)
+    if unseen:
+        raise CollectError(
+            f"--out {out}: {'; '.join(unseen)} (the marker {MARKER_PREFIX}* the driver wrote "
+            "there); every node must see --out at the same path, a shared filesystem mounted "
+            "there, or be left out of the cluster"
+        )
+
+
 # ---------------------------------------------------------------- the driver
 
 
@@ -464,8 +505,9 @@ def collect(
         )
 
     with ray_session(ray_address, num_cpus=os.cpu_count()):
+        _check_nodes_see(out.resolve())  # a cluster: before any attempt
         start = time.perf_counter()  # after Ray's start: the fleet's own time
-        fleet = _Fleet(config, out, todo, progress, on_attempt)
+        fleet = _Fleet(config, out.resolve(), todo, progress, on_attempt)
         with _sigterm_interrupts():
             fleet.run()
     new = len(fleet.durable)
@@ -508,7 +550,9 @@ _CLOSE = -1  # the attempt index of a robot's final close() call
 class _Fleet:
     """The driver's bookkeeping: ``calls[k]``: robot k's calls in flight, oldest first
     (at most ``queued_calls``); ``pending[k]``: attempts given to robot k's current
-    process and not yet known to be on disk, in the order given."""
+    process and not yet known to be on disk, in the order given; ``starting[k]``: the
+    first call of robot k's process while it has not answered (Ray has not placed it, or
+    its worker is starting); ``replied``: when any call last answered."""
 
     def __init__(
         self,
@@ -526,6 +570,8 @@ class _Fleet:
         self.cpus = max(math.floor(share * 1e4) / 1e4, 1e-4)  # Ray's resource granularity
         self.actor_class: Any = ray.remote(num_cpus=self.cpus, max_restarts=0)(RobotWorker)
         self.actors: dict[int, ActorHandle] = {}
+        self.starting: dict[int, Any] = {}
+        self.replied = time.perf_counter()
         self.calls: dict[int, deque[tuple[Any, int]]] = {k: deque() for k in todo}
         self.pending: dict[int, list[int]] = {k: [] for k in todo}
         self.labels: dict[int, int] = {}
@@ -580,7 +626,9 @@ class _Fleet:
                 self._stop(flush=not finished)
 
     def _spawn(self, k: int) -> ActorHandle:
-        return self.actor_class.remote(k, self.config, str(self.out))
+        actor = self.actor_class.remote(k, self.config, str(self.out))
+        self.starting[k] = actor.pid.remote()  # answers once Ray has placed and built it
+        return actor
 
     def _submit(self, k: int) -> None:
         """Queue robot k's next calls: attempts while it has any, then its close()."""
@@ -599,8 +647,20 @@ class _Fleet:
         import ray
 
         refs = [ref for calls in self.calls.values() for ref, _ in calls]
-        ray.wait(refs, num_returns=1)
+        refs += self.starting.values()
+        timeout = None
+        if self.starting:  # robots not up yet: wait for a reply only so long
+            timeout = max(0.0, self.replied + self.config.placement_timeout - time.perf_counter())
+        if not ray.wait(refs, num_returns=1, timeout=timeout)[0]:
+            if not any(_has_worker(self.actors[k]) for k in self.starting):
+                raise self._unplaced()
+            self.replied = time.perf_counter()  # one is starting (a loaded node): wait on
+            return
+        self.replied = time.perf_counter()
         ready = set(ray.wait(refs, num_returns=len(refs), timeout=0)[0])
+        for k, ref in list(self.starting.items()):
+            if ref in ready:
+                del self.starting[k]
         for k, calls in self.calls.items():
             while calls and calls[0][0] in ready:
                 self._handle(k)
@@ -633,6 +693,24 @@ class _Fleet:
         self._submit(k)
         if self.on_attempt is not None:
             self.on_attempt(reply)
+
+    def _unplaced(self) -> CollectError:
+        """The robots Ray has not placed (no worker process), while no robot replied for
+        ``placement_timeout``."""
+        import ray
+
+        robots = sorted(self.starting)
+        names = f"robot{'s' if len(robots) > 1 else ''} {', '.join(map(str, robots))}"
+        alive = [n for n in ray.nodes() if n.get("Alive")]
+        total = sum(n.get("Resources", {}).get("CPU", 0.0) for n in alive)
+        free = ray.available_resources().get("CPU", 0.0)
+        return CollectError(
+            f"{names} cannot be placed: each needs {self.cpus:g} CPU, and none started in "
+            f"{self.config.placement_timeout:g} s while no robot replied (the cluster: "
+            f"{len(alive)} alive node{'s' if len(alive) != 1 else ''}, {total:g} CPU, "
+            f"{free:g} free); the attempts written are kept in {self.out}: add a node or free "
+            "CPUs, then run the same command again"
+        )
 
     def _written(self, k: int, n: int) -> None:
         """The first ``n`` pending attempts of robot k are on disk."""
@@ -690,8 +768,10 @@ class _Fleet:
         import ray
         from ray.exceptions import GetTimeoutError, RayError
 
-        if flush:
-            closing: list[Any] = [a.close.remote() for a in self.actors.values()]
+        if flush:  # a robot never placed has nothing to write (nor would it answer)
+            closing: list[Any] = [
+                a.close.remote() for k, a in self.actors.items() if k not in self.starting
+            ]
             for ref in closing:  # each after its robot's attempt in flight
                 # a dead robot has nothing left to write; the original error follows
                 with contextlib.suppress(RayError, GetTimeoutError):
