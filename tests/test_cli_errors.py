@@ -398,23 +398,28 @@ def kill_processes_under(root: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def ray_start_head() -> Iterator[str]:
-    """``ray start --head --port P --num-cpus 1`` as docs/scaling.md says, its files in a
-    private temp dir (RAY_TMPDIR too: no other Ray on the machine finds this one); the
-    address ``127.0.0.1:P``. Its processes are killed at the end, even on a failure."""
+def ray_start_cluster() -> Iterator[str]:
+    """Two nodes of 1 CPU each started as docs/scaling.md says: ``ray start --head --port
+    P`` and ``ray start --address 127.0.0.1:P`` (their files in a private temp dir, and
+    RAY_TMPDIR too: no other Ray on the machine finds this cluster); the address
+    ``127.0.0.1:P``. Their processes are killed at the end, even on a failure."""
     root = Path(tempfile.mkdtemp(prefix="hx", dir="/tmp"))  # short: socket paths
     port = free_port()
-    argv = [
-        str(Path(sys.executable).parent / "ray"), "start", "--head", "--port", str(port),
-        "--num-cpus", "1", "--temp-dir", str(root), "--include-dashboard", "false",
-        "--disable-usage-stats", "--ray-client-server-port", str(free_port()),
-        "--dashboard-agent-listen-port", str(free_port()),
+    ray_bin = str(Path(sys.executable).parent / "ray")
+    head = [
+        "--head", "--port", str(port), "--include-dashboard", "false",
+        "--ray-client-server-port", str(free_port()),
     ]  # fmt: skip
     try:
         with pytest.MonkeyPatch.context() as mp:
             mp.setenv("RAY_TMPDIR", str(root))
-            started = subprocess.run(argv, capture_output=True, text=True, timeout=180)
-            assert started.returncode == 0, started.stdout + started.stderr
+            for node in (head, ["--address", f"127.0.0.1:{port}"]):
+                argv = [
+                    ray_bin, "start", *node, "--num-cpus", "1", "--temp-dir", str(root),
+                    "--disable-usage-stats", "--dashboard-agent-listen-port", str(free_port()),
+                ]  # fmt: skip
+                started = subprocess.run(argv, capture_output=True, text=True, timeout=180)
+                assert started.returncode == 0, started.stdout + started.stderr
             yield f"127.0.0.1:{port}"
     finally:
         kill_processes_under(root)
@@ -423,24 +428,24 @@ def ray_start_head() -> Iterator[str]:
 
 @pytest.mark.ray
 @pytest.mark.sim
-def test_collect_on_a_cluster_from_ray_start_head(
-    ray_start_head: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+def test_collect_on_a_cluster_from_ray_start(
+    ray_start_cluster: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     import ray
 
     from handeye.data.shards import read_index
 
     out = tmp_path / "ds"
-    argv = ["collect", "--robots", "1", "--attempts", "2", "--steps", "2", "--out", str(out)]
-    assert main([*argv, "--ray-address", ray_start_head]) == 0, capsys.readouterr().err
+    argv = ["collect", "--robots", "2", "--attempts", "2", "--steps", "2", "--out", str(out)]
+    assert main([*argv, "--ray-address", ray_start_cluster]) == 0, capsys.readouterr().err
     ids = sorted(read_index(out).column("episode_id").to_pylist())
-    assert ids == ["r0-robot000-00000000", "r0-robot000-00000001"]
+    assert ids == ["r0-robot000-00000000", "r0-robot001-00000001"]  # a robot on each node
     assert not ray.is_initialized()  # the command's session ended with it
 
 
 @pytest.mark.ray
 def test_a_cluster_of_another_ray_version_is_named_in_one_line(
-    ray_start_head: str,
+    ray_start_cluster: str,
     tmp_path: Path,
     capsys: pytest.CaptureFixture[str],
     monkeypatch: pytest.MonkeyPatch,
@@ -452,8 +457,8 @@ def test_a_cluster_of_another_ray_version_is_named_in_one_line(
     # this process claims other versions: Ray's own check on connecting then refuses it
     monkeypatch.setattr(ray_utils, "compute_version_info", lambda: ("2.0.0", "3.9.1"))
     out = tmp_path / "ds"
-    argv = ["collect", "--attempts", "1", "--out", str(out), "--ray-address", ray_start_head]
-    line = refused(argv, capsys, f"--ray-address {ray_start_head}")
+    argv = ["collect", "--attempts", "1", "--out", str(out), "--ray-address", ray_start_cluster]
+    line = refused(argv, capsys, f"--ray-address {ray_start_cluster}")
     assert f"the cluster runs Ray {ray.__version__} on Python {py}" in line
     assert "this process Ray 2.0.0 on Python 3.9.1" in line
     assert not ray.is_initialized() and nothing_in(out)
