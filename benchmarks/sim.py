@@ -1,12 +1,15 @@
-"""Speed of the simulated cell: random grasp attempts per second on one core; prints one
-JSON line at the end.
+"""Speed of the simulated cell: grasp attempts per second on one core; prints one JSON
+line at the end.
 
 One process, one cell at a time (robot 0 unless ``--robots``, five training objects, the
 CPU preset's camera), random motor commands with T time steps (rendering I_0..I_T, the
-drop test's two images and depth included), the cell's upkeep between attempts. Reports
-attempts/s by CPU time (``time.process_time``, i.e. per core) and by wall time, physics
-steps per attempt (``SimCell.physics_steps``), and how the time splits between physics,
-rendering and the rest (IK, Python), measured by the cell's probe (``SimCell.probe``).
+drop test's two images and depth included), the cell's upkeep between attempts; with
+``--checkpoint``, the servo of Algorithm 1 on that network instead (the loop's servo
+rounds: ε-greedy, ε = 0.1). Reports attempts/s by CPU time (``time.process_time``, i.e.
+per core) and by wall time, physics steps per attempt (``SimCell.physics_steps``), and
+how the time splits between physics, rendering (the cell's probe, ``SimCell.probe``),
+the network's calls and the rest of the servo's decisions (CEM's sampling and refits),
+and the rest (IK, Python).
 
 With ``--against KEY=VALUE ...`` every robot also runs a baseline cell (the default cell
 with those overrides, e.g. the cell before a change) on the same seeds, in the order
@@ -21,7 +24,8 @@ Reference: PyBullet's ``KukaDiverseObjectEnv`` takes about 1.08 s per random 8-s
 episode at 48x48 on one core.
 
     .venv/bin/python benchmarks/sim.py [--attempts 50] [--warmup 5] [--steps 5]
-        [--robots 0 [1 ...]] [--set control.solver_iterations=10 ...]
+        [--robots 0 [1 ...]] [--checkpoint models/handeye-cpu.pt]
+        [--set control.solver_iterations=10 ...]
         [--against control.solver_iterations=20 ...] [--baseline-src /tmp/old]
 """
 
@@ -40,13 +44,14 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from handeye.config import parse_overrides
 from handeye.rollout.episode import AttemptConfig, run_attempt
-from handeye.rollout.policy import RandomPolicy
+from handeye.rollout.policy import EpsilonGreedy, Policy, RandomPolicy
 from handeye.sim.cell import Probe, SimCell
 from handeye.sim.config import CellConfig, cell_config
 
@@ -65,6 +70,9 @@ def _timer(totals: dict[str, float]) -> Probe:
     return probe
 
 
+PHASES = ("physics", "render", "network", "decide")
+
+
 @dataclass
 class Pass:
     """One cell's timed attempts: CPU and wall seconds, physics steps and labels per
@@ -74,22 +82,69 @@ class Pass:
     wall: float = 0.0
     steps: list[int] = field(default_factory=list)
     labels: list[int] = field(default_factory=list)
-    totals: dict[str, float] = field(default_factory=lambda: {"physics": 0.0, "render": 0.0})
+    totals: dict[str, float] = field(default_factory=lambda: dict.fromkeys(PHASES, 0.0))
     images: list[list[NDArray[np.uint8]]] = field(default_factory=list)
     shadow: bool = False
 
 
+@dataclass
+class TimedScorer:
+    """A grasp scorer whose calls add their CPU time to ``totals["network"]``."""
+
+    scorer: Any
+    totals: dict[str, float]
+
+    def score(self, i0: NDArray[np.uint8], it: NDArray[np.uint8], motions: Any) -> Any:
+        t = time.process_time()
+        try:
+            return self.scorer.score(i0, it, motions)
+        finally:
+            self.totals["network"] += time.process_time() - t
+
+
+@dataclass
+class TimedPolicy:
+    """A policy whose decisions add their CPU time, less the network's, to
+    ``totals["decide"]``."""
+
+    policy: Policy
+    totals: dict[str, float]
+
+    def act(self, *args: Any) -> Any:
+        t, network = time.process_time(), self.totals["network"]
+        try:
+            return self.policy.act(*args)
+        finally:
+            spent = time.process_time() - t
+            self.totals["decide"] += spent - (self.totals["network"] - network)
+
+
+def make_policy(checkpoint: str | None, totals: dict[str, float]) -> Policy:
+    """Random motor commands, or the loop's ε-greedy servo on ``checkpoint``, timed."""
+    if checkpoint is None:
+        return RandomPolicy()
+    import torch
+
+    from handeye.model.predictor import GraspPredictor
+    from handeye.servo.servo import ServoPolicy
+
+    torch.set_num_threads(1)  # as in a robot actor of one CPU (Ray's OMP_NUM_THREADS)
+
+    scorer = TimedScorer(GraspPredictor.from_checkpoint(checkpoint), totals)
+    return TimedPolicy(EpsilonGreedy(ServoPolicy(scorer), 0.1), totals)
+
+
 def run_pass(robot: int, config: CellConfig, a: argparse.Namespace) -> Pass:
-    """``a.warmup`` then ``a.attempts`` random attempts on a fresh cell of ``robot``."""
+    """``a.warmup`` then ``a.attempts`` attempts on a fresh cell of ``robot``."""
     cell = SimCell(robot, config)
     rng = np.random.default_rng(robot)
-    attempt, policy = AttemptConfig(steps=a.steps), RandomPolicy()
     out = Pass(shadow=cell.variation.shadow)
+    attempt, policy = AttemptConfig(steps=a.steps), make_policy(a.checkpoint, out.totals)
     cell.probe = _timer(out.totals)
     for _ in range(a.warmup):
         run_attempt(cell, policy, rng, attempt)
         cell.maintain()
-    out.totals.update(physics=0.0, render=0.0)
+    out.totals.update(dict.fromkeys(PHASES, 0.0))
     cpu0, wall0 = time.process_time(), time.perf_counter()
     for _ in range(a.attempts):
         steps0 = cell.physics_steps
@@ -121,18 +176,14 @@ def summary(passes: list[Pass], attempts: int) -> dict[str, object]:
     """Rates and splits of one config's passes on one robot (or several)."""
     cpu = sum(x.cpu for x in passes)
     n = attempts * len(passes)
-    physics = sum(x.totals["physics"] for x in passes)
-    render = sum(x.totals["render"] for x in passes)
+    spent = {k: sum(x.totals[k] for x in passes) for k in PHASES}
+    split = {k: round(v / cpu, 3) for k, v in spent.items()}
     return {
         "attempts_per_s_cpu": round(n / cpu, 3),
         "attempts_per_s_wall": round(n / sum(x.wall for x in passes), 3),
         "s_per_attempt_cpu": round(cpu / n, 4),
         "physics_steps_per_attempt": round(float(np.mean([x.steps for x in passes])), 1),
-        "time_split": {
-            "physics": round(physics / cpu, 3),
-            "render": round(render / cpu, 3),
-            "other": round(1 - (physics + render) / cpu, 3),
-        },
+        "time_split": {**split, "other": round(1 - sum(spent.values()) / cpu, 3)},
         "success_rate": round(float(np.mean([x.labels for x in passes])), 3),
     }
 
@@ -165,6 +216,9 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=5)
     ap.add_argument("--steps", type=int, default=5, help="T, time steps per attempt")
     ap.add_argument("--size", type=int, default=None, help="camera side (default: preset)")
+    ap.add_argument(
+        "--checkpoint", default=None, help="the servo on this network (default: random commands)"
+    )
     ap.add_argument("--robots", type=int, nargs="+", default=[0], help="robot ids")
     ap.add_argument(
         "--set",
@@ -229,6 +283,7 @@ def main() -> None:
         "benchmark": "sim",
         "attempts": a.attempts,
         "T": a.steps,
+        "policy": "random" if a.checkpoint is None else f"servo ({a.checkpoint})",
         "robots": a.robots,
         "overrides": overrides,
         "image": [config.camera.width, config.camera.height],
