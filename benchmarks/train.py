@@ -38,13 +38,16 @@ from handeye.data.shards import ShardWriter
 from handeye.data.synthetic import make_records
 from handeye.model import (
     MODEL_PRESETS,
+    Batch,
     GraspNet,
     GraspPredictor,
     ModelConfig,
+    Objective,
     build_model,
+    make_batch,
     save_checkpoint,
 )
-from handeye.train.trainer import Batch, ResumableSampler, prepare_batch, train_step
+from handeye.train.trainer import ResumableSampler, train_step
 
 
 def raw_rate(config: ModelConfig, batch: int, steps: int) -> float:
@@ -53,17 +56,18 @@ def raw_rate(config: ModelConfig, batch: int, steps: int) -> float:
     model = build_model(config).train()
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     c = config.crop_size
-    pixels = torch.rand(batch, 2) * 2 - 1 if config.architecture == "pointer" else None
     b = Batch(
         torch.randn(batch, 6, c, c),
         torch.randn(batch, 5),
         torch.randint(0, 2, (batch,)).float(),
-        pixels,
+        torch.rand(batch, 2) * 2 - 1,  # p_T's pixel, for a network that locates it
+        torch.zeros(batch, 0, 2),
+        torch.zeros(batch, 0),
     )
-    train_step(model, opt, b)  # warm-up
+    train_step(model.loss, opt, b, Objective())  # warm-up
     t = time.perf_counter()
     for _ in range(steps):
-        train_step(model, opt, b)
+        train_step(model.loss, opt, b, Objective())
     return batch * steps / (time.perf_counter() - t)
 
 
@@ -74,7 +78,7 @@ def _pipeline_rate(
     torch.manual_seed(0)
     model = build_model(config).train()
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-    samples = GraspSamples(data, cache=cache, pixels=config.architecture == "pointer")
+    samples = GraspSamples(data, cache=cache, pixels=model.locates)
     sampler = ResumableSampler(len(samples), seed=0)
     loader = DataLoader(samples, batch_size=batch, sampler=sampler, num_workers=workers)
     rng = torch.Generator().manual_seed(0)
@@ -84,7 +88,7 @@ def _pipeline_rate(
         for b in loader:
             if done == 0:
                 t = time.perf_counter()  # after one warm-up step (and worker start-up)
-            train_step(model, opt, prepare_batch(b, config.crop_size, dev, rng))
+            train_step(model.loss, opt, make_batch(b, config.crop_size, dev, rng), Objective())
             done += 1
             if done == steps:
                 break

@@ -15,6 +15,7 @@ from torch.utils.data import DataLoader
 
 from handeye.data.dataset import (
     GraspSamples,
+    Sample,
     image_size,
     motions,
     split_by_object,
@@ -72,7 +73,9 @@ def test_motion_encoding_matches_hand_computed_values(tmp_path: Path) -> None:
     ds = GraspSamples(tmp_path)
     assert len(ds) == 3
     for t in (1, 2, 3):
-        i0, it, v, label = ds[t - 1]
+        sample = ds[t - 1]
+        i0, it, v, label = sample.i0, sample.it, sample.v, sample.label
+        assert sample.pixel.isnan().all() and sample.dense_targets.shape == (0,)  # not asked
         assert i0.dtype == torch.uint8 and i0.shape == (3, 8, 8) and int(i0.max()) == 0
         assert it.dtype == torch.uint8 and bool((it == 10 * t).all())
         assert v.dtype == torch.float32 and v.shape == (5,)
@@ -157,7 +160,7 @@ def test_length_is_sum_of_steps_and_cache_gives_the_same_items(dataset_dir: Path
     assert len(lazy) == len(cached) == 4 * (2 + 3 + 4)
     for i in (0, 5, len(lazy) - 1, 7, 0):
         for a, b in zip(lazy[i], cached[i], strict=True):
-            assert torch.equal(a, b)
+            assert torch.equal(a, b) or (a.isnan().all() and b.isnan().all())  # no pixel
     assert len(lazy._lru) <= 2
     with pytest.raises(IndexError):
         lazy[len(lazy)]
@@ -185,11 +188,13 @@ def test_dataloader_with_workers_and_pickling(dataset_dir: Path) -> None:
     ds = GraspSamples(dataset_dir)
     ds[0]  # open a file in this process first: workers must not share it
     labels = []
-    for i0, it, v, label in DataLoader(ds, batch_size=8, shuffle=True, num_workers=2):
+    for batch in DataLoader(ds, batch_size=8, shuffle=True, num_workers=2):
+        assert isinstance(batch, Sample)  # batched field by field
+        i0, it, v = batch.i0, batch.it, batch.v
         assert i0.shape[1:] == (3, 16, 16) and it.dtype == torch.uint8 and v.shape[1] == 5
-        labels.append(label)
+        labels.append(batch.label)
     assert torch.cat(labels).numel() == len(ds)
-    want = sum(float(ds[i][3]) for i in range(len(ds)))
+    want = sum(float(ds[i].label) for i in range(len(ds)))
     assert float(torch.cat(labels).sum()) == want
     copy = pickle.loads(pickle.dumps(ds))
     assert torch.equal(copy[3][1], ds[3][1])

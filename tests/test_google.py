@@ -378,10 +378,10 @@ def test_imported_attempt_trains_on_the_exact_motion_of_every_image(tmp_path: Pa
     ds = GraspSamples(tmp_path / "out")
     assert len(ds) == 3  # images 1..3
     for t in (1, 2, 3):
-        _, it, v, label = ds[t - 1]
-        np.testing.assert_allclose(it.float().mean(dim=(1, 2)), colour(t), atol=3)
-        np.testing.assert_allclose(v.numpy(), EXACT_V[t - 1], atol=1e-6)
-        assert float(label) == 1.0
+        sample = ds[t - 1]
+        np.testing.assert_allclose(sample.it.float().mean(dim=(1, 2)), colour(t), atol=3)
+        np.testing.assert_allclose(sample.v.numpy(), EXACT_V[t - 1], atol=1e-6)
+        assert float(sample.label) == 1.0
 
 
 def test_import_google_skip_mode_reports_bad_crc_and_missing_key(tmp_path: Path) -> None:

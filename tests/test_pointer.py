@@ -15,7 +15,8 @@ from handeye.data.truth import true_poses
 from handeye.geometry import pixels_to_plane, project
 from handeye.model import MODEL_PRESETS, GraspPredictor, ModelConfig, PointerGraspNet, build_model
 from handeye.model.checkpoint import load_checkpoint
-from handeye.model.network import normalize
+from handeye.model.images import normalize
+from handeye.model.objective import Batch, Objective
 from handeye.model.pointer import patches
 from handeye.train import TrainConfig, train
 
@@ -223,10 +224,8 @@ def test_projective_forward_model_is_a_pinhole_camera_of_the_move() -> None:
 
 
 def test_pointer_jitter_moves_only_the_teacher_pixel_the_head_reads() -> None:
-    """train_step's jitter: the teacher-forced pixels are the true ones plus noise of that
-    standard deviation; the forward model's loss still aims at the true pixels."""
-    from handeye.train.trainer import Batch, train_step
-
+    """The loss's jitter: the teacher-forced pixels are the true ones plus noise of that
+    standard deviation (in pixels); the forward model's loss still aims at the true ones."""
     seen: list[torch.Tensor] = []
     model = build_model(SMALL)
     plain_forward = model.forward
@@ -238,11 +237,13 @@ def test_pointer_jitter_moves_only_the_teacher_pixel_the_head_reads() -> None:
     model.forward = recording  # type: ignore[method-assign]
     n = 1000
     truth = torch.rand(n, 2) - 0.5
-    batch = Batch(torch.randn(n, 6, 32, 32), torch.randn(n, 5), torch.ones(n), truth)
-    opt = torch.optim.SGD(model.parameters(), lr=0.0)
+    none = (torch.zeros(n, 0, 2), torch.zeros(n, 0))
+    batch = Batch(torch.randn(n, 6, 32, 32), torch.randn(n, 5), torch.ones(n), truth, *none)
     gen = torch.Generator().manual_seed(0)
-    train_step(model, opt, batch, pointer=(1.0, 1.0, 0.1), generator=gen)
-    train_step(model, opt, batch, pointer=(1.0, 1.0, 0.0), generator=gen)
+    pixel = 2 / SMALL.crop_size  # one pixel in the crop's [-1, 1] coordinates
+    for jitter in (0.1 / pixel, 0.0):
+        objective = Objective(pointer_teacher=1.0, pointer_jitter=jitter)
+        model.loss(batch, objective, gen)
     jittered, exact = seen
     torch.testing.assert_close(exact, truth)
     assert abs(float((jittered - truth).std()) - 0.1) < 0.01

@@ -213,6 +213,51 @@ def test_a_config_recorded_before_a_switch_was_removed() -> None:
         stored_config({**old, "model": {**old["model"], "average_radius": 2}}, "run")
 
 
+#: train/loss, val/loss and val/pixel_error per epoch of the seeded runs below, as the
+#: trainer gave them before each network owned its objective (commit fbd2307)
+GOLDEN = {
+    "pointer": [
+        [0.7664032459259034, 0.7487450786152655, 7.7204437255859375],
+        [0.7579813957214355, 0.7404460379636809, 7.452315330505371],
+    ],
+    "fig3": [[0.7047437310218811, 0.6986919053183309], [0.7026353120803833, 0.6947991909126005]],
+}
+
+
+def test_seeded_runs_keep_their_losses(data: Path, tmp_path: Path) -> None:
+    """A change to a network's objective, its batch, its random draws or the data's order
+    changes these; the tolerance is for float rounding on another CPU."""
+    pointer = ModelConfig(
+        architecture="pointer",
+        image_size=SIZE,
+        crop_size=16,
+        filters=8,
+        fc_units=8,
+        patch_size=8,
+        forward_model="projective",
+        dense_readout=True,
+        dense_tiebreak=0.5,
+    )
+    runs = {
+        "pointer": TINY.model_copy(
+            update={
+                "model": pointer,
+                "pointer_jitter": 1.5,
+                "dense_points": 4,
+                "ema_decay": 0.9,
+                "ema_warmup": True,
+            }
+        ),
+        "fig3": TINY,
+    }
+    for name, config in runs.items():
+        history = train(config, data, tmp_path / name, progress=False).history
+        keys = ["train/loss", "val/loss", "val/pixel_error"][: len(GOLDEN[name][0])]
+        got = [h[k] for h in history for k in keys]
+        assert got == pytest.approx([x for row in GOLDEN[name] for x in row], rel=1e-4), name
+        assert name == "pointer" or "val/pixel_error" not in history[0]
+
+
 def test_sampler_shards_and_skips() -> None:
     full = list(ResumableSampler(10, seed=3))
     assert sorted(full) == list(range(10))

@@ -22,6 +22,7 @@ from torch.utils.data import Subset
 
 from handeye.data.dataset import GraspSamples
 from handeye.data.shards import read_index
+from handeye.model.build import network_class
 from handeye.train.config import resolve_config
 from handeye.train.trainer import fit, train_val_split
 
@@ -39,7 +40,11 @@ def main() -> None:
     if min(index.column("steps").to_pylist()) <= a.from_end:
         raise SystemExit(f"{a.data}: --from-end {a.from_end} needs attempts of more steps")
     train_ids, val_ids, _ = train_val_split(index, config, None)
-    train, val = (GraspSamples(a.data, attempts=ids, cache=True) for ids in (train_ids, val_ids))
+    pixels = network_class(config.model).locates  # the labels the trainer gives it
+    train = GraspSamples(
+        a.data, attempts=train_ids, cache=True, pixels=pixels, dense=config.dense_points
+    )
+    val = GraspSamples(a.data, attempts=val_ids, cache=True, pixels=pixels)
     last = np.flatnonzero(train.final_step()) - a.from_end  # samples of an attempt are in t order
     success = train.labels()[last] == 1
     picked = last[~success].tolist() + last[success].tolist() * a.positive_repeat

@@ -32,9 +32,9 @@ from handeye.data.dataset import GraspSamples, pose_pixels
 from handeye.data.shards import read_records
 from handeye.data.truth import true_poses
 from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
+from handeye.model.objective import make_batch
 from handeye.model.pointer import PointerGraspNet
 from handeye.train.metrics import roc_auc
-from handeye.train.trainer import prepare_batch
 
 
 def main() -> int:
@@ -62,8 +62,7 @@ def main() -> int:
     model.eval()
     with torch.inference_mode():
         for items in loader:
-            batch = prepare_batch(items, crop, torch.device("cpu"), None)
-            assert batch.pixels is not None
+            batch = make_batch(items, crop, torch.device("cpu"), None)
             features = model.trunk(batch.images)
             v = batch.motions[:, None]
             known = batch.pixels.isfinite().all(1)

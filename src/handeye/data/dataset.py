@@ -7,7 +7,7 @@ pose at image I_t (``poses[t-1]``), p_T the pose where the gripper closed
 ``poses[-1]``). Without a closing pose the last sample (t = T) has v_T = "close now" =
 (0, 0, 0, 0, 1); with one (real data, no image at p_T) it is the last move.
 
-``GraspSamples(..., pixels=True)`` adds a fifth item: the pixel where p_T appears in
+``GraspSamples(..., pixels=True)`` fills a sample's ``pixel``: where p_T appears in
 the image, from the camera calibration a simulated record keeps in ``extra``
 (``camera_T_base``, ``intrinsics``, ``image_size``; the Google data has the first two).
 It is a training label for the ``pointer`` network's forward model only, never an input,
@@ -26,7 +26,7 @@ import zlib
 from collections import OrderedDict
 from collections.abc import Collection, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pyarrow as pa
@@ -47,14 +47,39 @@ from handeye.data.shards import (
 from handeye.data.truth import nearest_object_distances, true_poses
 from handeye.geometry import encode_motion, motion, pixels_to_plane, project
 
-Sample = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
 Source = str | Path | Sequence[str | Path]
-# frames (PNG bytes or arrays), v, label, p_T's pixel as a fraction of the image (u, v),
-# the dense targets (K, 3): pixel as a fraction of the image (u, v), target
-_Row = tuple[list[Any], NDArray[np.float32], float, NDArray[np.float32], NDArray[np.float32]]
 _NO_PIXEL = np.full(2, np.nan, np.float32)
 #: dense targets: the nearest object's distance is clipped here and scaled to [0, 1]
 DENSE_RANGE = 0.1
+
+
+class Sample(NamedTuple):
+    """One (attempt, t) of a dataset; a DataLoader batches it field by field (each with a
+    leading batch axis). ``i0``, ``it``: uint8 (3, H, W); ``v``: float32 (5,) encoded;
+    ``label``: float32 (). The pointer networks' labels, in pixels (u, v) of the stored
+    image, NaN where unknown: ``pixel`` (2,), where p_T appears (all NaN unless
+    ``GraspSamples(pixels=True)``); ``dense_pixels`` (K, 2) and ``dense_targets`` (K,),
+    K = ``GraspSamples(dense=K)``, 0 by default."""
+
+    i0: torch.Tensor
+    it: torch.Tensor
+    v: torch.Tensor
+    label: torch.Tensor
+    pixel: torch.Tensor
+    dense_pixels: torch.Tensor
+    dense_targets: torch.Tensor
+
+
+class _Attempt(NamedTuple):
+    """What a sample needs of its attempt's row: the frames (PNG bytes or decoded), the
+    motions v_t (T, 5), the label, p_T's pixel as a fraction of the image (u, v) (2,) and
+    the dense targets (K, 3): pixel as a fraction of the image (u, v), target."""
+
+    frames: list[Any]
+    motions: NDArray[np.float32]
+    label: float
+    pixel: NDArray[np.float32]
+    dense: NDArray[np.float32]
 
 
 def motions(
@@ -109,15 +134,12 @@ def final_pixel(final_pose: NDArray[np.float64], extra: dict[str, Any]) -> NDArr
 
 
 class GraspSamples(Dataset[Sample]):
-    """Every (attempt, t) of a dataset as ``(i0, it, v, label)``.
+    """Every (attempt, t) of a dataset as a :class:`Sample`.
 
-    Items: ``i0``, ``it``: uint8 ``(3, H, W)``; ``v``: float32 ``(5,)``; ``label``:
-    float32 scalar. With ``pixels=True`` a fifth, ``pixel``: float32 ``(2,)``, the pixel
-    ``(u, v)`` of p_T in the stored image (:func:`final_pixel`), NaN where unknown.
-    With ``dense=K`` (and ``pixels``) two more: ``dense_pixels`` float32 ``(K, 2)``, K
-    pixels of I_0 at least ``dense_margin`` inside its edges, and ``dense_targets``
-    ``(K,)`` (:func:`dense_targets`), NaN where unknown. With ``pixels`` an item always
-    has these seven parts, the dense ones with K = 0 rows when not asked for.
+    With ``pixels=True`` its ``pixel`` is the pixel ``(u, v)`` of p_T in the stored image
+    (:func:`final_pixel`), NaN where unknown. With ``dense=K`` (and ``pixels``) its
+    ``dense_pixels`` are K pixels of I_0 at least ``dense_margin`` inside its edges and
+    its ``dense_targets`` their targets (:func:`dense_targets`), NaN where unknown.
 
     Only the index stays in memory; an item reads its attempt's row group on demand and
     keeps the last ``lru_rows`` attempts (still PNG-encoded) in a
@@ -172,13 +194,13 @@ class GraspSamples(Dataset[Sample]):
         self._t = np.concatenate([np.arange(1, s + 1) for s in steps]) if len(steps) else steps
         self._pid = os.getpid()
         self._files: dict[str, pq.ParquetFile] = {}
-        self._lru: OrderedDict[int, _Row] = OrderedDict()
-        self._cache: list[_Row] | None = None
+        self._lru: OrderedDict[int, _Attempt] = OrderedDict()
+        self._cache: list[_Attempt] | None = None
         if cache:
             self._cache = []
             for a in range(len(steps)):
-                frames, *rest = self._read(a)
-                self._cache.append(([decode_rgb(b) for b in frames], *rest))  # type: ignore[arg-type]
+                row = self._read(a)
+                self._cache.append(row._replace(frames=[decode_rgb(b) for b in row.frames]))
 
     def __len__(self) -> int:
         return len(self._attempt)
@@ -187,21 +209,16 @@ class GraspSamples(Dataset[Sample]):
         if not -len(self) <= i < len(self):
             raise IndexError(f"GraspSamples: index {i} out of range for {len(self)} samples")
         a, t = int(self._attempt[i]), int(self._t[i])
-        frames, v, label, pixel, dense = self._row(a)
-        i0 = _chw(frames[0])
-        item = (
-            i0,
-            _chw(frames[t]),
-            torch.from_numpy(v[t - 1].copy()),
-            torch.tensor(label, dtype=torch.float32),
-        )
-        if not self.pixels:
-            return item
+        row = self._row(a)
+        i0 = _chw(row.frames[0])
         size = torch.tensor([i0.shape[2], i0.shape[1]], dtype=torch.float32)  # (W, H)
-        d = torch.from_numpy(dense)
-        return (  # type: ignore[return-value]
-            *item,
-            torch.from_numpy(pixel) * size,
+        d = torch.from_numpy(row.dense)
+        return Sample(
+            i0,
+            _chw(row.frames[t]),
+            torch.from_numpy(row.motions[t - 1].copy()),
+            torch.tensor(row.label, dtype=torch.float32),
+            torch.from_numpy(row.pixel) * size,
             d[:, :2] * size,
             d[:, 2],
         )
@@ -227,7 +244,7 @@ class GraspSamples(Dataset[Sample]):
         state["_files"], state["_lru"] = {}, OrderedDict()
         return state
 
-    def _row(self, a: int) -> _Row:
+    def _row(self, a: int) -> _Attempt:
         if self._cache is not None:
             return self._cache[a]
         if a in self._lru:
@@ -239,7 +256,7 @@ class GraspSamples(Dataset[Sample]):
             self._lru.popitem(last=False)
         return row
 
-    def _read(self, a: int) -> _Row:
+    def _read(self, a: int) -> _Attempt:
         if os.getpid() != self._pid:  # a forked worker: never share file handles
             self._pid, self._files, self._lru = os.getpid(), {}, OrderedDict()
         path = self._shards[a]
@@ -277,7 +294,7 @@ class GraspSamples(Dataset[Sample]):
                 self.dense_margin,
                 zlib.crc32(eid.encode()),
             )
-        return row["images"], v, float(row["label"]), pixel, dense
+        return _Attempt(row["images"], v, float(row["label"]), pixel, dense)
 
 
 def _chw(frame: bytes | NDArray[np.uint8]) -> torch.Tensor:

@@ -11,24 +11,30 @@ from handeye.model.checkpoint import (
     save_checkpoint,
 )
 from handeye.model.config import MODEL_PRESETS, ModelConfig
-from handeye.model.network import GraspNet, center_crop, normalize, pair, random_crop
+from handeye.model.images import center_crop, normalize, pair, random_crop
+from handeye.model.network import GraspNet
+from handeye.model.objective import Batch, Loss, Objective, make_batch
 from handeye.model.pointer import PointerGraspNet
 from handeye.model.predictor import GraspPredictor
 
 __all__ = [
     "CHECKPOINT_FORMAT_VERSION",
     "MODEL_PRESETS",
+    "Batch",
     "Checkpoint",
     "CheckpointError",
     "GraspModel",
     "GraspNet",
     "GraspPredictor",
+    "Loss",
     "ModelConfig",
+    "Objective",
     "PointerGraspNet",
     "build_model",
     "center_crop",
     "export_checkpoint",
     "load_checkpoint",
+    "make_batch",
     "normalize",
     "pair",
     "random_crop",

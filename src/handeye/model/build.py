@@ -12,11 +12,15 @@ from handeye.model.pointer import PointerGraspNet
 GraspModel = GraspNet | PointerGraspNet
 
 
+def network_class(config: ModelConfig) -> type[GraspNet] | type[PointerGraspNet]:
+    """The class of the network ``config.architecture`` names (what its samples need:
+    ``locates``)."""
+    return PointerGraspNet if config.architecture == "pointer" else GraspNet
+
+
 def build_model(config: ModelConfig) -> GraspModel:
     """The network ``config.architecture`` names, freshly initialised."""
-    if config.architecture == "pointer":
-        return PointerGraspNet(config)
-    return GraspNet(config)
+    return network_class(config)(config)
 
 
 def with_options(model: GraspModel, changes: Mapping[str, Any], where: str) -> GraspModel:

@@ -1,17 +1,19 @@
 """The grasp success network g(I_t, v_t) of the paper's Fig. 3, split at the motor input.
 
 ``trunk`` (everything before v_t joins) depends only on the images, so the servo's CEM
-scores N candidate commands with one trunk pass and one batched ``head`` call.
-Preprocessing (crop, uint8 -> float) lives here too, so that training and inference
-share one definition.
+scores N candidate commands with one trunk pass and one batched ``head`` call. Its
+objective (:meth:`GraspNet.loss`) is the success cross-entropy alone.
 """
 
 from __future__ import annotations
+
+from typing import ClassVar
 
 import torch
 from torch import Tensor, nn
 
 from handeye.model.config import IN_CHANNELS, MOTION_DIM, POOL_KERNELS, ModelConfig
+from handeye.model.objective import Batch, Loss, Objective, success_loss
 
 
 def _conv(
@@ -28,6 +30,10 @@ def _conv(
 
 class GraspNet(nn.Module):
     """g(I_t, v_t): logits of p(success | I_0, I_t, v_t)."""
+
+    #: whether the network learns where the gripper appears (its samples need the pixel
+    #: labels of ``GraspSamples(pixels=True)``): Fig. 3 does not
+    locates: ClassVar[bool] = False
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
@@ -86,51 +92,15 @@ class GraspNet(nn.Module):
         """images: (B, 6, crop, crop) float, motions: (B, 5) -> logits (B,)."""
         return self.head(self.trunk(images), motions.unsqueeze(1)).squeeze(1)
 
+    def loss(
+        self, batch: Batch, objective: Objective, generator: torch.Generator | None = None
+    ) -> Loss:
+        """The success cross-entropy on ``batch``, all of Fig. 3's objective (nothing of
+        ``objective`` applies to it; ``generator`` draws nothing)."""
+        logits = self(batch.images, batch.motions)
+        success = success_loss(logits, batch.labels)
+        return Loss(success, success, logits)
 
-def normalize(images: Tensor) -> Tensor:
-    """uint8 (..., H, W) in [0, 255] -> float32 in [-1, 1]; the one normalisation."""
-    return images.to(torch.float32, copy=True).mul_(1 / 127.5).sub_(1.0)
-
-
-def center_crop(images: Tensor, size: int) -> Tensor:
-    """(B, C, H, W) -> (B, C, size, size), the centre square (top-left on odd margins)."""
-    h, w = images.shape[-2:]
-    if size > h or size > w:
-        raise ValueError(f"crop size {size} exceeds image size {h}x{w}")
-    top, left = (h - size) // 2, (w - size) // 2
-    return images[..., top : top + size, left : left + size]
-
-
-def random_offsets(
-    b: int, h: int, w: int, size: int, generator: torch.Generator | None = None
-) -> tuple[list[int], list[int]]:
-    """One uniform (top, left) offset per sample for ``size`` crops of (h, w) images."""
-    if size > h or size > w:
-        raise ValueError(f"crop size {size} exceeds image size {h}x{w}")
-    tops = torch.randint(0, h - size + 1, (b,), generator=generator).tolist()
-    lefts = torch.randint(0, w - size + 1, (b,), generator=generator).tolist()
-    return tops, lefts
-
-
-def crop_at(images: Tensor, tops: list[int], lefts: list[int], size: int) -> Tensor:
-    """(B, C, H, W) -> (B, C, size, size) from each sample's (top, left)."""
-    return torch.stack(
-        [
-            images[i, :, t : t + size, s : s + size]
-            for i, (t, s) in enumerate(zip(tops, lefts, strict=True))
-        ]
-    )
-
-
-def random_crop(images: Tensor, size: int, generator: torch.Generator | None = None) -> Tensor:
-    """(B, C, H, W) -> (B, C, size, size), one uniform offset per sample.
-
-    Channels of a sample share the offset, so I_0 and I_t stay aligned.
-    """
-    b, _, h, w = images.shape
-    return crop_at(images, *random_offsets(b, h, w, size, generator), size)
-
-
-def pair(i0: Tensor, it: Tensor) -> Tensor:
-    """I_0 (B, 3, H, W) and I_t (B, 3, H, W) -> (B, 6, H, W), I_0 first."""
-    return torch.cat([i0, it], dim=1)
+    def pixel_errors(self, batch: Batch) -> Tensor | None:
+        """None: Fig. 3 predicts no pixel to score (validation's ``pixel_error``)."""
+        return None

@@ -3,8 +3,9 @@
 At the data one machine collects (thousands of attempts), the paper's Fig. 3 network
 does not learn where a motion v_t leads: one success bit per attempt is too weak a signal
 to teach the hand-eye mapping, and a tiled v added to local convolutions gives the
-network no easy way to point at the image location a motion ends at (BENCHMARKS.md,
-"Learning"). This network makes that mapping an explicit, separately supervised part:
+network no easy way to point at the image location a motion ends at
+(docs/notes/learning-history.md). This network makes that mapping an explicit,
+separately supervised part:
 
 ``locate``
     a forward model of the gripper in the image: from (I_0, I_t) and v, the pixel where
@@ -19,18 +20,22 @@ network no easy way to point at the image location a motion ends at (BENCHMARKS.
 
 At inference the network is g(I_0, I_t, v): images and the motion, no calibration,
 as the paper's. ``trunk`` runs the images once per observation, ``head`` scores N
-commands in one batched call (the servo's CEM), as :class:`GraspNet` does.
+commands in one batched call (the servo's CEM), as :class:`GraspNet` does. Its objective
+(:meth:`PointerGraspNet.loss`): the success cross-entropy with teacher forcing, the
+forward model's pixel error and the dense readout's error.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple, overload
+import math
+from typing import ClassVar, NamedTuple, overload
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from handeye.model.config import IN_CHANNELS, MOTION_DIM, ModelConfig
+from handeye.model.objective import Batch, Loss, Objective, masked_mean, success_loss
 
 PointerFeatures = tuple[Tensor, Tensor]  # (map (B, C, s/4, s/4), patch images (B, 3|6, s, s))
 
@@ -74,6 +79,9 @@ def patches(images: Tensor, centers: Tensor, size: int) -> Tensor:
 
 class PointerGraspNet(nn.Module):
     """g(I_0, I_t, v): logits of p(success), and the pixel v leads to."""
+
+    #: its samples need the pixel labels of ``GraspSamples(pixels=True)``
+    locates: ClassVar[bool] = True
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
@@ -211,3 +219,42 @@ class PointerGraspNet(nn.Module):
         logits = self.score(features, v, forced.unsqueeze(1)).squeeze(1)
         readout = None if dense is None else self.dense(features[1], dense)
         return PointerOutputs(logits, pixels, readout)
+
+    def loss(
+        self, batch: Batch, objective: Objective, generator: torch.Generator | None = None
+    ) -> Loss:
+        """The success cross-entropy of the patches at the predicted pixels, where a
+        ``pointer_teacher`` fraction of the samples (drawn with ``generator``) read it at
+        p_T's true pixel instead, moved by ``pointer_jitter`` pixels of noise (where the
+        pixel is known); plus ``pointer_weight`` times the forward model's squared pixel
+        error at p_T and, with dense targets, ``dense_weight`` times the dense readout's
+        squared error."""
+        x, v, y = batch.images, batch.motions, batch.labels
+        jitter = objective.pointer_jitter * 2 / self.config.crop_size  # pixels -> [-1, 1]
+        use = torch.rand(len(y), 1, generator=generator).to(x.device) < objective.pointer_teacher
+        told = batch.pixels
+        if jitter:
+            noise = torch.randn(told.shape, generator=generator).to(x.device)
+            told = told + jitter * noise
+        forced = torch.where(use, told, torch.full_like(batch.pixels, math.nan))
+        where, known = None, None
+        if batch.dense_pixels.shape[1]:
+            known = batch.dense_targets.isfinite() & batch.dense_pixels.isfinite().all(-1)
+            where = torch.where(known[..., None], batch.dense_pixels, 0.0)
+        out = self(x, v, forced, where)
+        aux: Tensor | float = 0.0
+        if out.dense is not None and known is not None:
+            aux = objective.dense_weight * masked_mean(
+                out.dense.float() - batch.dense_targets, known
+            )
+        truth = batch.pixels[:, None]
+        seen = truth.isfinite().all(-1, keepdim=True)
+        aux = aux + objective.pointer_weight * masked_mean(out.pixels.float() - truth, seen)
+        success = success_loss(out.logits, y)
+        return Loss(success + aux, success, out.logits)
+
+    def pixel_errors(self, batch: Batch) -> Tensor:
+        """(B,) how many crop pixels the forward model's pixel of p_T lies from its label
+        (NaN where unknown): validation's ``pixel_error``."""
+        predicted = self.locate(self.trunk(batch.images), batch.motions[:, None])
+        return ((predicted[:, 0] - batch.pixels) * self.config.crop_size / 2).norm(dim=1)

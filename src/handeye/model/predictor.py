@@ -37,7 +37,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 from handeye.model.build import GraspModel, with_options
 from handeye.model.checkpoint import load_checkpoint
 from handeye.model.config import MOTION_DIM, ModelConfig
-from handeye.model.network import center_crop, normalize, pair
+from handeye.model.images import center_crop, normalize, pair
 from handeye.model.pointer import PointerFeatures
 
 Inference = Literal["auto", "reference", "fp32", "bf16"]

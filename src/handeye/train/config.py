@@ -19,15 +19,18 @@ from typing import Any
 
 from pydantic import Field, model_validator
 
-from handeye.config import Config, config_over, drop_retired, preset_config
+from handeye.config import config_over, drop_retired, preset_config
 from handeye.model.config import MODEL_PRESETS, ModelConfig
 from handeye.model.config import RETIRED_KEYS as RETIRED_MODEL_KEYS
+from handeye.model.objective import Objective
 
 TRAIN_FORMAT_VERSION = 1
 
 
-class TrainConfig(Config):
-    """Everything that decides a training run (written as ``config.json`` beside it)."""
+class TrainConfig(Objective):
+    """Everything that decides a training run (written as ``config.json`` beside it): the
+    network's objective (the fields of :class:`~handeye.model.objective.Objective`), the
+    optimizer, the data and the schedule."""
 
     name: str = "custom"  # the preset it came from, for messages and run records
     model: ModelConfig
@@ -46,21 +49,6 @@ class TrainConfig(Config):
     #: than keeping its untrained start; a fit from ``init``'s trained weights averages
     #: with them at ``ema_decay`` from the first step
     ema_warmup: bool = False
-    #: pointer networks: the weight of the forward model's loss (squared error of the
-    #: predicted pixel of p_T, in crop coordinates [-1, 1]) beside the success loss
-    pointer_weight: float = Field(default=1.0, ge=0)
-    #: pointer networks: the fraction of training samples whose success head reads the
-    #: patch at the true pixel of p_T instead of the predicted one (teacher forcing)
-    pointer_teacher: float = Field(default=0.5, ge=0, le=1)
-    #: pointer networks: the standard deviation in pixels, per axis, of Gaussian noise
-    #: added to the true pixel a teacher-forced sample's success head reads, so that the
-    #: head learns to score where the forward model may point, not only the exact pixel
-    pointer_jitter: float = Field(default=0.0, ge=0)
-    #: pointer networks with ``model.dense_readout``: K pixels of each I_0 whose patch's
-    #: dense readout learns the distance from the table point under it to the nearest
-    #: object (simulator ground truth, a training aid), and that loss's weight
-    dense_points: int = Field(default=0, ge=0)
-    dense_weight: float = Field(default=1.0, ge=0)
     seed: int = 0
     # validation split: None = the highest robot id when there are >= 2 robots
     val_robots: list[int] | None = None

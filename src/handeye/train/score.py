@@ -33,8 +33,9 @@ class ShuffledMotions(Dataset[Sample]):
         return len(self.data)
 
     def __getitem__(self, i: int) -> Sample:
-        i0, it, _, label = self.data[i][:4]
-        return i0, it, self.data[int(self.order[i])][2], label
+        sample = self.data[i]
+        unknown = torch.full_like(sample.pixel, float("nan"))
+        return sample._replace(v=self.data[int(self.order[i])].v, pixel=unknown)
 
     def final_step(self) -> NDArray[np.bool_]:
         return self.data.final_step()
@@ -80,11 +81,11 @@ def score_many(
     for checkpoint in checkpoints:
         path = resolve_checkpoint(checkpoint)
         model = load_checkpoint(path).model
-        key = (model.config.image_size, model.config.architecture == "pointer")
+        key = (model.config.image_size, model.locates)
         if key not in loaded:
-            size, pointer = key
+            size, locates = key
             cache = frames * size * size * 3 <= cache_mb * 2**20
-            samples = GraspSamples(data, cache=cache, pixels=pointer)
+            samples = GraspSamples(data, cache=cache, pixels=locates)
             moving = np.flatnonzero(~samples.final_step())
             order = np.arange(len(samples))
             order[moving] = np.random.default_rng(seed).permutation(moving)

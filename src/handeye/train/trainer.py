@@ -1,5 +1,6 @@
 """The one trainer: fits g(I_t, v_t) to grasp samples, with validation, checkpoints and
-exact resume.
+exact resume. Each step minimises the network's own loss (``loss`` of
+:mod:`handeye.model.objective`'s batch); the trainer knows no architecture.
 
 A run directory holds ``config.json`` (resolved :class:`TrainConfig`, format versions,
 data summary), ``splits.json`` (train/val episode ids), ``last.pt`` and ``best.pt``
@@ -12,7 +13,7 @@ epoch), so a resumed run skips exactly the batches it had seen and continues as 
 uninterrupted.
 
 Multi-GPU: launched by ``torchrun`` (``WORLD_SIZE``/``RANK``/``LOCAL_RANK`` set), the
-model is wrapped in DDP and each rank reads its shard of the permutation (the same
+network's loss is wrapped in DDP and each rank reads its shard of the permutation (the same
 split as ``DistributedSampler``, which cannot start mid-epoch); rank 0 validates,
 logs and writes checkpoints. bfloat16 autocast is used on CUDA when ``amp`` is set.
 """
@@ -35,7 +36,6 @@ from numpy.typing import NDArray
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeRemainingColumn
 from torch import nn
-from torch.nn.functional import binary_cross_entropy_with_logits
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torch.utils.data import DataLoader, Dataset, Sampler
 
@@ -51,7 +51,7 @@ from handeye.data.dataset import (
 )
 from handeye.data.shards import read_index
 from handeye.errors import HandeyeError
-from handeye.model.build import GraspModel, build_model
+from handeye.model.build import GraspModel, build_model, network_class
 from handeye.model.checkpoint import (
     CHECKPOINT_FORMAT_VERSION,
     Checkpoint,
@@ -59,8 +59,7 @@ from handeye.model.checkpoint import (
     resolve_checkpoint,
     save_checkpoint,
 )
-from handeye.model.network import crop_at, normalize, pair, random_offsets
-from handeye.model.pointer import PointerGraspNet
+from handeye.model.objective import Batch, Loss, Objective, make_batch
 from handeye.progress import Bar
 from handeye.train.config import TRAIN_FORMAT_VERSION, TrainConfig, stored_config
 from handeye.train.metrics import classification_metrics, log_loss, roc_auc
@@ -145,109 +144,37 @@ def _device(d: _Dist, device: str | None) -> torch.device:
     return torch.device("cpu")
 
 
-@dataclass
-class Batch:
-    """Network inputs: images (B, 6, crop, crop) float, motions (B, 5), labels (B,), and
-    for pointer networks the pixel of p_T (B, 2) in the crop's [-1, 1] coordinates (NaN
-    where the data has no calibration), else None; then also the dense targets' pixels
-    (B, K, 2) in the same coordinates and the targets (B, K); K may be 0."""
+class _Objective(nn.Module):
+    """A network's own loss (``net.loss``) as a module's forward: what DDP wraps, since it
+    syncs the gradients of what its wrapper's forward computed."""
 
-    images: torch.Tensor
-    motions: torch.Tensor
-    labels: torch.Tensor
-    pixels: torch.Tensor | None = None
-    dense_pixels: torch.Tensor | None = None
-    dense_targets: torch.Tensor | None = None
+    def __init__(self, net: GraspModel) -> None:
+        super().__init__()
+        self.net = net
 
-
-def prepare_batch(
-    batch: Sequence[torch.Tensor],
-    crop: int,
-    device: torch.device,
-    generator: torch.Generator | None,
-) -> Batch:
-    """Dataset items -> network inputs: random crops with ``generator`` (training), centre
-    crops without (validation, as the predictor does), normalised, on ``device``. The
-    pixels of ``GraspSamples(pixels=True)``'s further items (p_T's, the dense targets')
-    follow the crop."""
-    i0, it, v, y = batch[:4]
-    images = pair(i0, it)
-    b, _, h, w = images.shape
-    if generator is not None:
-        tops, lefts = random_offsets(b, h, w, crop, generator)
-    else:  # the centre square, as center_crop takes it
-        tops, lefts = [(h - crop) // 2] * b, [(w - crop) // 2] * b
-    images = crop_at(images, tops, lefts, crop)
-    corner = torch.tensor([lefts, tops], dtype=torch.float32).T  # (B, 2): x, y
-    located: list[torch.Tensor | None] = [None] * 3
-    if len(batch) > 4:
-        _, _, _, _, pixel, dense_px, dense = batch
-        located = [
-            (pixel - corner) / crop * 2 - 1,
-            (dense_px - corner[:, None]) / crop * 2 - 1,
-            dense,
-        ]
-    return Batch(
-        normalize(images.to(device, non_blocking=True)),
-        v.to(device),
-        y.to(device),
-        *(None if t is None else t.to(device) for t in located),
-    )
+    def forward(
+        self, batch: Batch, objective: Objective, generator: torch.Generator | None
+    ) -> Loss:
+        return self.net.loss(batch, objective, generator)
 
 
 def train_step(
-    model: nn.Module,
+    loss_of: Callable[[Batch, Objective, torch.Generator | None], Loss],
     optimizer: torch.optim.Optimizer,
     batch: Batch,
+    objective: Objective,
     amp: bool = False,
-    pointer: tuple[float, float, float] = (1.0, 0.5, 0.0),
     generator: torch.Generator | None = None,
-    dense_weight: float = 1.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """One optimizer step on a prepared batch -> (success loss, logits (B,)), both
-    detached.
-
-    A batch with pixels trains a pointer network: ``pointer`` = (weight of the forward
-    model's squared pixel error at p_T's pixel, the teacher-forcing fraction and the
-    teacher pixel's noise in crop coordinates), see
-    :class:`TrainConfig`; dense targets add
-    ``dense_weight`` times the dense readout's squared error."""
-    x, v, y = batch.images, batch.motions, batch.labels
-    aux: torch.Tensor | float = 0.0  # the pointer's losses beside the success loss
-    with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=amp):
-        if batch.pixels is None:
-            logits = model(x, v)
-        else:
-            weight, teacher, jitter = pointer
-            use = torch.rand(len(y), 1, generator=generator).to(x.device) < teacher
-            told = batch.pixels
-            if jitter:
-                noise = torch.randn(told.shape, generator=generator).to(x.device)
-                told = told + jitter * noise
-            forced = torch.where(use, told, torch.full_like(batch.pixels, math.nan))
-            where, known = None, None
-            if batch.dense_pixels is not None and batch.dense_pixels.shape[1]:
-                assert batch.dense_targets is not None
-                known = batch.dense_targets.isfinite() & batch.dense_pixels.isfinite().all(-1)
-                where = torch.where(known[..., None], batch.dense_pixels, 0.0)
-            out = model(x, v, forced, where)
-            logits = out.logits
-            if out.dense is not None and known is not None:
-                aux = dense_weight * _masked_mean(out.dense.float() - batch.dense_targets, known)
-            truth = batch.pixels[:, None]
-            seen = truth.isfinite().all(-1, keepdim=True)
-            aux = aux + weight * _masked_mean(out.pixels.float() - truth, seen)
-    loss = binary_cross_entropy_with_logits(logits.float(), y)
+    """One optimizer step on ``batch`` of the loss ``loss_of`` gives (a network's
+    ``loss``, or the trainer's DDP-wrapped module of it; ``generator`` draws its random
+    choices) -> (success loss, logits (B,)), both detached."""
+    with torch.autocast(batch.images.device.type, dtype=torch.bfloat16, enabled=amp):
+        loss = loss_of(batch, objective, generator)
     optimizer.zero_grad(set_to_none=True)
-    (loss + aux).backward()
+    loss.total.backward()
     optimizer.step()
-    return loss.detach(), logits.detach()
-
-
-def _masked_mean(err: torch.Tensor, known: torch.Tensor) -> torch.Tensor:
-    """The sum of ``err``'s squares where ``known`` (broadcast to it) over the number of
-    known entries of ``known``: per known pixel row for a (B, 1) mask of (B, 2) errors."""
-    return torch.where(known, err, 0.0).pow(2).sum() / known.sum().clamp(min=1)
+    return loss.success.detach(), loss.logits.detach()
 
 
 def validation_metrics(
@@ -270,12 +197,12 @@ def validation_metrics(
     loader = DataLoader(data, batch_size=batch_size, shuffle=False)
     with torch.inference_mode():
         for items in loader:
-            batch = prepare_batch(items, crop, device, None)
+            batch = make_batch(items, crop, device, None)
             probs.append(torch.sigmoid(model(batch.images, batch.motions).float()).cpu().numpy())
             labels.append(batch.labels.cpu().numpy())
-            if batch.pixels is not None and isinstance(model, PointerGraspNet):
-                predicted = model.locate(model.trunk(batch.images), batch.motions[:, None])
-                errors.append(((predicted[:, 0] - batch.pixels) * crop / 2).norm(dim=1).numpy())
+            pixel_errors = model.pixel_errors(batch)
+            if pixel_errors is not None:
+                errors.append(pixel_errors.cpu().numpy())
     p = np.concatenate(probs) if probs else np.zeros(0)
     y_ = np.concatenate(labels) if labels else np.zeros(0)
     steps = getattr(data, "final_step", None)  # GraspSamples and views of one
@@ -339,7 +266,7 @@ class _Run:
 
     config: TrainConfig
     net: GraspModel
-    model: nn.Module  # ``net``, or its DDP wrapper
+    model: nn.Module  # ``net``'s loss as a module (:class:`_Objective`), or its DDP wrapper
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.LRScheduler
     crop_rng: torch.Generator
@@ -445,10 +372,10 @@ def _setup(
         if ckpt is not None:  # the checkpoint holds the average; the net trains on
             net.load_state_dict(ckpt.train_state["weights"])
             average.n_averaged.fill_(max(1, ckpt.step))  # the updates so far (warm-up)
-    model: nn.Module = net
+    model: nn.Module = _Objective(net)
     if d.world_size > 1:
         ids = [d.local_rank] if dev.type == "cuda" else None
-        model = nn.parallel.DistributedDataParallel(net, device_ids=ids)
+        model = nn.parallel.DistributedDataParallel(model, device_ids=ids)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)
     run = _Run(config, net, model, optimizer, scheduler, crop_rng, average, from_init)
@@ -529,22 +456,12 @@ def _train_epoch(run: _Run, loop: _Loop, bar: Bar) -> _Epoch:
         info="",
     )
     amp = config.amp and dev.type == "cuda"
-    jitter = config.pointer_jitter * 2 / config.model.crop_size  # pixels -> [-1, 1]
-    pointer = (config.pointer_weight, config.pointer_teacher, jitter)
     run.model.train()
     e = _Epoch()
     for items in loader:
-        batch = prepare_batch(items, config.model.crop_size, dev, run.crop_rng)
+        batch = make_batch(items, config.model.crop_size, dev, run.crop_rng)
         y = batch.labels
-        loss, logits = train_step(
-            run.model,
-            run.optimizer,
-            batch,
-            amp,
-            pointer,
-            generator=run.crop_rng,
-            dense_weight=config.dense_weight,
-        )
+        loss, logits = train_step(run.model, run.optimizer, batch, config, amp, run.crop_rng)
         if run.average is not None:
             run.average.update_parameters(run.net)
         run.step += 1
@@ -629,7 +546,7 @@ def fit(
     run_info: dict[str, Any] | None = None,
     val_groups: Mapping[str, NDArray[np.bool_]] | None = None,
 ) -> TrainResult:
-    """Train on any dataset of ``(i0, it, v, label)`` items (uint8 (3, H, W) images at
+    """Train on any dataset of :class:`~handeye.data.dataset.Sample` items (images at
     ``config.model.image_size``) and write the run to ``out_dir``.
 
     ``max_steps`` stops after that many optimizer steps in total (saving ``last.pt``),
@@ -727,9 +644,9 @@ def _sample_sets(
     cache: bool,
     side: int,
 ) -> tuple[Dataset[Sample], GraspSamples | None]:
-    """The training samples (with the pointer's labels and dense targets as the config
-    asks) and the validation samples (None without any)."""
-    pixels = config.model.architecture == "pointer"  # the forward model's labels
+    """The training samples (with the pixel labels the network needs and the dense
+    targets the config asks for) and the validation samples (None without any)."""
+    pixels = network_class(config.model).locates  # the forward model's labels
     samples = GraspSamples(
         data_dir,
         attempts=train_ids,
