@@ -272,6 +272,27 @@ def test_dense_tiebreak_prefers_the_nearest_object_among_tied_commands() -> None
     torch.testing.assert_close(probability, model.success[2].bias.expand(16))
 
 
+def test_the_predictor_keeps_the_ranking_score_apart_from_the_probability() -> None:
+    """``score`` ranks by the tie-broken head; ``probability`` is the success head's
+    probability, what the network's own forward (validation, calibration) gives."""
+    config = SMALL.model_copy(update={"dense_readout": True, "dense_tiebreak": 0.5})
+    torch.manual_seed(3)
+    model = build_model(config).eval()
+    pred = GraspPredictor(model, "m", inference="reference")
+    rng = np.random.default_rng(0)
+    i0, it = rng.integers(0, 256, (2, 36, 36, 3), dtype=np.uint8)
+    motions = rng.normal(0, [0.1, 0.1, 0.1, 0.7, 0.7], (8, 5)).astype(np.float32)
+    x = torch.from_numpy(np.concatenate([i0, it], -1)[2:34, 2:34]).permute(2, 0, 1)[None]
+    with torch.no_grad():
+        logits = model(normalize(x).expand(8, -1, -1, -1), torch.tensor(motions))
+    np.testing.assert_allclose(pred.probability(i0, it, motions), torch.sigmoid(logits), atol=1e-6)
+    assert not np.allclose(pred.score(i0, it, motions), pred.probability(i0, it, motions))
+    untied = GraspPredictor(build_model(SMALL), "m", inference="reference")  # no tie-break
+    np.testing.assert_array_equal(
+        untied.score(i0, it, motions), untied.probability(i0, it, motions)
+    )
+
+
 def test_inference_options_are_set_on_a_trained_network(tmp_path: Path) -> None:
     """``GraspPredictor.from_checkpoint(options=...)``: the weights kept, the option set
     and recorded in the version; an option that reshapes the layers is refused."""

@@ -47,7 +47,7 @@ def test_servo_trace_runs_the_servo_on_oracle_pixels(tmp_path: Path) -> None:
     out = subprocess.run([*cmd, "--oracle-pixels"], capture_output=True, text=True, check=True)
     result = json.loads(out.stdout[out.stdout.index("{") :])
     assert result["oracle_pixels"] and result["attempts"] == 1
-    assert 0 <= result["p_best_at_ceiling"] <= 1  # the ReLU head's ceiling is read
+    assert 0 <= result["score_best_at_ceiling"] <= 1  # the ReLU head's ceiling is read
 
 
 def test_servo_trace_oracle_head_closes_on_an_object() -> None:

@@ -283,9 +283,9 @@ def summary(rows: list[dict[str, Any]], ceiling: float | None) -> dict[str, Any]
             "attempts": int(m.sum()),
             "success": float(ok[m].mean()) if m.any() else None,
         }
-    best = [d["p_best"] for r in rows for d in r["decisions"] if d["p_best"] is not None]
+    best = [d["score_best"] for r in rows for d in r["decisions"] if d["score_best"] is not None]
     if best and ceiling is not None:
-        out["p_best_at_ceiling"] = float(np.mean(np.isclose(best, ceiling, rtol=0, atol=1e-6)))
+        out["score_best_at_ceiling"] = float(np.mean(np.isclose(best, ceiling, rtol=0, atol=1e-6)))
         out["ceiling"] = ceiling
     return out
 
@@ -455,8 +455,8 @@ def main() -> int:
                     "decisions": [
                         {
                             "branch": d.branch,
-                            "p_close": _num(d, "p_close"),
-                            "p_best": _num(d, "p_best"),
+                            "score_close": _num(d, "score_close"),
+                            "score_best": _num(d, "score_best"),
                         }
                         for d in att.decisions
                     ],

@@ -88,6 +88,10 @@ class GraspNet(nn.Module):
         logits: Tensor = self.joint_layers(joined.reshape(b * n, c, h, w))
         return logits.reshape(b, n)
 
+    def success_logits(self, features: Tensor, motions: Tensor) -> Tensor:
+        """The success probability's logits (B, N): :meth:`head`'s, which Fig. 3 ranks by."""
+        return self.head(features, motions)
+
     def forward(self, images: Tensor, motions: Tensor) -> Tensor:
         """images: (B, 6, crop, crop) float, motions: (B, 5) -> logits (B,)."""
         return self.head(self.trunk(images), motions.unsqueeze(1)).squeeze(1)

@@ -169,12 +169,17 @@ class PointerGraspNet(nn.Module):
         out: Tensor = self.dense_head(self.patch_layers(crops))
         return out.reshape(b, k)
 
+    def success_logits(self, features: PointerFeatures, motions: Tensor) -> Tensor:
+        """motions: (B, N, 5) -> the success probability's logits (B, N), at the predicted
+        pixels: no tie-break."""
+        return self.score(features, motions, self.locate(features, motions))
+
     def head(self, features: PointerFeatures, motions: Tensor) -> Tensor:
         """motions: (B, N, 5) -> the logits (B, N) commands are ranked by
         (:meth:`handeye.model.predictor.GraspPredictor.score`), at the predicted pixels;
         with ``dense_tiebreak`` w, of the success probability minus w times the dense
-        readout there, no longer a probability (:meth:`forward` gives the success
-        probability's logit without it)."""
+        readout there, no longer a probability (:meth:`success_logits` and :meth:`forward`
+        give the success probability's logits without it)."""
         pixels = self.locate(features, motions)
         logits = self.score(features, motions, pixels)
         w = self.config.dense_tiebreak
@@ -213,7 +218,7 @@ class PointerGraspNet(nn.Module):
         features = self.trunk(images)
         v = motions.unsqueeze(1)
         if teacher is None:  # the success probability's logit: no tie-break in it
-            return self.score(features, v, self.locate(features, v)).squeeze(1)
+            return self.success_logits(features, v).squeeze(1)
         pixels = self.locate(features, v)
         forced = torch.where(teacher.isfinite(), teacher, pixels[:, 0].detach())
         logits = self.score(features, v, forced.unsqueeze(1)).squeeze(1)

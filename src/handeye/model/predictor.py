@@ -135,27 +135,45 @@ class GraspPredictor:
     def config(self) -> ModelConfig:
         return self.model.config
 
-    def _check_image(self, name: str, image: np.ndarray) -> None:
+    def _check_image(self, what: str, name: str, image: np.ndarray) -> None:
         s = self.config.image_size
         if image.dtype != np.uint8 or image.shape != (s, s, 3):
             raise ValueError(
-                f"GraspPredictor.score: {name} must be ({s}, {s}, 3) uint8 (the model's "
+                f"GraspPredictor.{what}: {name} must be ({s}, {s}, 3) uint8 (the model's "
                 f"image_size), got {image.shape} {image.dtype}"
             )
 
     @torch.inference_mode()
     def score(self, i0: np.ndarray, it: np.ndarray, motions: np.ndarray) -> NDArray[np.float32]:
-        """i0, it: (H, W, 3) uint8; motions: (N, 5) encoded commands -> (N,) p(success)."""
-        self._check_image("i0", i0)
-        self._check_image("it", it)
+        """i0, it: (H, W, 3) uint8; motions: (N, 5) encoded commands -> (N,) the scores in
+        [0, 1] the servo and open loop rank commands by (the network's ``head``):
+        the success probability, less the dense tie-break where the network has one
+        (``dense_tiebreak``), which makes it a ranking, no longer a probability."""
+        return self._sigmoid("score", i0, it, motions, ranked=True)
+
+    @torch.inference_mode()
+    def probability(
+        self, i0: np.ndarray, it: np.ndarray, motions: np.ndarray
+    ) -> NDArray[np.float32]:
+        """As :meth:`score`, the success probability itself (N,): never tie-broken, what
+        calibration and success rates compare with (equal to :meth:`score` without a
+        tie-break)."""
+        return self._sigmoid("probability", i0, it, motions, ranked=False)
+
+    def _sigmoid(
+        self, what: str, i0: np.ndarray, it: np.ndarray, motions: np.ndarray, ranked: bool
+    ) -> NDArray[np.float32]:
+        self._check_image(what, "i0", i0)
+        self._check_image(what, "it", it)
         v = np.asarray(motions, dtype=np.float32)
         if v.ndim != 2 or v.shape[1] != MOTION_DIM or not np.all(np.isfinite(v)):
-            raise ValueError(f"GraspPredictor.score: motions must be finite (N, 5), got {v.shape}")
+            raise ValueError(f"GraspPredictor.{what}: motions must be finite (N, 5), got {v.shape}")
         if v.shape[0] == 0:
             return np.zeros(0, dtype=np.float32)
 
         features = self.features(i0, it)
-        logits = self.net.head(
+        head = self.net.head if ranked else self.net.success_logits
+        logits = head(
             features,  # type: ignore[arg-type]  # each network takes its own trunk's
             torch.from_numpy(v)[None].to(self.device, self.dtype),
         )

@@ -4,7 +4,10 @@ One decision (:func:`servo_step`): infer v* by CEM with the network g, then comp
 "close now" against v*: ``p = g(I_t, ∅) / g(I_t, v*)`` where ∅, no motion, is projected
 to the table height as every command is: the move straight down to the table that
 closing executes, a command like those the network was trained on (∅ as it is,
-(0, 0, 0, 0, 1), was measured and removed: docs/recipes.md, "Close now").
+(0, 0, 0, 0, 1), was measured and removed: docs/recipes.md, "Close now"). g here is the
+network's ranking score (:meth:`GraspScorer.score`): the success probability, or with a
+dense tie-break that probability less the tie-break, so the ratios compare what CEM
+ranked by.
 
 - ``p > close_ratio`` (0.9): close the gripper;
 - ``p <= raise_ratio`` (0.5): execute v*'s horizontal and yaw part with the gripper raised
@@ -46,8 +49,11 @@ class GraspScorer(Protocol):
     def score(
         self, i0: NDArray[np.uint8], it: NDArray[np.uint8], motions: NDArray[np.float32]
     ) -> NDArray[np.floating]:
-        """Success probabilities ``(N,)`` for ``motions`` ``(N, 5)`` (the encoding of
-        :func:`handeye.geometry.encode_motion`), given I_0 and I_t, each ``(H, W, 3)`` uint8."""
+        """Scores ``(N,)`` in [0, 1], higher is better, for ``motions`` ``(N, 5)`` (the
+        encoding of :func:`handeye.geometry.encode_motion`), given I_0 and I_t, each
+        ``(H, W, 3)`` uint8: what commands are ranked by, the success probability only
+        where the network has no tie-break
+        (:meth:`handeye.model.predictor.GraspPredictor.score` and ``probability``)."""
         ...
 
 
@@ -94,13 +100,14 @@ class ServoConfig(Config):
 class ServoStep(Decision):
     """Diagnostics of one servo decision, enough to draw the paper's Fig. 3: the rollout's
     :class:`~handeye.rollout.policy.Decision` (``branch``: ``close``, ``raise`` or
-    ``move``) and ``p``: g(I_t, ∅) / g(I_t, v*), with its two terms; ``cem``: the CEM
-    samples and scores.
+    ``move``) and ``p``: Algorithm 1's ratio g(I_t, ∅) / g(I_t, v*) of the two ranking
+    scores ``score_close`` and ``score_best`` (:meth:`GraspScorer.score`); ``cem``: the
+    CEM samples and scores.
     """
 
     p: float = float("nan")
-    p_close: float = float("nan")
-    p_best: float = float("nan")
+    score_close: float = float("nan")
+    score_best: float = float("nan")
     cem: CemResult | None = None
 
 
@@ -129,9 +136,9 @@ def servo_step(
     res = cem(score, p0, workspace, table_height, rng, search_config(config, step), allowed)
     closing = closing_pose(p0, workspace, table_height)
     descent = encode_motion((closing - p0)[None])  # ∅, projected to the table
-    p_close = float(np.asarray(scorer.score(i0, it, descent)).reshape(-1)[0])
-    p_best = res.best_score
-    p = p_close / max(p_best, 1e-12)
+    score_close = float(np.asarray(scorer.score(i0, it, descent)).reshape(-1)[0])
+    score_best = res.best_score
+    p = score_close / max(score_best, 1e-12)
     target = apply_motion(p0, res.best_motion)
     branch: Branch
     if p > config.close_ratio:
@@ -146,7 +153,7 @@ def servo_step(
         if config.move_clearance is not None:
             z = max(target[2], table_height + config.move_clearance)
             target[2] = np.clip(z, workspace.low[2], workspace.high[2])
-    return ServoStep(step, branch, p0, target, p, p_close, p_best, res)
+    return ServoStep(step, branch, p0, target, p, score_close, score_best, res)
 
 
 def search_config(config: ServoConfig, step: int) -> CemConfig:
