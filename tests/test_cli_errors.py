@@ -329,7 +329,7 @@ def test_evaluate_into_a_folder_of_another_network_at_the_same_path_is_refused(
 ) -> None:
     from handeye.cli import _claim_evaluation
     from handeye.config import ConfigError
-    from handeye.model.checkpoint import save_checkpoint
+    from handeye.model.checkpoint import load_checkpoint, save_checkpoint
     from handeye.model.config import ModelConfig
     from handeye.model.network import GraspNet
 
@@ -341,7 +341,7 @@ def test_evaluate_into_a_folder_of_another_network_at_the_same_path_is_refused(
     report = {"config": config, "checkpoint": str(path), "model_version": "an earlier network"}
     (out / "evaluation.json").write_text(json.dumps(report))
     with pytest.raises(ConfigError, match="--checkpoint differ"):
-        _claim_evaluation(out, config, str(path))
+        _claim_evaluation(out, config, load_checkpoint(path))
 
 
 def test_evaluate_refuses_a_network_option_that_reshapes_its_layers(

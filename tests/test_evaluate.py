@@ -34,6 +34,7 @@ from handeye.evaluate import (
 from handeye.evaluate.conditions import PushDuringGrasp
 from handeye.evaluate.config import PushConfig
 from handeye.evaluate.protocols import AttemptResult, Job, Session
+from handeye.model import GraspPredictor
 from handeye.rollout.policy import Action, Decision, RandomPolicy
 
 CATALOGUE = [f"obj-{i:02d}" for i in range(20)]
@@ -332,6 +333,47 @@ def test_an_interrupted_evaluation_goes_on_where_it_stopped(tmp_path: Path) -> N
     ran[:] = []
     evaluate(small_config(seed=1), None, tmp_path, runner=runner)
     assert len(ran) == 10
+
+
+def test_an_evaluation_reads_its_checkpoint_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``handeye evaluate`` (its --out check, then every job) reads the file once; each job
+    gets the loaded network, with the inference options set, to make its scorer of."""
+    import handeye.evaluate.protocols as protocols
+    import handeye.model.checkpoint as checkpoints
+    from handeye.model import MODEL_PRESETS, build_model, save_checkpoint
+
+    path = save_checkpoint(tmp_path / "cpu.pt", build_model(MODEL_PRESETS["cpu"]))
+    reads: list[object] = []
+    real = checkpoints.load_checkpoint
+
+    def counted(*args: Any, **kwargs: Any) -> checkpoints.Checkpoint:
+        reads.append(args[0])
+        return real(*args, **kwargs)
+
+    networks: list[protocols.Network | None] = []
+
+    def job(job: Job, config: EvaluationConfig, network: protocols.Network | None) -> list:
+        networks.append(network)
+        return [result(job.method, job.session.protocol, k, True, job.session.index)
+                for k in range(len(job.session.attempt_seeds))]  # fmt: skip
+
+    monkeypatch.setattr(checkpoints, "load_checkpoint", counted)
+    monkeypatch.setattr(protocols, "run_job", job)
+    argv = ["evaluate", "--checkpoint", str(path), "--methods", "servo,random"]
+    argv += ["--protocol", "with", "--attempts", "4", "--robots", "2", "--model"]
+    argv += ["dense_tiebreak=0", "--out", str(tmp_path / "out")]
+    assert main(argv) == 0
+    assert reads == [path] and len(networks) == 2  # one session, two methods: one read
+    assert networks[0] is networks[1]
+    network = networks[0]
+    reads[:] = []
+    assert main(argv) == 0  # the --out check reads the first's report: still one read
+    assert reads == [path] and len(networks) == 2  # its sessions are reused
+    assert network is not None and network.model.config.dense_tiebreak == 0.0
+    assert network.version.endswith("+dense_tiebreak=0")
+    assert isinstance(network.scorer(), GraspPredictor)
 
 
 def test_network_methods_need_a_checkpoint(tmp_path: Path) -> None:

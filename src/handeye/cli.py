@@ -15,9 +15,12 @@ import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from handeye.errors import HandeyeError
+
+if TYPE_CHECKING:
+    from handeye.model.checkpoint import Checkpoint
 
 Handler = Callable[[argparse.Namespace], int | None]
 Builder = Callable[[argparse.ArgumentParser], Handler]
@@ -700,12 +703,13 @@ def _evaluation_overrides(a: argparse.Namespace, prefix: str = "") -> dict[str, 
     return {prefix + k: v for k, v in given.items() if v is not None}
 
 
-def _claim_evaluation(out: Path, config: dict[str, Any], checkpoint: str | None) -> None:
+def _claim_evaluation(out: Path, config: dict[str, Any], checkpoint: Checkpoint | None) -> None:
     """Refuse an ``--out`` that holds an evaluation of other settings (its tables would be
-    overwritten); say so on stderr when a rerun goes on with finished sessions there."""
+    overwritten); say so on stderr when a rerun goes on with finished sessions there.
+    ``checkpoint``: the evaluated network, loaded (None when no method needs one)."""
     from handeye.config import WHERE_IT_RUNS, ConfigError, drop_retired
     from handeye.evaluate.config import RETIRED_KEYS
-    from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
+    from handeye.model.predictor import with_options_version
 
     def what(c: dict[str, Any]) -> dict[str, Any]:
         return {k: v for k, v in c.items() if k not in WHERE_IT_RUNS}
@@ -718,12 +722,13 @@ def _claim_evaluation(out: Path, config: dict[str, Any], checkpoint: str | None)
             raise ConfigError(f"{report}: not readable JSON ({e}); use another --out") from None
         # written before a switch was removed: read without it where it held today's behaviour
         stored = drop_retired(earlier.get("config", {}), RETIRED_KEYS, str(report))
-        ckpt = None if checkpoint is None else str(resolve_checkpoint(checkpoint))
-        needs = any(m in ("servo", "open-loop") for m in config.get("methods", []))
         # the same file may hold another network since (a new shipped model)
-        version = None if ckpt is None else load_checkpoint(ckpt).version
-        same_ckpt = not needs or (
-            earlier.get("checkpoint") == ckpt and earlier.get("model_version") == version
+        version = None
+        if checkpoint is not None:  # recorded with its inference options
+            version = with_options_version(checkpoint.version, config.get("model") or {})
+        same_ckpt = checkpoint is None or (
+            earlier.get("checkpoint") == str(checkpoint.path)
+            and earlier.get("model_version") == version
         )
         if what(stored) != what(config) or not same_ckpt:
             diff = sorted(
@@ -802,9 +807,14 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
             except ConfigError as e:
                 p.error(f"--model: {e}")
         config = evaluation_config(a.config, **overrides)
-        _claim_evaluation(Path(a.out), config.model_dump(mode="json"), a.checkpoint)
+        from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
+
+        needs = bool(a.checkpoint) and any(m in NEEDS_NETWORK for m in config.methods)
+        # read once: the --out check and every job use this one
+        loaded = load_checkpoint(resolve_checkpoint(a.checkpoint)) if needs else None
+        _claim_evaluation(Path(a.out), config.model_dump(mode="json"), loaded)
         with _stdout_to_stderr() if a.json else contextlib.nullcontext():
-            result = evaluate(config, a.checkpoint, a.out)
+            result = evaluate(config, loaded, a.out)
         if a.json:
             files = {k: str(v) for k, v in result.files.items()}
             rates = [r.to_dict() for r in result.rates]

@@ -21,6 +21,7 @@ from handeye.evaluate.config import (
 from handeye.evaluate.protocols import (
     AttemptResult,
     JobRunner,
+    Network,
     Rate,
     Session,
     failure_rates,
@@ -35,8 +36,8 @@ from handeye.evaluate.report import (
     differences,
     markdown_table,
 )
-from handeye.model.checkpoint import resolve_checkpoint
-from handeye.model.config import with_inference_options
+from handeye.model.build import with_options
+from handeye.model.checkpoint import Checkpoint, resolve_checkpoint
 from handeye.model.predictor import with_options_version
 from handeye.sim.objects import object_name, object_set
 
@@ -88,25 +89,30 @@ def _title(config: EvaluationConfig) -> str:
 
 def evaluate(
     config: EvaluationConfig,
-    checkpoint: str | Path | None,
+    checkpoint: str | Path | Checkpoint | None,
     out_dir: str | Path,
     runner: JobRunner | None = None,
 ) -> EvaluationResult:
     """Run ``config.methods`` under ``config.protocols`` and write the report into
-    ``out_dir``. ``checkpoint`` (file or run directory) is needed by servo and open loop.
+    ``out_dir``. ``checkpoint`` (file or run directory, or one loaded already) is needed
+    by servo and open loop; it is read once, and every job gets the loaded network.
     ``runner`` replaces the simulated jobs (tests). Each finished session goes to
     ``out_dir/jobs.jsonl`` at once; the same evaluation again into ``out_dir`` reads those
     back and runs only the rest."""
     needs = [m for m in config.methods if m in NEEDS_NETWORK]
     ckpt: str | None = None
     version: str | None = None
+    network: Network | None = None
     if needs:
         if checkpoint is None:
             raise ConfigError(f"methods {needs} need a trained network: pass a checkpoint")
         from handeye.model.checkpoint import load_checkpoint
 
-        path = resolve_checkpoint(checkpoint)
-        loaded = load_checkpoint(path)
+        if isinstance(checkpoint, Checkpoint):
+            path, loaded = checkpoint.path, checkpoint
+        else:
+            path = resolve_checkpoint(checkpoint)
+            loaded = load_checkpoint(path)
         size, cam = loaded.config.image_size, config.cell.camera
         check_image_size(
             cam.width,
@@ -115,10 +121,11 @@ def evaluate(
             images=f"{path}: cell.camera",
             fix=f"set cell.camera.width/height to {size}",
         )
-        ckpt, version = str(path), loaded.version
+        ckpt, version, model = str(path), loaded.version, loaded.model
         if config.model:  # refused here, before any job, if the network does not take it
-            with_inference_options(loaded.config, config.model, f"{path}: model options")
+            model = with_options(model, config.model, f"{path}: model options")
             version = with_options_version(version, config.model)
+        network = Network(model, version)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     catalogue = [object_name(p) for p in object_set(config.cell.objects.set)]
@@ -129,7 +136,12 @@ def evaluate(
         json.dumps([config.model_dump(mode="json"), version], sort_keys=True).encode()
     ).hexdigest()
     attempts = run_jobs(
-        make_jobs(config.methods, sessions), config, ckpt, runner, out / "jobs.jsonl", fingerprint
+        make_jobs(config.methods, sessions),
+        config,
+        network,
+        runner,
+        out / "jobs.jsonl",
+        fingerprint,
     )
     result = EvaluationResult(
         config, failure_rates(attempts, config), attempts, sessions, ckpt, version

@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from rich.progress import Progress
@@ -35,6 +35,10 @@ from handeye.ray_session import ray_session
 from handeye.robot import Bin
 from handeye.rollout.policy import Policy
 from handeye.servo.servo import GraspScorer
+
+if TYPE_CHECKING:
+    from handeye.model.build import GraspModel
+    from handeye.model.predictor import GraspPredictor
 
 _PROTOCOL_KEY = {"with": 1, "without": 2}
 
@@ -211,7 +215,21 @@ def evaluated_policy(
     )
 
 
-def run_job(job: Job, config: EvaluationConfig, checkpoint: str | None) -> list[AttemptResult]:
+@dataclass(frozen=True)
+class Network:
+    """The evaluated network, loaded once per evaluation (its inference options set) and
+    handed to every job, which makes its own scorer of it."""
+
+    model: GraspModel
+    version: str
+
+    def scorer(self) -> GraspPredictor:
+        from handeye.model.predictor import GraspPredictor
+
+        return GraspPredictor(self.model, self.version)
+
+
+def run_job(job: Job, config: EvaluationConfig, network: Network | None) -> list[AttemptResult]:
     """Run one job in a fresh simulated cell (what a worker does)."""
     from handeye.evaluate.conditions import PushDuringGrasp
     from handeye.rollout.episode import run_attempt
@@ -219,11 +237,9 @@ def run_job(job: Job, config: EvaluationConfig, checkpoint: str | None) -> list[
 
     scorer = None
     if job.method in NEEDS_NETWORK:
-        if checkpoint is None:
+        if network is None:
             raise ValueError(f"method {job.method!r} needs a checkpoint")
-        from handeye.model.predictor import GraspPredictor
-
-        scorer = GraspPredictor.from_checkpoint(checkpoint, options=config.model)
+        scorer = network.scorer()
     policy = evaluated_policy(job.method, scorer, config)
     cell = SimCell(job.session.robot_id, config.cell_config())
     if config.conditions.push is not None:
@@ -239,11 +255,11 @@ def run_job(job: Job, config: EvaluationConfig, checkpoint: str | None) -> list[
         cell.close()
 
 
-def _ray_job(job: Job, config: EvaluationConfig, checkpoint: str | None) -> list[AttemptResult]:
+def _ray_job(job: Job, config: EvaluationConfig, network: Network | None) -> list[AttemptResult]:
     import torch
 
     torch.set_num_threads(1)  # one CPU per worker: the cell and the network share it
-    return run_job(job, config, checkpoint)
+    return run_job(job, config, network)
 
 
 JobRunner = Callable[[Job], list[AttemptResult]]
@@ -252,13 +268,14 @@ JobRunner = Callable[[Job], list[AttemptResult]]
 def run_jobs(
     jobs: Sequence[Job],
     config: EvaluationConfig,
-    checkpoint: str | None,
+    network: Network | None,
     runner: JobRunner | None = None,
     journal: Path | None = None,
     fingerprint: str = "",
 ) -> list[AttemptResult]:
     """Run ``jobs`` in this process (``workers`` 0 or 1, or a custom ``runner``) or as Ray
-    tasks on ``workers`` CPUs (one cell per task); results in job order.
+    tasks on ``workers`` CPUs (one cell per task, ``network`` sent to the cluster once);
+    results in job order.
 
     ``journal``: a JSON-lines file that gets each job's attempts as soon as the job ends;
     jobs already there under the same ``fingerprint`` (what makes the results what they
@@ -287,7 +304,7 @@ def run_jobs(
             progress.advance(bar)
 
         if runner is not None or config.workers <= 1:
-            run = runner or (lambda job: run_job(job, config, checkpoint))
+            run = runner or (lambda job: run_job(job, config, network))
             for i in todo:
                 finish(i, run(jobs[i]))
         elif todo:
@@ -296,7 +313,8 @@ def run_jobs(
             address = config.ray_address or None
             with ray_session(address, num_cpus=config.workers):  # no worker output here
                 remote = ray.remote(num_cpus=1)(_ray_job)
-                index = {remote.remote(jobs[i], config, checkpoint): i for i in todo}
+                shared = ray.put(network)  # one copy of the weights for every task
+                index = {remote.remote(jobs[i], config, shared): i for i in todo}
                 pending = list(index)
                 while pending:
                     done, pending = ray.wait(pending, num_returns=1)
