@@ -8,10 +8,10 @@ rectangle with the fingers along its longer edges (closing across the short side
 
 Segmentation: on a graph whose edges join touching voxels, graph-based segmentation with
 uniform edge weights reduces to connected components, so we label the 26-connected
-components of the occupancy grid with ``scipy.ndimage.label``. Measured on a 100x100x60
-grid with 15 boxes (2 CPU cores): scipy 6.7 ms, scikit-image ``measure.label`` 121 ms
-(6 ms on the sparser surface-only grid), networkx (building the graph, then
-``connected_components``) 860 ms; all three find the same components.
+components of the occupancy grid with ``scipy.ndimage.label``: of scikit-image's
+``measure.label`` and networkx (building the graph, then ``connected_components``), which
+find the same components, it was the fastest (docs/notes/speed-history.md, "Moved from
+docstrings").
 
 Top-to-bottom split: within a cluster, each x-y column keeps its highest occupied voxel
 (a height map); neighbouring columns (8-neighbourhood) belong to the same object when their
@@ -50,8 +50,7 @@ class HandEngConfig(Config):
 
     voxel_size: float = Field(default=0.01, gt=0.0)
     """About the depth camera's point spacing on the bin, or coarser: finer voxels break an
-    object's surface into rows of points that no longer touch (measured: 5 mm voxels with a
-    5 mm point spacing split one box into up to five pieces; 7.5 mm and 10 mm do not)."""
+    object's surface into rows of points that no longer touch, and one box into pieces."""
     min_height: float = Field(default=0.008, ge=0.0)
     """Points less than this above the table are the bin floor and are dropped."""
     max_height: float = Field(default=0.3, gt=0.0)

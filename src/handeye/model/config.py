@@ -25,12 +25,10 @@ the paper, each difference with its measurement: docs/recipes.md):
     cell per 8 input pixels, finer than the paper's one per 17.5 (27 cells over 472).
 
 The side 64 was chosen on Fig. 3, when it was the ``cpu`` preset and cropped 64 of 72,
-by measurement against 48 and 96 crops of the same 4,000 attempts
+by measurement against 48 and 96 crops of the same attempts
 (``benchmarks/diagnostics/resolution.py``; docs/notes/learning-history.md, "The cpu
-preset's resolution"): 48 lost validation quality (best val loss 0.343 against the base
-rate's 0.347, AUC 0.59); 96 gained a little over 64 (0.321 against 0.325, AUC 0.69
-against 0.66, within one run's epoch-to-epoch swing) at 2.8x the training cost per image
-(67 against 187 images/s on 2 CPU cores).
+preset's resolution"): 48 lost validation quality; 96 gained little over 64, within one
+run's epoch-to-epoch swing, at a much higher training cost per image.
 
 Every preset feeds the network dx, dy, dz divided by ``motion_scale`` (0.1 m): Fig. 3's
 motor FC and the pointer network's forward model alike. The translation, which decides
@@ -156,8 +154,9 @@ class ModelConfig(Config):
 
 MODEL_PRESETS: dict[str, ModelConfig] = {
     "paper": ModelConfig(image_size=PAPER_IMAGE_SIZE, crop_size=472, pool_strides=(3, 3, 2)),
-    # the cpu preset's network (BENCHMARKS.md, "Learning": measured against cpu-fig3);
-    # its dense readout breaks the success head's ties ("The dense readout in the preset")
+    # the cpu preset's network (measured against cpu-fig3: docs/recipes.md, "Network");
+    # its dense readout breaks the success head's ties (docs/notes/learning-history.md,
+    # "The dense readout in the preset")
     "cpu": ModelConfig(
         architecture="pointer",
         image_size=CPU_IMAGE_SIZE,

@@ -13,9 +13,9 @@ Four inference paths, one architecture and one checkpoint format:
     1e-5 of the reference.
 ``bf16``
     as ``fp32`` with bfloat16 weights and activations (the convolutions accumulate in
-    float32): probabilities within 0.01 of the reference (at most 1.3e-3 measured with
-    the ``train10k`` checkpoint on collected images; the error grows with the logits'
-    magnitude), 2-3.7x the reference's servo rate on a CPU with AMX (BENCHMARKS.md).
+    float32): probabilities within 0.01 of the reference (the tests' bound; the error
+    grows with the logits' magnitude), faster than the reference on a CPU with AMX
+    (BENCHMARKS.md, "Servo controller").
 ``auto`` (default)
     ``bf16`` where the device computes bfloat16 natively (a CPU with AVX512-BF16 or AMX,
     a CUDA device that supports it), ``fp32`` elsewhere (emulated bfloat16 is slower).

@@ -134,20 +134,20 @@ def _tiny() -> ReproduceConfig:
 
 
 def _cpu() -> ReproduceConfig:
-    """A 2-core machine in under 2 hours: a random round of 16,000 attempts, then the
-    paper's 4 refits with 500 servo attempts each; the paper's evaluation sizes (100 with,
-    4 x 30 without replacement).
+    """Sized for a 2-core machine (its wall time: README.md): a random round of 16,000
+    attempts, then the paper's 4 refits with 500 servo attempts each; the paper's
+    evaluation sizes (100 with, 4 x 30 without replacement).
 
-    Where it differs from the paper's recipe, each measured (BENCHMARKS.md, "Learning"):
+    Where it differs from the paper's recipe, each measured (docs/recipes.md):
     the pointer network instead of Fig. 3 (``handeye.model.pointer``), with the dense
     readout trained on the simulator's distances to the nearest object (a training aid,
     ``train.dense_points``) and breaking the success head's ties at inference
     (``model.dense_tiebreak``); 14,000 of the random attempts close in on one point
     with T = 3 (short moves down to the table, like the servo's) and 2,000 make the
     default policy's uniform jumps with T = 3, instead of uniform jumps with T = 2
-    throughout; 89% of the attempts random instead of half (the
-    network's AUC still rises from 4,000 to 16,000 random attempts, the servo rounds cost
-    the most time per attempt); the saved weights are a moving average of the trained
+    throughout; 89% of the attempts random instead of half (the network's AUC still
+    rises with more random attempts, and the servo rounds cost the most time per attempt);
+    the saved weights are a moving average of the trained
     ones, warmed up (``train.ema_decay``, ``train.ema_warmup``); each refit starts from
     the previous network and takes one epoch (the first fit takes 5); and every robot's
     data is trained on (validation holds out 2% of the objects), as the paper evaluated

@@ -29,7 +29,8 @@ def no_probe(phase: str, n: int) -> AbstractContextManager[object]:
 class Client(BulletClient):
     """A PyBullet client in its own physics server (``DIRECT``) that binds each PyBullet
     function to itself once, on first use: the base class makes a new
-    ``functools.partial`` on every call, some 2,000 calls an attempt (3% of its time)."""
+    ``functools.partial`` on every call, a cost an attempt's many calls add up
+    (docs/notes/speed-history.md, "Moved from docstrings")."""
 
     def __init__(self) -> None:
         super().__init__(connection_mode=pybullet.DIRECT)

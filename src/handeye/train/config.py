@@ -56,8 +56,8 @@ class TrainConfig(Objective):
     val_objects: list[str] | float = 0.05
     num_workers: int = Field(default=0, ge=0)  # DataLoader worker processes
     # decode every image up front when the decoded dataset fits in this many MiB (0 =
-    # never): streaming reads and decodes each sample's attempt, about 1-2 ms per sample
-    # on a 2-core CPU, a sixth of a cpu-preset training step; cached epochs cost nothing
+    # never): streaming reads and decodes each sample's attempt on every read, a cost
+    # beside each training step's; cached epochs decode nothing
     cache_mb: int = Field(default=1024, ge=0)
     amp: bool = True  # bfloat16 autocast; only ever used on CUDA
     checkpoint_every: int = Field(default=0, ge=0)  # steps between "last" saves; 0 = epochs
