@@ -272,6 +272,32 @@ def test_dense_tiebreak_prefers_the_nearest_object_among_tied_commands() -> None
     torch.testing.assert_close(probability, model.success[2].bias.expand(16))
 
 
+def test_the_tie_break_reads_each_patch_once_with_the_same_numbers() -> None:
+    """The success head and the dense readout share one read of each patch: the ranking
+    score is exactly what reading it twice gives, on the image and off it (where the
+    success head reads the clamped patch, still partly on the image with patches half
+    its size, and the readout the one past the edge)."""
+    config = SMALL.model_copy(
+        update={"dense_readout": True, "dense_tiebreak": 0.5, "patch_size": 16}
+    )
+    torch.manual_seed(4)
+    model = build_model(config).eval()
+    x, v = torch.randn(2, 6, 32, 32), torch.randn(2, 16, 5)
+    locate = model.locate
+    for scale in (1.0, 8.0):  # the pixels as predicted (on the image); some pushed off it
+        model.locate = lambda f, m, k=scale: locate(f, m) * k  # type: ignore[method-assign]
+        with torch.no_grad():
+            features = model.trunk(x)
+            pixels = model.locate(features, v)
+            twice = torch.sigmoid(model.score(features, v, pixels)) - 0.5 * model.dense(
+                features[1], pixels
+            )
+            expected = torch.logit(twice.clamp(1e-6, 1 - 1e-6))
+            got = model.head(features, v)
+        assert (pixels.abs().max() > 1.2) == (scale > 1)
+        torch.testing.assert_close(got, expected, rtol=0, atol=0)
+
+
 def test_the_predictor_keeps_the_ranking_score_apart_from_the_probability() -> None:
     """``score`` ranks by the tie-broken head; ``probability`` is the success head's
     probability, what the network's own forward (validation, calibration) gives."""

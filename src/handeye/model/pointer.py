@@ -149,25 +149,36 @@ class PointerGraspNet(nn.Module):
 
     def score(self, features: PointerFeatures, motions: Tensor, pixels: Tensor) -> Tensor:
         """Logits (B, N) of the patches at ``pixels`` (B, N, 2) with each motion's yaw."""
-        _, i0 = features
-        b, n = motions.shape[:2]
-        where = pixels.clamp(-1.2, 1.2).reshape(b * n, 2)
-        crops = patches(i0.repeat_interleave(n, 0), where, self.config.patch_size)
-        joined = torch.cat([self.patch_layers(crops), motions[..., 3:].reshape(b * n, 2)], 1)
-        out: Tensor = self.success(joined)
-        return out.reshape(b, n)
+        patch = self._patch_features(features[1], pixels.clamp(-1.2, 1.2))
+        return self._success(patch, motions)
 
     def dense(self, i0: Tensor, pixels: Tensor) -> Tensor:
         """i0: (B, 3, s, s) normalised; pixels: (B, K, 2) in [-1, 1] -> (B, K): the dense
         readout of the I_0 patches there (training only; needs ``dense_readout``)."""
+        return self._readout(self._patch_features(i0, pixels), pixels.shape[1])
+
+    def _patch_features(self, images: Tensor, pixels: Tensor) -> Tensor:
+        """images: (B, C, s, s); pixels: (B, N, 2) -> (B * N, F): the patch layers' output
+        for the patches there."""
+        b, n = pixels.shape[:2]
+        crops = patches(
+            images.repeat_interleave(n, 0), pixels.reshape(b * n, 2), self.config.patch_size
+        )
+        out: Tensor = self.patch_layers(crops)
+        return out
+
+    def _success(self, patch: Tensor, motions: Tensor) -> Tensor:
+        """The success head on patch features (B * N, F) with each motion's yaw -> (B, N)."""
+        b, n = motions.shape[:2]
+        out: Tensor = self.success(torch.cat([patch, motions[..., 3:].reshape(b * n, 2)], 1))
+        return out.reshape(b, n)
+
+    def _readout(self, patch: Tensor, n: int) -> Tensor:
+        """The dense readout on patch features (B * N, F) -> (B, N)."""
         if self.dense_head is None:
             raise ValueError("PointerGraspNet.dense: the config has dense_readout off")
-        b, k = pixels.shape[:2]
-        crops = patches(
-            i0.repeat_interleave(k, 0), pixels.reshape(b * k, 2), self.config.patch_size
-        )
-        out: Tensor = self.dense_head(self.patch_layers(crops))
-        return out.reshape(b, k)
+        out: Tensor = self.dense_head(patch)
+        return out.reshape(-1, n)
 
     def success_logits(self, features: PointerFeatures, motions: Tensor) -> Tensor:
         """motions: (B, N, 5) -> the success probability's logits (B, N), at the predicted
@@ -181,11 +192,19 @@ class PointerGraspNet(nn.Module):
         readout there, no longer a probability (:meth:`success_logits` and :meth:`forward`
         give the success probability's logits without it)."""
         pixels = self.locate(features, motions)
-        logits = self.score(features, motions, pixels)
         w = self.config.dense_tiebreak
         if not w:
-            return logits
-        p = torch.sigmoid(logits.float()) - w * self.dense(features[1], pixels).float()
+            return self.score(features, motions, pixels)
+        where = pixels.clamp(-1.2, 1.2)
+        patch = self._patch_features(features[1], where)
+        logits = self._success(patch, motions)
+        # one read of each patch serves both heads, unless a pixel lay off the image,
+        # where the success head reads the clamped patch and the readout does not
+        same = torch.equal(where, pixels)
+        readout = (
+            self._readout(patch, motions.shape[1]) if same else self.dense(features[1], pixels)
+        )
+        p = torch.sigmoid(logits.float()) - w * readout.float()
         return torch.logit(p.clamp(1e-6, 1 - 1e-6)).to(logits.dtype)
 
     @overload
