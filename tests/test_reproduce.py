@@ -36,13 +36,50 @@ def test_presets_validate_and_errors_name_the_field() -> None:
         reproduce_config("huge")
 
 
+#: the settings a recipe's size is made of (leaf names): all ``tiny`` may set otherwise
+#: than ``cpu``; seeds are data, ``workers`` where it runs
+SIZES = {
+    "name", "robots", "image_size", "crop_size", "filters", "fc_units", "patch_size",
+    "epochs", "refit_epochs", "batch_size", "val_objects", "cache_mb", "width", "height",
+    "per_bin", "attempts", "steps", "session_attempts", "objects", "repetitions",
+    "windows", "fractions", "workers", "seed",
+}  # fmt: skip
+
+
+def _switches(node: object, key: str = "") -> dict[str, object]:
+    """Every setting of a config dump but its sizes, by dotted key; the rounds as the
+    sequence of their kinds (policy and approach, repeats merged)."""
+    if key.endswith("rounds") and isinstance(node, list):
+        kinds = [(r["policy"], r["random_approach"]) for r in node]
+        return {key: [k for i, k in enumerate(kinds) if i == 0 or kinds[i - 1] != k]}
+    if isinstance(node, dict):
+        out: dict[str, object] = {}
+        for k, v in node.items():
+            if k not in SIZES:
+                out |= _switches(v, f"{key}.{k}" if key else k)
+        return out
+    return {key: node}
+
+
+def test_tiny_is_the_cpu_recipe_scaled_down() -> None:
+    """CI's recipe runs every switch the shipped one sets, set the same way."""
+    cpu, tiny = (_switches(reproduce_config(n).model_dump(mode="json")) for n in ("cpu", "tiny"))
+    assert tiny == cpu
+    on = {k for k, v in cpu.items() if v not in (None, False, 0, 0.0, "", [], {})}
+    shipped = {"loop.train.model.architecture", "loop.train.model.forward_model"}
+    shipped |= {"loop.train.model.dense_readout", "loop.train.model.dense_tiebreak"}
+    shipped |= {"loop.train.dense_points", "loop.train.pointer_jitter", "loop.train.ema_decay"}
+    shipped |= {"loop.train.ema_warmup", "loop.warm_start", "loop.rounds"}
+    assert shipped <= on
+
+
 def images(report: str) -> list[str]:
     return re.findall(r"!\[[^]]*\]\(([^)]+)\)", report)
 
 
 @pytest.mark.sim
 @pytest.mark.ray
-@pytest.mark.slow  # about 30 s on 2 cores: Ray's start, two collection rounds, 5 evaluations
+@pytest.mark.slow  # about 30 s on 2 cores: Ray's start, three collection rounds, 5 evaluations
 def test_tiny_reproduce_passes_every_stage_and_continues(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -50,7 +87,7 @@ def test_tiny_reproduce_passes_every_stage_and_continues(
     assert main(["reproduce", "--preset", "tiny", "--out", str(out)]) == 0
     assert f"report: {out / 'report.md'}" in capsys.readouterr().out
     summary = json.loads((out / "loop" / "summary.json").read_text())
-    assert [row["round"] for row in summary] == [0, 1, "final"]
+    assert [row["round"] for row in summary] == [0, 1, 2, "final"]
     table1 = json.loads((out / "table1" / "evaluation.json").read_text())
     assert table1["checkpoint"] == str(out / "loop" / "models" / "final" / "best.pt")
     rows = {(r["method"], r["column"]): r for r in table1["rates"]}

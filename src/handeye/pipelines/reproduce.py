@@ -33,18 +33,19 @@ from handeye.config import (
     Config,
     check_image_size,
     claim_directory,
+    config_over,
     merge,
     preset_config,
 )
 from handeye.evaluate.config import REPORT_SEEDS, EvaluationConfig, Protocol
 from handeye.evaluate.evaluation import evaluate
 from handeye.evaluate.study import PAPER_FRACTIONS, StudyConfig, data_study, fraction_name
-from handeye.model.config import ModelConfig, with_inference_options
+from handeye.model.config import with_inference_options
 from handeye.pipelines.loop import LoopConfig, RoundSpec, loop_config, run_loop, schedule
 from handeye.pipelines.servo import run_servo
 from handeye.ray_session import ray_session
 from handeye.sim.config import CellConfig, square_camera
-from handeye.train.config import TrainConfig, resolve_config
+from handeye.train.config import resolve_config
 
 REPRODUCE_FORMAT_VERSION = 1
 
@@ -98,39 +99,46 @@ class ReproduceConfig(Config):
         )
 
 
+#: what ``tiny`` changes of the ``cpu`` recipe: sizes alone (``tests/test_reproduce.py``
+#: checks that every other setting is the ``cpu`` recipe's)
+_TINY_SIZES: dict[str, Any] = {
+    "name": "tiny",
+    "loop.robots": 2,
+    # the cpu recipe's rounds, a few attempts each, with T = 3
+    "loop.rounds": [
+        {"attempts": 2, "steps": 3, "policy": "random", "random_approach": 0.5},
+        {"attempts": 1, "steps": 3, "policy": "random"},
+        {"attempts": 2, "steps": 3, "policy": "servo"},
+    ],
+    "loop.cell.camera": square_camera(32),
+    "loop.cell.objects.per_bin": 2,
+    "loop.train.name": "tiny",
+    "loop.train.model.image_size": 32,
+    "loop.train.model.crop_size": 32,
+    "loop.train.model.filters": 8,
+    "loop.train.model.fc_units": 8,
+    "loop.train.model.patch_size": 8,
+    "loop.train.epochs": 1,
+    "loop.train.batch_size": 8,
+    "loop.train.val_objects": 0.0,  # a held-out object would leave too few attempts
+    "evaluation": {
+        "robots": 1,
+        "attempt": {"steps": 2},
+        "cell": {"camera": square_camera(32)},
+        "with_replacement": {"attempts": 2, "session_attempts": 2, "objects": 2},
+        "without_replacement": {"repetitions": 1, "attempts": 2, "objects": 2, "windows": [1, 2]},
+    },
+    "fractions": [0.5, 1.0],
+}
+
+
 def _tiny() -> ReproduceConfig:
-    """A few attempts of every stage on 32x32 images with an 8-filter pointer network (CI)."""
-    model = ModelConfig(
-        architecture="pointer", image_size=32, crop_size=32, filters=8, fc_units=8, patch_size=8
-    )
-    train = TrainConfig(
-        name="tiny", model=model, epochs=1, batch_size=8, val_robots=[], val_objects=0.0
-    )
-    camera = square_camera(model.image_size)
-    return ReproduceConfig(
-        name="tiny",
-        loop=LoopConfig(
-            robots=2,
-            rounds=schedule(4, refits=1, last_steps=3),
-            cell=CellConfig(camera=camera, objects={"per_bin": 2}),
-            train=train,
-        ),
-        evaluation=EvaluationConfig.model_validate(
-            {
-                "robots": 1,
-                "attempt": {"steps": 2},
-                "cell": {"camera": camera},
-                "with_replacement": {"attempts": 2, "session_attempts": 2, "objects": 2},
-                "without_replacement": {
-                    "repetitions": 1,
-                    "attempts": 2,
-                    "objects": 2,
-                    "windows": (1, 2),
-                },
-            }
-        ),
-        fractions=(0.5, 1.0),
-    )
+    """The ``cpu`` recipe scaled down, for CI: every switch it sets set the same way (the
+    pointer network with the projective forward model, the dense readout and its
+    tie-break, teacher jitter, the warmed-up moving average, warm-started one-epoch
+    refits, closing-in and uniform random rounds before the servo's) at the sizes of
+    :data:`_TINY_SIZES`, which run every stage in seconds."""
+    return config_over(ReproduceConfig, _cpu().model_dump(), None, _TINY_SIZES, where="tiny")
 
 
 def _cpu() -> ReproduceConfig:
