@@ -681,6 +681,7 @@ class _Fleet:
             self.shards += reply
             self._written(k, len(self.pending[k]))
             ray.kill(self.actors.pop(k))
+            self.starting.pop(k, None)  # answered before its close, in any case
             return
         self.labels[i] = reply.label
         self.shards += reply.shards
