@@ -66,14 +66,21 @@ def test_batched_scoring_equals_one_at_a_time() -> None:
     assert batched.std() > 0  # the commands are told apart
 
 
+def _observation(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, torch.Tensor]:
+    """I_0, I_t (36, 36, 3) uint8, ``n`` motions (n, 5), and the pair's centre 32-pixel
+    crop (1, 6, 32, 32) uint8 as the predictor cuts it for ``SMALL``."""
+    rng = np.random.default_rng(0)
+    i0, it = rng.integers(0, 256, (2, 36, 36, 3), dtype=np.uint8)
+    motions = rng.normal(0, [0.1, 0.1, 0.1, 0.7, 0.7], (n, 5)).astype(np.float32)
+    x = torch.from_numpy(np.concatenate([i0, it], -1)[2:34, 2:34]).permute(2, 0, 1)[None]
+    return i0, it, motions, x
+
+
 def test_predictor_scores_the_pointer_network_like_the_module() -> None:
     torch.manual_seed(1)
     model = build_model(SMALL).eval()
     pred = GraspPredictor(model, "m", inference="fp32")
-    rng = np.random.default_rng(0)
-    i0, it = rng.integers(0, 256, (2, 36, 36, 3), dtype=np.uint8)
-    motions = rng.normal(0, [0.1, 0.1, 0.1, 0.7, 0.7], (64, 5)).astype(np.float32)
-    x = torch.from_numpy(np.concatenate([i0, it], -1)[2:34, 2:34]).permute(2, 0, 1)[None]
+    i0, it, motions, x = _observation(64)
     with torch.no_grad():
         want = torch.sigmoid(
             model.head(model.trunk(x.float() / 127.5 - 1), torch.tensor(motions)[None])
@@ -305,10 +312,7 @@ def test_the_predictor_keeps_the_ranking_score_apart_from_the_probability() -> N
     torch.manual_seed(3)
     model = build_model(config).eval()
     pred = GraspPredictor(model, "m", inference="reference")
-    rng = np.random.default_rng(0)
-    i0, it = rng.integers(0, 256, (2, 36, 36, 3), dtype=np.uint8)
-    motions = rng.normal(0, [0.1, 0.1, 0.1, 0.7, 0.7], (8, 5)).astype(np.float32)
-    x = torch.from_numpy(np.concatenate([i0, it], -1)[2:34, 2:34]).permute(2, 0, 1)[None]
+    i0, it, motions, x = _observation(8)
     with torch.no_grad():
         logits = model(normalize(x).expand(8, -1, -1, -1), torch.tensor(motions))
     np.testing.assert_allclose(pred.probability(i0, it, motions), torch.sigmoid(logits), atol=1e-6)
