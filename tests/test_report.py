@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import sys
 import types
 from pathlib import Path
@@ -61,6 +62,8 @@ class FakeRay(types.ModuleType):
 def test_ray_session_starts_and_stops_only_its_own(monkeypatch: pytest.MonkeyPatch) -> None:
     fake = FakeRay()
     monkeypatch.setitem(sys.modules, "ray", fake)
+    # the fake cluster's address answers (the check itself: tests/test_cli_errors.py)
+    monkeypatch.setattr("handeye.ray_session.check_address", lambda address: None)
     with ray_session(num_cpus=3) as started:
         assert started and fake.running
         with ray_session("ray://x:1") as inner:  # nested: shares the outer session
@@ -73,7 +76,15 @@ def test_ray_session_starts_and_stops_only_its_own(monkeypatch: pytest.MonkeyPat
     with pytest.raises(RuntimeError), ray_session("ray://x:1", num_cpus=3, log_to_driver=True):
         raise RuntimeError("a failed stage still stops Ray")
     assert fake.calls == [
-        ("init", {"include_dashboard": False, "log_to_driver": True, "address": "ray://x:1"}),
+        (
+            "init",
+            {
+                "include_dashboard": False,
+                "log_to_driver": True,
+                "address": "ray://x:1",
+                "logging_level": logging.WARNING,
+            },
+        ),
         ("shutdown", {}),
     ]
     fake.calls.clear()
