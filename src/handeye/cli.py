@@ -2,6 +2,11 @@
 one library function; no logic lives here.
 
 Subcommands register themselves with :func:`command`; keep one block per subcommand.
+
+Plain argparse rather than a CLI generated from the pydantic configs (tyro,
+pydantic-settings' CLI): each command exposes a chosen few of its config's fields under
+names of its own, and a YAML file (``--config``, ``--cell-config``) reaches the rest; a
+generated CLI would put every nested field on the command line.
 """
 
 from __future__ import annotations

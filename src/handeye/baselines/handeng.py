@@ -180,7 +180,11 @@ def split_top_to_bottom(cluster: NDArray[np.bool_], max_step: int) -> NDArray[np
 
 def min_area_rectangle(xy: FloatArray) -> tuple[FloatArray, float, float, float]:
     """Minimum-area rectangle of points ``(P, 2)`` by rotating calipers over the convex
-    hull: centre (2,), long-side angle in [-pi/2, pi/2), length, width (length >= width)."""
+    hull: centre (2,), long-side angle in [-pi/2, pi/2), length, width (length >= width).
+
+    OpenCV's ``minAreaRect`` and shapely's ``minimum_rotated_rectangle`` do the same; a
+    dependency for these lines over scipy's hull, which the planner has anyway, is not
+    worth it (tests/test_handeng.py checks the rectangle)."""
     hull = xy[ConvexHull(xy, qhull_options="QJ").vertices]
     edges = np.diff(np.vstack([hull, hull[:1]]), axis=0)
     angles = np.unique(np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi / 2))
