@@ -37,16 +37,9 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-TICK = os.sysconf("SC_CLK_TCK")
+from collect import TICK, stat_fields  # benchmarks/collect.py, beside this script
+
 PAGE = os.sysconf("SC_PAGE_SIZE")
-
-
-def stat_fields(pid: int) -> list[str] | None:
-    """The fields of /proc/PID/stat after the command name; None once it is gone."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
 
 
 def cpu_seconds(pids: list[int]) -> float:
