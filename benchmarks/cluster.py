@@ -28,16 +28,14 @@ import contextlib
 import json
 import logging
 import os
-import platform
 import shutil
 import statistics
 import tempfile
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from collect import TICK, stat_fields  # benchmarks/collect.py, beside this script
+from collect import TICK, header, stat_fields  # benchmarks/collect.py, beside this script
 
 PAGE = os.sysconf("SC_PAGE_SIZE")
 
@@ -199,11 +197,7 @@ def main() -> None:
     print(table(cases))
     two, one = cases[2], cases[1]
     out = {
-        "benchmark": "cluster",
-        "when": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "machine": f"{platform.machine()} {os.cpu_count()} CPUs",
-        "load_before": [round(x, 2) for x in load_before],
-        "load_after": [round(x, 2) for x in os.getloadavg()],
+        **header("cluster", load_before),
         "robots": args.robots,
         "attempts": args.attempts,
         "steps": args.steps,

@@ -68,6 +68,18 @@ from handeye.collect.fleet import shard_prefix
 TICK = os.sysconf("SC_CLK_TCK")
 
 
+def header(benchmark: str, load_before: tuple[float, ...]) -> dict[str, Any]:
+    """What every fleet benchmark's JSON starts with: its name, when, the machine, and the
+    load average before and after it ran."""
+    return {
+        "benchmark": benchmark,
+        "when": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "machine": f"{platform.machine()} {os.cpu_count()} CPUs",
+        "load_before": [round(x, 2) for x in load_before],
+        "load_after": [round(x, 2) for x in os.getloadavg()],
+    }
+
+
 def stat_fields(pid: int) -> list[str] | None:
     """The fields of /proc/PID/stat after the command name (Linux); None once it is gone."""
     try:
@@ -255,11 +267,7 @@ def main() -> None:
                     print(f"round {r}, {case}, queued {q}: {json.dumps(res)}", flush=True)
     ray.shutdown()
     out: dict[str, Any] = {
-        "benchmark": "collect",
-        "when": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "machine": f"{platform.machine()} {os.cpu_count()} CPUs",
-        "load_before": [round(x, 2) for x in load_before],
-        "load_after": [round(x, 2) for x in os.getloadavg()],
+        **header("collect", load_before),
         "steps": args.steps,
         "per_worker": args.per_worker,
     }
