@@ -15,6 +15,7 @@ from torch.utils.data import DataLoader
 
 from handeye.data.dataset import (
     GraspSamples,
+    RecordCamera,
     Sample,
     image_size,
     motions,
@@ -258,3 +259,14 @@ def test_synthetic_records_are_deterministic_and_labelled_by_the_blob() -> None:
     for r in recs:
         blob = np.asarray(r.extra["blob_xy"])
         assert r.label == int(np.linalg.norm(r.poses[-1, :2] - blob) < BLOB_RADIUS)
+
+
+def test_record_camera_reads_the_calibration_a_record_holds() -> None:
+    view, k = np.eye(4).tolist(), [[50.0, 0.0, 31.5], [0.0, 50.0, 23.5], [0.0, 0.0, 1.0]]
+    assert RecordCamera.from_extra({"intrinsics": k}) is None
+    camera = RecordCamera.from_extra({"camera_T_base": view, "intrinsics": k})
+    assert camera is not None and camera.size == (63.0, 47.0)  # the principal point: centre
+    extra = {"camera_T_base": view, "intrinsics": k, "image_size": [64, 48]}
+    sized = RecordCamera.from_extra(extra)
+    assert sized is not None and sized.size == (64, 48)
+    np.testing.assert_array_equal(sized.view, np.eye(4))

@@ -92,6 +92,27 @@ def motions(
     return encode_motion(motion(p, final))
 
 
+class RecordCamera(NamedTuple):
+    """The camera calibration a record's ``extra`` holds (``camera_T_base``,
+    ``intrinsics``, ``image_size``, as :meth:`handeye.robot.Calibration.to_extra` and the
+    Google importer write them): a training label's source, never a network input.
+    ``size`` (width, height) in pixels; a record without ``image_size`` takes the
+    principal point as the image's centre."""
+
+    view: NDArray[np.float64]
+    intrinsics: NDArray[np.float64]
+    size: tuple[float, float]
+
+    @classmethod
+    def from_extra(cls, extra: dict[str, Any]) -> RecordCamera | None:
+        """The calibration in ``extra``, or None where it holds none."""
+        if "camera_T_base" not in extra or "intrinsics" not in extra:
+            return None
+        k = np.asarray(extra["intrinsics"], np.float64)
+        w, h = extra.get("image_size") or (2 * k[0, 2], 2 * k[1, 2])
+        return cls(np.asarray(extra["camera_T_base"], np.float64), k, (w, h))
+
+
 def dense_targets(
     extra: dict[str, Any], table_z: float, size: tuple[int, int], k: int, margin: int, seed: int
 ) -> NDArray[np.float32]:
@@ -101,12 +122,13 @@ def dense_targets(
     (u and v as fractions of the width and height, target). NaN rows without ground
     truth or calibration. A simulator-only training aid (``TrainConfig.dense_points``)."""
     out = np.full((k, 3), np.nan, np.float32)
-    if "camera_T_base" not in extra or "intrinsics" not in extra:
+    camera = RecordCamera.from_extra(extra)
+    if camera is None:
         return out
     w, h = size
     rng = np.random.default_rng(seed)
     uv = rng.uniform([margin, margin], [max(margin, w - margin), max(margin, h - margin)], (k, 2))
-    points = pixels_to_plane(uv, extra["camera_T_base"], extra["intrinsics"], table_z)
+    points = pixels_to_plane(uv, camera.view, camera.intrinsics, table_z)
     distances = nearest_object_distances(points, extra)
     if distances is None:
         return out
@@ -120,12 +142,11 @@ def pose_pixels(poses: NDArray[np.float64], extra: dict[str, Any]) -> NDArray[np
     height ``(N, 2)`` (u, v; x right, y down), from the calibration in a record's
     ``extra``; NaN rows without one or behind the camera."""
     pts = np.asarray(poses, np.float64).reshape(-1, 4)
-    if "camera_T_base" not in extra or "intrinsics" not in extra:
+    camera = RecordCamera.from_extra(extra)
+    if camera is None:
         return np.full((len(pts), 2), np.nan, np.float32)
-    k = np.asarray(extra["intrinsics"], np.float64)
-    uv, front = project(pts[:, :3], extra["camera_T_base"], k)
-    w, h = extra.get("image_size") or (2 * k[0, 2], 2 * k[1, 2])  # principal point: centre
-    return np.where(front[:, None], uv / np.array([w, h]), np.nan).astype(np.float32)
+    uv, front = project(pts[:, :3], camera.view, camera.intrinsics)
+    return np.where(front[:, None], uv / np.array(camera.size), np.nan).astype(np.float32)
 
 
 def final_pixel(final_pose: NDArray[np.float64], extra: dict[str, Any]) -> NDArray[np.float32]:
