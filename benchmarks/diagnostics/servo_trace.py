@@ -439,7 +439,7 @@ def main() -> int:
             index: int = session.index,
             acting: Policy = acting,
         ) -> Outcome:
-            robot = FirstDepth(cell)
+            robot = FirstDepth(cell) if a.servo_yaw == "planner" else cell
             att = run_attempt(robot, acting, rng, config.attempt, cell.held_object, cell)
             assert att.truth is not None and att.true_poses is not None
             closing = att.true_poses[-1]  # where the gripper truly was

@@ -125,16 +125,15 @@ def pooled(tables: Sequence[Sequence[Rate]]) -> list[Rate]:
     """Several runs' Table 1 (e.g. one per seed) as one: each method's failures and
     attempts summed per column, in the order first seen; a column that some run lacks is
     left out, so every pooled cell holds every run."""
-    counts: dict[tuple[str, str], list[int]] = {}
-    seen: dict[tuple[str, str], int] = {}
+    cells: dict[tuple[str, str], list[Rate]] = {}
     for table in tables:
         for r in table:
-            k, n = counts.setdefault((r.method, r.column), [0, 0]), seen.get((r.method, r.column))
-            k[0] += r.failures
-            k[1] += r.n
-            seen[(r.method, r.column)] = 1 if n is None else n + 1
-    runs = len(tables)
-    return [Rate(m, c, f, n) for (m, c), (f, n) in counts.items() if seen[(m, c)] == runs]
+            cells.setdefault((r.method, r.column), []).append(r)
+    return [
+        Rate(m, c, sum(r.failures for r in rs), sum(r.n for r in rs))
+        for (m, c), rs in cells.items()
+        if len(rs) == len(tables)
+    ]
 
 
 def csv_table(rates: Sequence[Rate], rows_are: str = "method") -> str:
