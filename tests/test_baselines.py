@@ -18,10 +18,12 @@ from handeye.baselines import (
     best_candidate,
     candidate_grasps,
     make_policy,
+    object_goal,
 )
 from handeye.geometry import decode_motion
 from handeye.robot import Observation
 from handeye.rollout.episode import AttemptConfig, run_attempt
+from handeye.rollout.policy import RandomPolicy
 
 IMG = np.zeros((8, 8, 3), np.uint8)
 
@@ -80,6 +82,30 @@ def test_hand_engineered_closes_in_place_on_an_empty_bin() -> None:
     # closed straight below the pose it decided at
     np.testing.assert_allclose(attempt.poses[-1][[0, 1, 3]], decision.pose[[0, 1, 3]])
     assert attempt.poses[-1][2] == robot.table_height
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_random_attempts_aimed_at_objects_close_on_one_of_them(seed: int) -> None:
+    boxes = [(0.52, 0.05, 0.3, 0.10, 0.04, 0.05), (0.40, -0.12, 0.3, 0.04, 0.04, 0.08)]
+    robot = DepthRobot(camera=CAM, boxes=boxes)
+    policy = RandomPolicy(approach=1.0, jitter=0.01, goal=object_goal())
+    attempt = run_attempt(robot, policy, np.random.default_rng(seed), AttemptConfig(steps=3))
+    assert "out_of_view" in [h[0] for h in robot.history]  # its depth image shows no arm
+    closed = attempt.poses[-1]
+    centres = np.array([b[:2] for b in boxes])
+    # the last move lands on the chosen object's centre, moved by the jitter
+    assert np.min(np.abs(centres - closed[:2]).max(axis=1)) <= 0.01 + 0.01
+    assert closed[2] == pytest.approx(robot.table_height)
+
+
+def test_random_attempts_aimed_at_objects_fall_back_to_uniform_on_an_empty_bin() -> None:
+    robot = DepthRobot(camera=CAM, boxes=[])
+    assert object_goal()(robot, np.random.default_rng(0)) is None
+    policy = RandomPolicy(approach=1.0, goal=object_goal())
+    attempt = run_attempt(robot, policy, np.random.default_rng(0), AttemptConfig(steps=3))
+    assert robot.workspace.contains(attempt.poses).all()
+    with pytest.raises(ValueError, match="approach"):
+        RandomPolicy(goal=object_goal())
 
 
 def test_best_candidate_is_the_highest_scored() -> None:

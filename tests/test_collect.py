@@ -82,6 +82,10 @@ def test_config_rejects_unknown_keys_and_options_of_the_other_policy() -> None:
     with pytest.raises(ConfigError, match="random_approach"):
         collect_config(4, random_approach=0.5, checkpoint="run")
     assert collect_config(4, random_approach=0.5).random_approach == 0.5
+    aimed = collect_config(4, random_approach=1.0, random_goal="objects")
+    assert aimed.random_goal == "objects"
+    with pytest.raises(ConfigError, match="random_goal"):
+        collect_config(4, random_goal="objects")  # no closing-in moves to aim
     with pytest.raises(ConfigError, match="robots"):
         collect_config(4, robots=0)
 

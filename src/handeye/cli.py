@@ -630,6 +630,12 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
         default=None,
         help="random policy: move this fraction of the way to a random grasp point (0)",
     )
+    p.add_argument(
+        "--random-goal",
+        default=None,
+        choices=["uniform", "objects"],
+        help="random policy: close in on a uniform point or an object seen in depth (uniform)",
+    )
     p.add_argument("--objects", default=None, choices=["train", "novel"], help="object set (train)")
     p.add_argument(
         "--seed", type=nonnegative_int, default=None, help="mixed into every attempt's seed (0)"
@@ -651,6 +657,7 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
             records_per_shard=a.records_per_shard,
             cpus_per_robot=a.cpus_per_robot,
             random_approach=a.random_approach,
+            random_goal=a.random_goal,
             objects=a.objects,
             seed=a.seed,
         )

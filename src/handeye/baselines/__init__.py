@@ -15,6 +15,7 @@ from handeye.baselines.policies import (
     Method,
     OpenLoopPolicy,
     make_policy,
+    object_goal,
     pregrasp_pose,
 )
 
@@ -32,6 +33,7 @@ __all__ = [
     "best_candidate",
     "candidate_grasps",
     "make_policy",
+    "object_goal",
     "plan_grasp",
     "pregrasp_pose",
     "score_candidates",

@@ -16,13 +16,14 @@ arm at the start pose would otherwise be segmented as the highest object.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from handeye.baselines.handeng import HandEngConfig, plan_grasp
+from handeye.baselines.handeng import HandEngConfig, find_objects, plan_grasp, scene_points
 from handeye.baselines.open_loop import OpenLoopConfig, best_candidate, candidate_grasps
 from handeye.geometry import FloatArray, Workspace
 from handeye.robot import Robot
@@ -103,6 +104,36 @@ class HandEngineeredPolicy(_PlanThenGrasp):
             raise ValueError("HandEngineeredPolicy: robot.observe(depth=True) gave no depth")
         g = plan_grasp(depth, robot.calibration(), robot.workspace, robot.table_height, self.config)
         return (None if g is None else g.pose), None
+
+
+def object_goal(
+    config: HandEngConfig | None = None,
+) -> Callable[[Robot, np.random.Generator], FloatArray | None]:
+    """A grasp point for :class:`~handeye.rollout.policy.RandomPolicy`'s ``goal``: the
+    centre of one graspable object, drawn uniformly among those the hand-engineered
+    planner's perception finds in a depth image taken with the arm out of view, with a
+    uniform yaw; None when it finds none.
+
+    Collection only (exploration aimed at objects, as a real cell with a depth camera can
+    do): the network never sees the depth, and the grasp's offset from the centre comes
+    from the random policy's jitter."""
+    cfg = config or HandEngConfig()
+
+    def goal(robot: Robot, rng: np.random.Generator) -> FloatArray | None:
+        robot.move_out_of_view()
+        depth = robot.observe(depth=True).depth
+        if depth is None:
+            raise ValueError("object_goal: robot.observe(depth=True) gave no depth")
+        ws, table = robot.workspace, robot.table_height
+        points = scene_points(depth, robot.calibration(), ws, table, cfg)
+        objects = find_objects(points, ws, table, cfg)
+        if not objects:
+            return None
+        chosen = objects[int(rng.integers(len(objects)))]
+        yaw = rng.uniform(-np.pi, np.pi)
+        return ws.clip(np.array([chosen.centre[0], chosen.centre[1], table, yaw]))
+
+    return goal
 
 
 @dataclass

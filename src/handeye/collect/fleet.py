@@ -36,10 +36,10 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from handeye import __version__
 from handeye.collect.nodes import MARKER_PREFIX, nodes_not_seeing
@@ -67,6 +67,7 @@ _SAME_ROUND = (
     "cell",
     "checkpoint",
     "random_approach",
+    "random_goal",
     "epsilon",
     "servo",
 )
@@ -98,6 +99,10 @@ class CollectConfig(Config):
     #: the random policy's approach fraction (:class:`handeye.servo.RandomPolicy`); 0:
     #: every target uniform in the workspace
     random_approach: float = Field(0.0, ge=0.0, le=1.0)
+    #: where the random policy's closing-in moves aim: a point uniform on the table, or the
+    #: centre of an object the hand-engineered planner's perception finds in a depth image
+    #: (exploration aimed at objects: :func:`handeye.baselines.policies.object_goal`)
+    random_goal: Literal["uniform", "objects"] = "uniform"
     #: ε of the ε-greedy servo policy (one decision in ten at random in the paper)
     epsilon: float = Field(0.1, ge=0.0, le=1.0)
     servo: ServoConfig = ServoConfig()
@@ -114,6 +119,15 @@ class CollectConfig(Config):
     #: seconds robots may wait for Ray to place them (a lost node's robots, no CPU free)
     #: while no robot replies, before the collection stops naming them
     placement_timeout: float = Field(300.0, gt=0.0)
+
+    @model_validator(mode="after")
+    def _goal_closes_in(self) -> CollectConfig:
+        if self.random_goal != "uniform" and (self.checkpoint or not self.random_approach):
+            raise ValueError(
+                f"random_goal: {self.random_goal!r} aims the random policy's closing-in "
+                "moves; it needs random_approach > 0 and no checkpoint"
+            )
+        return self
 
     @property
     def policy(self) -> str:
@@ -135,6 +149,7 @@ def collect_config(
     records_per_shard: int | None = None,
     cpus_per_robot: float | None = None,
     random_approach: float | None = None,
+    random_goal: str | None = None,
     objects: str | None = None,
     seed: int | None = None,
     **overrides: Any,
@@ -156,6 +171,7 @@ def collect_config(
         "records_per_shard": records_per_shard,
         "cpus_per_robot": cpus_per_robot,
         "random_approach": random_approach,
+        "random_goal": random_goal,
         "seed": seed,
     }
     values: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
@@ -367,11 +383,13 @@ def _node_id() -> str:
 
 
 def _make_policy(config: CollectConfig) -> tuple[Any, str | None]:
+    from handeye.baselines.policies import object_goal
     from handeye.rollout.policy import EpsilonGreedy, RandomPolicy
     from handeye.servo.servo import ServoPolicy
 
     if config.checkpoint is None:
-        return RandomPolicy(approach=config.random_approach), None
+        goal = object_goal() if config.random_goal == "objects" else None
+        return RandomPolicy(approach=config.random_approach, goal=goal), None
     from handeye.model.predictor import GraspPredictor
 
     predictor = GraspPredictor.from_checkpoint(config.checkpoint)

@@ -6,6 +6,7 @@ network: random motor commands and the ε-greedy mix used during collection (pap
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -81,10 +82,15 @@ class RandomPolicy:
     current pose to it, plus a horizontal jitter uniform in +-``jitter`` metres. The
     attempt still ends on a random point, but its later steps are short moves near it,
     like a servo's.
+
+    ``goal``: where the grasp point comes from instead of uniformly on the table, e.g. an
+    object found in a depth image (:func:`handeye.baselines.policies.object_goal`); it
+    returns a pose (4,) or None (then uniform). Only with ``approach`` > 0.
     """
 
     approach: float = 0.0
     jitter: float = 0.02
+    goal: Callable[[Robot, np.random.Generator], FloatArray | None] | None = None
     _goal: FloatArray | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -92,6 +98,8 @@ class RandomPolicy:
             raise ValueError(f"RandomPolicy.approach: expected [0, 1], got {self.approach}")
         if self.jitter < 0.0:
             raise ValueError(f"RandomPolicy.jitter: expected >= 0 metres, got {self.jitter}")
+        if self.goal is not None and self.approach == 0.0:
+            raise ValueError("RandomPolicy.goal: needs approach > 0 (moves that close in on it)")
 
     def act(
         self,
@@ -106,11 +114,14 @@ class RandomPolicy:
             target = ws.sample(rng)
         else:
             if step == 0 or self._goal is None:
-                self._goal = closing_pose(ws.sample(rng), ws, robot.table_height)
-            move = self._goal - pose
+                chosen = None if self.goal is None else self.goal(robot, rng)
+                goal = ws.sample(rng) if chosen is None else chosen
+                self._goal = closing_pose(goal, ws, robot.table_height)
+            start = pose if self.goal is None else robot.pose()  # a goal may move the arm
+            move = self._goal - start
             move[3] = wrap_angle(move[3])
             move[:2] += rng.uniform(-self.jitter, self.jitter, size=2)
-            target = ws.clip(apply_motion(pose, self.approach * move))
+            target = ws.clip(apply_motion(start, self.approach * move))
         return Action(target, False, Decision(step, "random", pose, target))
 
 
