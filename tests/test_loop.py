@@ -48,6 +48,12 @@ def test_a_servo_round_may_not_close_in() -> None:
                 ]
             }
         )
+    with pytest.raises(ValueError, match="random_goal"):  # no closing-in moves to aim
+        RoundSpec(attempts=2, steps=3, policy="random", random_goal="objects")
+    aimed = RoundSpec(
+        attempts=2, steps=3, policy="random", random_approach=1.0, random_goal="objects"
+    )
+    assert aimed.random_goal == "objects"
 
 
 def test_first_round_must_be_random() -> None:

@@ -46,11 +46,15 @@ class RoundSpec(Config):
     policy: Literal["random", "servo"]
     #: random rounds only: moves that close in on one grasp point (``--random-approach``)
     random_approach: float = Field(0.0, ge=0.0, le=1.0)
+    #: random rounds only: where those moves aim (``--random-goal``; CollectConfig)
+    random_goal: Literal["uniform", "objects"] = "uniform"
 
     @model_validator(mode="after")
     def _approach(self) -> RoundSpec:
         if self.random_approach and self.policy != "random":
             raise ValueError("random_approach: only for a round with policy 'random'")
+        if self.random_goal != "uniform" and not self.random_approach:
+            raise ValueError("random_goal: only for a random round with random_approach > 0")
         return self
 
 
@@ -200,6 +204,7 @@ def _rounds(config: LoopConfig, out: Path, progress: bool) -> list[dict[str, Any
                 checkpoint=str(checkpoint) if spec.policy == "servo" else None,
                 epsilon=config.epsilon,
                 random_approach=spec.random_approach,
+                random_goal=spec.random_goal,
                 records_per_shard=config.records_per_shard,
             ),
             data,
@@ -251,7 +256,8 @@ def _row(data: Path, r: int, spec: RoundSpec, metrics: dict[str, float]) -> dict
         "attempts": len(labels),
         "T": spec.steps,
         "policy": spec.policy
-        + (f" (approach {spec.random_approach})" if spec.random_approach else ""),
+        + (f" (approach {spec.random_approach})" if spec.random_approach else "")
+        + (f" (goal {spec.random_goal})" if spec.random_goal != "uniform" else ""),
         "success_rate": sum(labels) / len(labels) if labels else None,
         **_metric_cols(metrics),
     }
