@@ -29,8 +29,8 @@ from collections.abc import Callable
 import numpy as np
 import pybullet as p
 
+from handeye.pipelines.recipes import cell_config
 from handeye.sim.cell import SimCell
-from handeye.sim.config import cell_config
 
 
 def ms_per_image(render: Callable[[], object], images: int, repeats: int) -> float:

@@ -38,6 +38,7 @@ import statistics
 import time
 from collections.abc import Callable
 from functools import partial
+from pathlib import Path
 from typing import TypeVar, get_args
 
 import numpy as np
@@ -47,7 +48,6 @@ from numpy.typing import NDArray
 from handeye.config import ConfigError, config_over, parse_overrides
 from handeye.geometry import Workspace, encode_motion
 from handeye.model import (
-    MODEL_PRESETS,
     GraspModel,
     GraspPredictor,
     ModelConfig,
@@ -56,6 +56,7 @@ from handeye.model import (
 )
 from handeye.model.checkpoint import resolve_checkpoint
 from handeye.model.predictor import Inference
+from handeye.pipelines.recipes import RECIPES, train_config
 from handeye.servo.cem import to_table_height
 from handeye.servo.servo import CLOSE_NOW, GraspScorer, ServoConfig, ServoStep, servo_step
 
@@ -198,14 +199,18 @@ def main() -> None:
     except ConfigError as e:
         ap.error(f"--model: {e}")
 
+    # each recipe's network, and the cpu recipe's Fig. 3 variant (benchmarks/recipes/)
+    networks = {name: train_config(name).model for name in RECIPES}
+    fig3 = Path(__file__).parent / "recipes" / "cpu-fig3.yaml"
+    networks["cpu-fig3"] = train_config("cpu", fig3).model
     presets = [p.strip() for p in a.presets.split(",") if p.strip()]
-    unknown = [p for p in presets if p not in MODEL_PRESETS]
+    unknown = [p for p in presets if p not in networks]
     if unknown:
-        ap.error(f"--presets: unknown {unknown}; expected some of {sorted(MODEL_PRESETS)}")
+        ap.error(f"--presets: unknown {unknown}; expected some of {sorted(networks)}")
     nets: dict[str, tuple[GraspModel, str]] = {}
     if a.checkpoint:
         ckpt = load_checkpoint(resolve_checkpoint(a.checkpoint))
-        names = [n for n, c in MODEL_PRESETS.items() if c == ckpt.config]
+        names = [n for n, c in networks.items() if c == ckpt.config]
         if not names:
             ap.error(f"--checkpoint {a.checkpoint}: its model config is no preset: {ckpt.config}")
         nets[names[0]] = (ckpt.model, ckpt.version)
@@ -213,7 +218,7 @@ def main() -> None:
         for name in presets:
             torch.manual_seed(0)
             try:
-                cfg = config_over(ModelConfig, MODEL_PRESETS[name].model_dump(), None, changes)
+                cfg = config_over(ModelConfig, networks[name].model_dump(), None, changes)
             except ConfigError as e:
                 ap.error(f"--model: {e}")
             label = "+".join([name, *a.model])

@@ -50,10 +50,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from handeye.config import parse_overrides
+from handeye.pipelines.recipes import cell_config
 from handeye.rollout.episode import AttemptConfig, run_attempt
 from handeye.rollout.policy import EpsilonGreedy, Policy, RandomPolicy
 from handeye.sim.cell import Probe, SimCell
-from handeye.sim.config import CellConfig, cell_config
+from handeye.sim.config import CellConfig
 
 
 def _timer(totals: dict[str, float]) -> Probe:

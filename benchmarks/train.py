@@ -37,7 +37,6 @@ from handeye.data.dataset import GraspSamples
 from handeye.data.shards import ShardWriter
 from handeye.data.synthetic import make_records
 from handeye.model import (
-    MODEL_PRESETS,
     Batch,
     GraspNet,
     GraspPredictor,
@@ -47,6 +46,7 @@ from handeye.model import (
     make_batch,
     save_checkpoint,
 )
+from handeye.pipelines.recipes import train_config
 from handeye.train.trainer import ResumableSampler, train_step
 
 
@@ -112,7 +112,7 @@ def _score_ms(config: ModelConfig, tmp: Path, candidates: int = 64, reps: int = 
 
 
 def _paper(iters: int, batch: int) -> dict[str, float]:
-    config = MODEL_PRESETS["paper"]
+    config = train_config("paper").model
     model = GraspNet(config).train()
     c = config.crop_size
     x, v = torch.randn(1, 6, c, c), torch.randn(1, 5)
@@ -151,7 +151,7 @@ def main() -> None:
     ap.add_argument("--paper-batch", type=int, default=2)
     a = ap.parse_args()
 
-    config = MODEL_PRESETS["cpu"]
+    config = train_config("cpu").model
     out: dict[str, object] = {
         "benchmark": "train",
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),

@@ -1,4 +1,5 @@
-"""The one preset mechanism, its one error type, and the one image-size check."""
+"""The one preset mechanism (each command's part of one recipe), its one error type, and
+the one image-size check."""
 
 from __future__ import annotations
 
@@ -14,24 +15,28 @@ from handeye.config import (
     preset_config,
 )
 from handeye.errors import HandeyeError
-from handeye.sim.config import PRESETS, CellConfig, cell_config
+from handeye.pipelines.recipes import (
+    RECIPES,
+    cell_config,
+    loop_config,
+    recipe,
+    reproduce_config,
+    study_config,
+    train_config,
+)
+from handeye.sim.config import CellConfig
 
 
 def test_every_preset_function_refuses_an_unknown_name_with_a_config_error() -> None:
-    from handeye.evaluate.study import study_config
-    from handeye.pipelines.loop import loop_config
-    from handeye.pipelines.reproduce import reproduce_config
-    from handeye.train.config import resolve_config
-
-    for build in (resolve_config, cell_config, loop_config, study_config, reproduce_config):
+    for build in (train_config, cell_config, loop_config, study_config, reproduce_config):
         with pytest.raises(ConfigError, match=r"preset: unknown 'huge'; expected one of \["):
             build("huge")
+    with pytest.raises(ConfigError, match=r"recipe: unknown 'huge'"):
+        recipe("huge")
     assert issubclass(ConfigError, HandeyeError)
 
 
 def test_a_yaml_file_goes_over_the_preset_and_overrides_over_the_file(tmp_path: Path) -> None:
-    from handeye.pipelines.loop import loop_config
-
     path = tmp_path / "loop.yaml"
     path.write_text("robots: 3\ntrain:\n  epochs: 7\ncell:\n  camera:\n    fov_deg: 30\n")
     config = loop_config("cpu", path, **{"train.batch_size": 4})
@@ -62,13 +67,10 @@ def test_a_preset_may_be_a_config_a_mapping_none_or_a_function() -> None:
 
 
 def test_the_image_side_is_defined_once() -> None:
-    from handeye.model.config import MODEL_PRESETS
-    from handeye.pipelines.reproduce import reproduce_config
-
-    assert MODEL_PRESETS["paper"].image_size == PAPER_IMAGE_SIZE
-    assert MODEL_PRESETS["cpu"].image_size == CellConfig().camera.width == CPU_IMAGE_SIZE
+    assert train_config("paper").model.image_size == PAPER_IMAGE_SIZE
+    assert train_config("cpu").model.image_size == CellConfig().camera.width == CPU_IMAGE_SIZE
     assert cell_config("paper").camera.height == PAPER_IMAGE_SIZE
-    for name in ("tiny", "cpu", "paper"):
+    for name in RECIPES:
         cfg = reproduce_config(name)
         size = cfg.loop.train.model.image_size
         assert cfg.loop.cell.camera.width == cfg.evaluation.cell.camera.width == size
@@ -80,25 +82,41 @@ def test_the_image_size_check_names_both_sides_and_the_fix() -> None:
         check_image_size(64, 72, 72, images="cell.camera", fix="set it")
 
 
-def test_the_command_line_offers_the_preset_tables_names() -> None:
+#: every command-line flag that takes a preset name, and the command's part of the recipe
+PRESET_FLAGS = {
+    ("train", "preset"): train_config,
+    ("collect", "cell_preset"): cell_config,
+    ("loop", "preset"): loop_config,
+    ("data-study", "preset"): study_config,
+    ("reproduce", "preset"): reproduce_config,
+}
+
+
+def test_every_preset_flag_offers_the_recipes_names_and_defaults_to_cpu() -> None:
     from handeye.cli import build_parser
-    from handeye.evaluate.study import STUDY_PRESETS
-    from handeye.pipelines.loop import LOOP_PRESETS
-    from handeye.pipelines.reproduce import REPRODUCE_PRESETS
-    from handeye.train.config import TRAIN_PRESETS
 
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
-    tables = {
-        ("train", "preset"): TRAIN_PRESETS,
-        ("collect", "cell_preset"): PRESETS,
-        ("loop", "preset"): LOOP_PRESETS,
-        ("data-study", "preset"): STUDY_PRESETS,
-        ("reproduce", "preset"): REPRODUCE_PRESETS,
+    flags = {
+        (name, a.dest): a
+        for name, command in sub.choices.items()  # type: ignore[union-attr]
+        for a in command._actions
+        if "preset" in a.dest
     }
-    for (command, dest), table in tables.items():
-        action = next(a for a in sub.choices[command]._actions if a.dest == dest)  # type: ignore[attr-defined]
-        assert list(action.choices) == list(table)
+    assert set(flags) == set(PRESET_FLAGS)  # no other flag takes a preset name
+    for action in flags.values():
+        assert list(action.choices) == list(RECIPES) and action.default == "cpu"
+
+
+@pytest.mark.parametrize("name", list(RECIPES))
+def test_every_commands_preset_is_its_part_of_the_one_recipe(name: str) -> None:
+    whole = recipe(name)
+    assert reproduce_config(name) == whole
+    assert loop_config(name) == whole.loop
+    assert train_config(name) == whole.loop.train
+    assert cell_config(name) == whole.loop.cell
+    assert study_config(name) == whole.study()
+    assert whole.name == name and whole.loop.train.name == name
 
 
 def test_a_recorded_evaluation_reads_without_its_removed_switches() -> None:

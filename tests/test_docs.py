@@ -1,4 +1,4 @@
-"""The docs against the code (issue 34): README's preset table against the preset tables,
+"""The docs against the code (issue 34): README's preset table against the recipes,
 every ``handeye`` command README names against the command line's flags, the command
 README says ``make demo`` runs against the Makefile, and the length limits of README.md
 and BENCHMARKS.md. Reads files and configs only: no simulation."""
@@ -22,8 +22,6 @@ MAKEFILE = ROOT / "Makefile"
 PRESET_HEADING = "## Presets"
 PRESET_COLUMNS = [
     "preset",
-    "reproduce",
-    "train",
     "network",
     "image (px)",
     "crop (px)",
@@ -57,27 +55,15 @@ def _preset_rows() -> list[dict[str, str]]:
     return _table_under(README.read_text(), PRESET_HEADING)
 
 
-def _yes(cell: str) -> bool:
-    assert cell in ("yes", "no"), f"expected yes or no, got {cell!r}"
-    return cell == "yes"
-
-
 def test_readme_preset_table_has_its_columns() -> None:
     rows = _preset_rows()
     assert list(rows[0]) == PRESET_COLUMNS
 
 
-def test_readme_preset_table_names_every_preset() -> None:
-    from handeye.model import MODEL_PRESETS
-    from handeye.pipelines.reproduce import REPRODUCE_PRESETS
-    from handeye.train.config import TRAIN_PRESETS
+def test_readme_preset_table_names_every_recipe() -> None:
+    from handeye.pipelines.recipes import RECIPES
 
-    rows = _preset_rows()
-    names = [r["preset"] for r in rows]
-    assert len(names) == len(set(names)), names
-    assert {r["preset"] for r in rows if _yes(r["reproduce"])} == set(REPRODUCE_PRESETS)
-    assert {r["preset"] for r in rows if _yes(r["train"])} == set(MODEL_PRESETS)
-    assert set(TRAIN_PRESETS) == set(MODEL_PRESETS)
+    assert [r["preset"] for r in _preset_rows()] == list(RECIPES)
 
 
 def _check_model(row: dict[str, str], model: Any, where: str) -> None:
@@ -93,24 +79,16 @@ def _check_model(row: dict[str, str], model: Any, where: str) -> None:
 
 @pytest.mark.parametrize("row", _preset_rows(), ids=lambda r: r["preset"])
 def test_readme_preset_row_matches_the_code(row: dict[str, str]) -> None:
-    from handeye.model import MODEL_PRESETS
-    from handeye.pipelines.reproduce import REPRODUCE_PRESETS
-    from handeye.train.config import TRAIN_PRESETS
+    from handeye.pipelines.recipes import recipe
 
     name = row["preset"]
-    if _yes(row["train"]):
-        _check_model(row, MODEL_PRESETS[name], f"MODEL_PRESETS[{name!r}]")
-        _check_model(row, TRAIN_PRESETS[name].model, f"TRAIN_PRESETS[{name!r}].model")
-    if _yes(row["reproduce"]):
-        config = REPRODUCE_PRESETS[name]()
-        where = f"REPRODUCE_PRESETS[{name!r}]"
-        _check_model(row, config.loop.train.model, f"{where}: loop.train.model")
-        assert config.loop.cell.camera.width == int(row["image (px)"]), where
-        assert config.loop.robots == int(row["robots"]), where
-        attempts = sum(r.attempts for r in config.loop.rounds)
-        assert attempts == int(row["attempts"].replace(",", "")), where
-    else:
-        assert (row["robots"], row["attempts"]) == (NONE, NONE), name
+    config = recipe(name)
+    where = f"recipe {name!r}"
+    _check_model(row, config.loop.train.model, f"{where}: loop.train.model")
+    assert config.loop.cell.camera.width == int(row["image (px)"]), where
+    assert config.loop.robots == int(row["robots"]), where
+    attempts = sum(r.attempts for r in config.loop.rounds)
+    assert attempts == int(row["attempts"].replace(",", "")), where
 
 
 def _handeye_commands(text: str) -> list[list[str]]:

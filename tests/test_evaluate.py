@@ -342,9 +342,10 @@ def test_an_evaluation_reads_its_checkpoint_once(
     gets the loaded network, with the inference options set, to make its scorer of."""
     import handeye.evaluate.protocols as protocols
     import handeye.model.checkpoint as checkpoints
-    from handeye.model import MODEL_PRESETS, build_model, save_checkpoint
+    from handeye.model import build_model, save_checkpoint
+    from handeye.pipelines.recipes import train_config
 
-    path = save_checkpoint(tmp_path / "cpu.pt", build_model(MODEL_PRESETS["cpu"]))
+    path = save_checkpoint(tmp_path / "cpu.pt", build_model(train_config("cpu").model))
     reads: list[object] = []
     real = checkpoints.load_checkpoint
 

@@ -10,9 +10,10 @@ import pytest
 from handeye.config import ConfigError
 from handeye.data.shards import read_index
 from handeye.model.config import ModelConfig
-from handeye.pipelines.loop import LoopConfig, RoundSpec, loop_config, run_loop, schedule
-from handeye.sim.config import cell_config
-from handeye.train.config import TrainConfig, resolve_config
+from handeye.pipelines.loop import LoopConfig, RoundSpec, run_loop, schedule
+from handeye.pipelines.recipes import loop_config, train_config
+from handeye.sim.config import CellConfig
+from handeye.train.config import TrainConfig
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow, pytest.mark.sim]
 
@@ -42,10 +43,11 @@ def test_a_servo_round_may_not_close_in() -> None:
     with pytest.raises(ValueError, match="random_approach"):
         LoopConfig.model_validate(
             {
+                "train": train_config("tiny"),
                 "rounds": [
                     {"attempts": 2, "steps": 2, "policy": "random"},
                     {"attempts": 2, "steps": 2, "policy": "servo", "random_approach": 0.5},
-                ]
+                ],
             }
         )
     with pytest.raises(ValueError, match="random_goal"):  # no closing-in moves to aim
@@ -58,19 +60,28 @@ def test_a_servo_round_may_not_close_in() -> None:
 
 def test_first_round_must_be_random() -> None:
     with pytest.raises(ValueError, match="first round"):
-        LoopConfig.model_validate({"rounds": [{"attempts": 2, "steps": 2, "policy": "servo"}]})
+        LoopConfig.model_validate(
+            {
+                "train": train_config("tiny"),
+                "rounds": [{"attempts": 2, "steps": 2, "policy": "servo"}],
+            }
+        )
     with pytest.raises((ValueError, ConfigError), match="extra"):
         loop_config("cpu", refits=3)
 
 
 def test_tiny_loop_keeps_every_round_and_summarises(tmp_path: Path) -> None:
     model = ModelConfig(image_size=32, crop_size=28, filters=8, fc_units=8, pool_strides=(2, 2, 2))
-    train = resolve_config("cpu", epochs=1, batch_size=8, val_objects=0.0).model_copy(
-        update={"model": model, "dense_points": 0}
+    train = train_config("tiny", epochs=1, batch_size=8, val_objects=0.0).model_copy(
+        update={"model": model, "dense_points": 0, "ema_decay": 0.0, "ema_warmup": False}
     )
-    cell = cell_config(**{"camera.width": 32, "camera.height": 32, "objects.per_bin": 2})
+    cell = CellConfig.model_validate(
+        {"camera": {"width": 32, "height": 32}, "objects": {"per_bin": 2}}
+    )
     rounds = _mixed()
-    config = loop_config("cpu", robots=2, rounds=rounds, warm_start=True, cell=cell, train=train)
+    config = loop_config(
+        "tiny", robots=2, rounds=rounds, warm_start=True, refit_epochs=None, cell=cell, train=train
+    )
     rows = run_loop(config, tmp_path, progress=False)
     index = read_index(tmp_path / "data")
     rounds = index.column("round").to_pylist()
@@ -137,7 +148,7 @@ def test_rounds_pass_seed_approach_and_the_previous_network_to_collection_and_re
     assert inits == [None, models / "round1" / "best.pt", models / "round3" / "best.pt"]
     assert epochs == [config.train.epochs, 1, 1]  # the first fit is from scratch
     with pytest.raises(ValueError, match="refit_epochs: only with warm_start"):
-        loop_config("cpu", refit_epochs=1)
+        loop_config("cpu", warm_start=False)  # the recipe's refit_epochs=1 kept
 
 
 def test_loop_command_builds_the_schedule_its_flags_ask_for(
@@ -148,20 +159,19 @@ def test_loop_command_builds_the_schedule_its_flags_ask_for(
 
     got: list[LoopConfig] = []
     monkeypatch.setattr(loop, "run_loop", lambda config, out, ray_address: got.append(config))
-    args = ["loop", "--out", str(tmp_path), "--attempts", "16", "--robots", "2", "--epochs", "1"]
-    assert main([*args, "--warm-start", "--seed", "3"]) == 0
-    config = got[-1]
-    assert config.warm_start and config.seed == 3 and config.train.seed == 3
+    args = ["loop", "--out", str(tmp_path), "--attempts", "40", "--robots", "2", "--epochs", "1"]
+    assert main([*args, "--seed", "3"]) == 0
+    config, preset = got[-1], loop_config("cpu")
+    assert config.seed == 3 and config.train.seed == 3
     assert config.robots == 2 and config.train.epochs == 1
-    assert main([*args, "--warm-start", "--refit-epochs", "2"]) == 0
+    # the recipe's warm start and refit epochs, unless a flag says otherwise
+    assert (config.warm_start, config.refit_epochs) == (True, preset.refit_epochs)
+    assert main([*args, "--refit-epochs", "2"]) == 0
     assert got[-1].refit_epochs == 2 and got[-1].train.epochs == 1
-    assert main(args) == 0  # the preset's rounds, scaled: T, policy and approach kept
-    preset = loop_config("cpu").rounds
-    assert [r.attempts for r in got[-1].rounds] == [8, 2, 2, 2, 2]
-    shape = [(r.steps, r.policy, r.random_approach) for r in got[-1].rounds]
-    assert shape == [(r.steps, r.policy, r.random_approach) for r in preset]
-    assert shape[0] == (3, "random", 0.5)  # the preset's closing-in first round
-    assert not got[-1].warm_start and got[-1].seed == 0
+    assert main([*args, "--no-warm-start"]) == 0
+    assert (got[-1].warm_start, got[-1].refit_epochs) == (False, None)
+    assert main(args) == 0
+    assert got[-1].seed == 0 and got[-1].train == preset.train.model_copy(update={"epochs": 1})
 
 
 def test_scale_rounds_keeps_every_round_and_the_total() -> None:
@@ -176,3 +186,42 @@ def test_scale_rounds_keeps_every_round_and_the_total() -> None:
     assert [r.attempts for r in scale_rounds(rounds, 320)] == [280, 10, 10, 10, 10]
     with pytest.raises(ValueError, match="at least 5 attempts"):
         scale_rounds(rounds, 4)
+
+
+@pytest.mark.parametrize("name", ["tiny", "cpu"])
+def test_loop_attempts_keep_the_recipes_round_shapes(
+    name: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``handeye loop --preset P --attempts N``: the recipe's rounds, each with its share of
+    N, its T, policy, approach and goal; nothing rebuilt with ``schedule()``'s defaults."""
+    import handeye.pipelines.loop as loop
+    from handeye.cli import main
+
+    got: list[LoopConfig] = []
+    monkeypatch.setattr(loop, "run_loop", lambda config, out, ray_address: got.append(config))
+    preset = loop_config(name)
+    for attempts in (len(preset.rounds), 40, 400):
+        assert (
+            main(["loop", "--preset", name, "--out", str(tmp_path), "--attempts", str(attempts)])
+            == 0
+        )
+        rounds = got[-1].rounds
+        assert sum(r.attempts for r in rounds) == attempts
+        assert [r.model_copy(update={"attempts": 1}) for r in rounds] == [
+            r.model_copy(update={"attempts": 1}) for r in preset.rounds
+        ]
+        assert got[-1].model_copy(update={"rounds": preset.rounds}) == preset
+    if name == "cpu":  # each round's share: the closing-in round keeps the most
+        assert [r.attempts for r in got[-1].rounds] == [311, 45, 11, 11, 11, 11]
+        assert (rounds[0].steps, rounds[0].random_approach) == (3, 0.5)
+
+
+def test_scale_rounds_gives_each_round_its_share_of_a_small_total() -> None:
+    """A total near the number of rounds: every round gets one, the rest goes by share (a
+    negative remainder once handed the surplus to every round but one)."""
+    from handeye.pipelines.loop import scale_rounds
+
+    rounds = loop_config("cpu").rounds  # 14,000, 2,000, 4 x 500
+    assert [r.attempts for r in scale_rounds(rounds, 7)] == [2, 1, 1, 1, 1, 1]
+    assert [r.attempts for r in scale_rounds(rounds, 16)] == [11, 1, 1, 1, 1, 1]
+    assert [r.attempts for r in scale_rounds(rounds, 40)] == [31, 5, 1, 1, 1, 1]

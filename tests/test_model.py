@@ -12,7 +12,6 @@ import pytest
 import torch
 
 from handeye.model import (
-    MODEL_PRESETS,
     CheckpointError,
     GraspNet,
     GraspPredictor,
@@ -24,6 +23,15 @@ from handeye.model import (
     save_checkpoint,
 )
 from handeye.model.predictor import Inference, fold_batch_norm, native_bf16
+from handeye.pipelines.recipes import train_config
+
+#: the networks of the recipes, and the cpu recipe's Fig. 3 variant (benchmarks/recipes/)
+FIG3_YAML = Path(__file__).resolve().parents[1] / "benchmarks" / "recipes" / "cpu-fig3.yaml"
+NETWORKS = {
+    "cpu": train_config("cpu").model,
+    "paper": train_config("paper").model,
+    "cpu-fig3": train_config("cpu", FIG3_YAML).model,
+}
 
 TINY = ModelConfig(image_size=20, crop_size=16, filters=8, fc_units=8, pool_strides=(2, 2, 2))
 
@@ -43,7 +51,7 @@ def expected_params(filters: int, fc: int, pool3_side: int) -> int:
     [("cpu-fig3", 4), ("paper", 14)],  # 64->32->16->8->4; 472->236->79->27->14 (ceil pools)
 )
 def test_presets_output_shape_and_parameter_count(name: str, pool3_side: int) -> None:
-    config = MODEL_PRESETS[name]
+    config = NETWORKS[name]
     model = GraspNet(config)
     assert sum(p.numel() for p in model.parameters()) == expected_params(64, 64, pool3_side)
     assert sum(1 for m in model.modules() if isinstance(m, torch.nn.Conv2d)) == 16
@@ -54,14 +62,15 @@ def test_presets_output_shape_and_parameter_count(name: str, pool3_side: int) ->
 
 
 def test_preset_sizes() -> None:
-    assert (MODEL_PRESETS["paper"].image_size, MODEL_PRESETS["paper"].crop_size) == (512, 472)
-    assert (MODEL_PRESETS["cpu"].image_size, MODEL_PRESETS["cpu"].crop_size) == (64, 64)
+    assert (NETWORKS["paper"].image_size, NETWORKS["paper"].crop_size) == (512, 472)
+    assert (NETWORKS["cpu"].image_size, NETWORKS["cpu"].crop_size) == (64, 64)
+    assert NETWORKS["cpu-fig3"] == ModelConfig(image_size=64, crop_size=64, pool_strides=(2, 2, 2))
 
 
 def test_trunk_output_matches_declared_feature_shape() -> None:
-    model = GraspNet(MODEL_PRESETS["cpu-fig3"])
+    model = GraspNet(NETWORKS["cpu-fig3"])
     feats = model.trunk(torch.randn(1, 6, 64, 64))
-    assert feats.shape[1:] == MODEL_PRESETS["cpu-fig3"].feature_shape == (64, 8, 8)
+    assert feats.shape[1:] == NETWORKS["cpu-fig3"].feature_shape == (64, 8, 8)
 
 
 def test_motor_path_is_live() -> None:
@@ -252,7 +261,7 @@ def test_predictor_scores_like_the_network(tmp_path: Path, inference: Inference)
 @pytest.mark.parametrize("inference", ["fp32", "bf16"])
 def test_fast_paths_score_fig3_like_the_reference(inference: Inference) -> None:
     """The full-size network on a CEM-sized batch: what the servo runs, same weights."""
-    model = _trained_like(MODEL_PRESETS["cpu-fig3"])
+    model = _trained_like(NETWORKS["cpu-fig3"])
     with torch.no_grad():  # logits spread over a unit or so, as a trained network's
         model.joint_layers[-1].weight.mul_(20.0)
     reference = GraspPredictor(model, "m", inference="reference")

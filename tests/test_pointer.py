@@ -13,14 +13,15 @@ from handeye.data.shards import ShardWriter
 from handeye.data.synthetic import WORKSPACE_HALF, make_records
 from handeye.data.truth import true_poses
 from handeye.geometry import pixels_to_plane, project
-from handeye.model import MODEL_PRESETS, GraspPredictor, ModelConfig, PointerGraspNet, build_model
+from handeye.model import GraspPredictor, ModelConfig, PointerGraspNet, build_model
 from handeye.model.checkpoint import load_checkpoint
 from handeye.model.images import normalize
 from handeye.model.objective import Batch, Objective
 from handeye.model.pointer import patches
+from handeye.pipelines.recipes import train_config
 from handeye.train import TrainConfig, train
 
-CPU = MODEL_PRESETS["cpu"]
+CPU = train_config("cpu").model
 SMALL = ModelConfig(architecture="pointer", image_size=36, crop_size=32, filters=8, patch_size=8)
 
 
@@ -112,7 +113,7 @@ def test_pointer_config_checks_its_sizes() -> None:
     with pytest.raises(ValueError, match="multiple of 16"):
         ModelConfig(architecture="pointer", image_size=72, crop_size=60)
     with pytest.raises(ValueError, match="architecture must be 'pointer'"):
-        PointerGraspNet(MODEL_PRESETS["cpu-fig3"])
+        PointerGraspNet(ModelConfig(image_size=64, crop_size=64, pool_strides=(2, 2, 2)))
 
 
 def test_final_pixel_projects_with_the_recorded_calibration() -> None:
@@ -331,7 +332,7 @@ def test_inference_options_are_set_on_a_trained_network(tmp_path: Path) -> None:
     from handeye.model.checkpoint import save_checkpoint
 
     torch.manual_seed(0)
-    net = build_model(MODEL_PRESETS["cpu"])
+    net = build_model(CPU)
     path = save_checkpoint(tmp_path / "cpu.pt", net)
     plain = GraspPredictor.from_checkpoint(path, inference="reference")
     untied = GraspPredictor.from_checkpoint(
@@ -351,9 +352,7 @@ def test_inference_options_are_set_on_a_trained_network(tmp_path: Path) -> None:
         with_options(net, {"filters": 16}, "test")
     with pytest.raises(ConfigError, match="motion_scale"):  # same shapes, another function
         with_options(net, {"motion_scale": 1.0}, "test")
-    bare = build_model(
-        MODEL_PRESETS["cpu"].model_copy(update={"dense_readout": False, "dense_tiebreak": 0.0})
-    )
+    bare = build_model(CPU.model_copy(update={"dense_readout": False, "dense_tiebreak": 0.0}))
     with pytest.raises(ConfigError, match="dense_readout"):
         with_options(bare, {"dense_tiebreak": 0.5}, "test")
 

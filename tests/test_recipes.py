@@ -1,4 +1,5 @@
-"""Every recipe in benchmarks/recipes/ loads as the config its command line names."""
+"""Every recipe in benchmarks/recipes/ loads as the config its command line names: a YAML
+over a part of the one named recipe (handeye.pipelines.recipes), or an evaluation's."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import pytest
 import yaml
 
 from handeye.evaluate.config import evaluation_config
-from handeye.pipelines.reproduce import reproduce_config
+from handeye.pipelines.recipes import reproduce_config, train_config
 
 RECIPES = sorted((Path(__file__).parents[1] / "benchmarks" / "recipes").glob("*.yaml"))
 
@@ -20,9 +21,26 @@ def test_recipe_loads_as_its_commands_config(path: Path) -> None:
     if "handeye evaluate" in text:  # an evaluation's --config
         config = evaluation_config(path)
         assert keys <= set(type(config).model_fields)
+    elif "handeye train" in text:  # a training's --config over the cpu recipe's loop.train
+        assert "--preset cpu --config" in text
+        train_config("cpu", path)
     else:  # a reproduce run's --config over the cpu preset
         assert "handeye reproduce --preset cpu" in text
         reproduce_config("cpu", path)
+
+
+def test_the_fig3_variant_changes_the_cpu_recipes_network_alone() -> None:
+    """cpu-fig3.yaml: the paper's Fig. 3 at 64 px (pool strides 2) in place of the pointer
+    network, with the pointer network's own objective settings off; the rest of the cpu
+    recipe's training as it is."""
+    from handeye.model import ModelConfig
+
+    cpu = train_config("cpu")
+    fig3 = train_config("cpu", RECIPES[0].parent / "cpu-fig3.yaml")
+    assert fig3.model == ModelConfig(image_size=64, crop_size=64, pool_strides=(2, 2, 2))
+    assert (fig3.pointer_jitter, fig3.dense_points) == (0.0, 0)
+    same = set(type(cpu).model_fields) - {"name", "model", "pointer_jitter", "dense_points"}
+    assert {k: getattr(fig3, k) for k in same} == {k: getattr(cpu, k) for k in same}
 
 
 def test_there_are_recipes() -> None:

@@ -11,11 +11,12 @@ import pytest
 
 from handeye.cli import main
 from handeye.config import ConfigError
-from handeye.pipelines.reproduce import REPRODUCE_PRESETS, reproduce_config, run_reproduce
+from handeye.pipelines.recipes import RECIPES, reproduce_config
+from handeye.pipelines.reproduce import run_reproduce
 
 
 def test_presets_validate_and_errors_name_the_field() -> None:
-    for name in REPRODUCE_PRESETS:
+    for name in RECIPES:
         cfg = reproduce_config(name)
         size = cfg.loop.train.model.image_size
         assert cfg.name == name and cfg.evaluation.cell.camera.width == size

@@ -12,7 +12,7 @@ import torch
 from torch import nn
 
 from handeye.cli import main
-from handeye.model import MODEL_PRESETS, GraspNet, center_crop, normalize, save_checkpoint
+from handeye.model import GraspNet, ModelConfig, center_crop, normalize, save_checkpoint
 
 pytestmark = pytest.mark.sim
 
@@ -27,15 +27,16 @@ def motion_sensitive_net() -> GraspNet:
     "close now" near 0.5: an untrained net scores every command alike (p ~ 1, so the servo
     closes at once and draws one frame); this one moves, so the GIF has several frames."""
     torch.manual_seed(0)
-    net = GraspNet(MODEL_PRESETS["cpu-fig3"]).eval()
-    size = MODEL_PRESETS["cpu-fig3"].image_size
+    fig3 = ModelConfig(image_size=64, crop_size=64, pool_strides=(2, 2, 2))
+    net = GraspNet(fig3).eval()
+    size = fig3.image_size
     image = torch.randint(0, 256, (1, 6, size, size), dtype=torch.uint8)
     motor_fc, logit_fc = net.motor[0], net.joint_layers[-1]
     assert isinstance(motor_fc, nn.Linear) and isinstance(logit_fc, nn.Linear)
     with torch.no_grad():
         motor_fc.weight.mul_(100.0)
         logit_fc.weight.mul_(50.0)
-        feats = net.trunk(normalize(center_crop(image, MODEL_PRESETS["cpu-fig3"].crop_size)))
+        feats = net.trunk(normalize(center_crop(image, fig3.crop_size)))
         close_now = torch.tensor([[[0.0, 0.0, 0.0, 0.0, 1.0]]])
         logit_fc.bias.sub_(net.head(feats, close_now)[0, 0])
     return net

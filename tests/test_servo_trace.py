@@ -13,8 +13,9 @@ import pytest
 import torch
 
 from handeye.baselines.handeng import HandEngConfig, find_objects, grasp_pose, scene_points
-from handeye.model import MODEL_PRESETS, build_model
+from handeye.model import build_model
 from handeye.model.checkpoint import save_checkpoint
+from handeye.pipelines.recipes import train_config
 from handeye.rollout.policy import Action, Decision
 from handeye.sim.cell import SimCell
 
@@ -42,7 +43,7 @@ def test_servo_trace_refuses_random_yaw_for_the_servo() -> None:
 def test_servo_trace_runs_the_servo_on_oracle_pixels(tmp_path: Path) -> None:
     """The calibration in place of the forward model: the servo runs on the true pixels."""
     torch.manual_seed(0)
-    ckpt = save_checkpoint(tmp_path / "cpu.pt", build_model(MODEL_PRESETS["cpu"]))
+    ckpt = save_checkpoint(tmp_path / "cpu.pt", build_model(train_config("cpu").model))
     cmd = [sys.executable, str(SCRIPT), "--checkpoint", str(ckpt), "--attempts", "1"]
     out = subprocess.run([*cmd, "--oracle-pixels"], capture_output=True, text=True, check=True)
     result = json.loads(out.stdout[out.stdout.index("{") :])

@@ -6,8 +6,8 @@ import hashlib
 import json
 from pathlib import Path
 
-from handeye.model import MODEL_PRESETS, GraspPredictor, load_checkpoint
-from handeye.pipelines.reproduce import REPRODUCE_PRESETS
+from handeye.model import GraspPredictor, load_checkpoint
+from handeye.pipelines.recipes import recipe
 from handeye.train.config import stored_config
 
 SHIPPED = Path(__file__).resolve().parents[1] / "models" / "handeye-cpu.pt"
@@ -16,10 +16,10 @@ SHIPPED = Path(__file__).resolve().parents[1] / "models" / "handeye-cpu.pt"
 def test_shipped_model_matches_its_record_and_loads() -> None:
     record = json.loads(SHIPPED.with_suffix(".json").read_text())
     assert record["sha256"] == hashlib.sha256(SHIPPED.read_bytes()).hexdigest()
-    ckpt = load_checkpoint(SHIPPED, expected=MODEL_PRESETS["cpu"])
+    preset = recipe("cpu")
+    ckpt = load_checkpoint(SHIPPED, expected=preset.loop.train.model)
     assert ckpt.step == record["step"] and ckpt.train_state == {}
     # it is the final model of `handeye reproduce --preset cpu`, trained on all its data
-    preset = REPRODUCE_PRESETS["cpu"]()
     assert record["data"]["attempts"] == sum(r.attempts for r in preset.loop.rounds)
     # with the preset's recipe (the final fit is a refit: loop.refit_epochs epochs)
     expected = {**preset.loop.train.model_dump(mode="json"), "epochs": preset.loop.refit_epochs}

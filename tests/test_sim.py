@@ -542,7 +542,7 @@ def test_a_client_binds_each_function_once_and_nothing_past_its_disconnect() -> 
 def test_cell_overrides_parse_from_key_value_strings() -> None:
     """The benchmarks' ``--set KEY=VALUE``: dotted keys, YAML values, a clear error."""
     from handeye.config import ConfigError, parse_overrides
-    from handeye.sim.config import cell_config
+    from handeye.pipelines.recipes import cell_config
 
     overrides = parse_overrides(["control.solver_iterations=10", "control.cone_friction=false"])
     assert overrides == {"control.solver_iterations": 10, "control.cone_friction": False}

@@ -9,8 +9,9 @@ from pathlib import Path
 
 import torch
 
-from handeye.model import MODEL_PRESETS, build_model
+from handeye.model import build_model
 from handeye.model.checkpoint import save_checkpoint
+from handeye.pipelines.recipes import train_config
 
 SCRIPT = Path(__file__).parents[1] / "benchmarks" / "sim.py"
 
@@ -24,7 +25,7 @@ def run(*args: str) -> dict[str, object]:
 
 def test_servo_attempts_split_their_time_between_network_and_decisions(tmp_path: Path) -> None:
     torch.manual_seed(0)
-    ckpt = save_checkpoint(tmp_path / "cpu.pt", build_model(MODEL_PRESETS["cpu"]))
+    ckpt = save_checkpoint(tmp_path / "cpu.pt", build_model(train_config("cpu").model))
     servo = run("--checkpoint", str(ckpt))
     split = servo["time_split"]
     assert isinstance(split, dict) and split["network"] > 0 and split["decide"] > 0

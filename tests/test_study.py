@@ -15,8 +15,9 @@ from handeye.data.shards import ShardWriter, read_index
 from handeye.data.synthetic import make_records
 from handeye.evaluate import evaluate
 from handeye.evaluate.protocols import AttemptResult, Job
-from handeye.evaluate.study import StudyConfig, data_study, read_rates, study_config
+from handeye.evaluate.study import StudyConfig, data_study, read_rates
 from handeye.model import ModelConfig
+from handeye.pipelines.recipes import study_config
 from handeye.train import TrainConfig
 
 SIZE = 20

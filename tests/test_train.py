@@ -24,7 +24,8 @@ from handeye.model import (
     load_checkpoint,
     save_checkpoint,
 )
-from handeye.train import TRAIN_PRESETS, TrainConfig, TrainError, fit, resolve_config, train
+from handeye.pipelines.recipes import train_config
+from handeye.train import TrainConfig, TrainError, fit, train
 from handeye.train.trainer import ResumableSampler
 
 SIZE = 20
@@ -181,7 +182,7 @@ def test_a_fit_from_trained_weights_averages_without_the_warm_up(
 
 def test_refusals(data: Path, tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"dataset is 20x20 but the network takes 64x64"):
-        train(TRAIN_PRESETS["cpu"], data, tmp_path / "x", progress=False)
+        train(train_config("cpu"), data, tmp_path / "x", progress=False)
     with pytest.raises(TrainError, match="nothing to resume"):
         train(TINY, data, tmp_path / "empty", resume=True, progress=False)
     train(TINY, data, tmp_path / "run", max_steps=1, progress=False)
@@ -280,19 +281,19 @@ def test_training_on_gpu_with_amp(data: Path, tmp_path: Path) -> None:
     )
 
 
-def test_resolve_config_layers_preset_yaml_and_flags(tmp_path: Path) -> None:
+def test_train_config_layers_preset_yaml_and_flags(tmp_path: Path) -> None:
     path = tmp_path / "t.yaml"
-    path.write_text("model:\n  image_size: 96\n  crop_size: 88\nbatch_size: 8\n")
-    config = resolve_config("cpu-fig3", path, epochs=3, lr=None)
-    assert (config.model.image_size, config.model.crop_size) == (96, 88)
-    assert config.model.pool_strides == (2, 2, 2)  # the rest of the preset's model block
+    path.write_text("model:\n  image_size: 96\n  crop_size: 96\nbatch_size: 8\n")
+    config = train_config("cpu", path, epochs=3, lr=None)
+    assert (config.model.image_size, config.model.crop_size) == (96, 96)
+    assert config.model.forward_model == "projective"  # the rest of the preset's model block
     assert (config.batch_size, config.epochs, config.lr) == (8, 3, 1e-3)
-    assert resolve_config("paper").model.crop_size == 472
+    assert train_config("paper").model.crop_size == 472
     path.write_text("model:\n  crop: 88\n")
     with pytest.raises(ConfigError, match=r"t\.yaml: invalid TrainConfig(.|\n)*model\.crop"):
-        resolve_config("cpu", path)
+        train_config("cpu", path)
     with pytest.raises(ConfigError, match="unknown 'big'"):
-        resolve_config("big")
+        train_config("big")
 
 
 def test_init_starts_a_new_run_from_a_checkpoints_weights(data: Path, tmp_path: Path) -> None:

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from handeye.config import parse_overrides
+from handeye.pipelines.recipes import cell_config
 from handeye.sim.cell import SimCell
-from handeye.sim.config import cell_config
 
 
 def measure(overrides: dict[str, Any], steps: int) -> dict[str, Any]:

@@ -23,7 +23,7 @@ from torch.utils.data import Subset
 from handeye.data.dataset import GraspSamples
 from handeye.data.shards import read_index
 from handeye.model.build import network_class
-from handeye.train.config import resolve_config
+from handeye.pipelines.recipes import train_config
 from handeye.train.trainer import fit, train_val_split
 
 
@@ -35,7 +35,7 @@ def main() -> None:
     ap.add_argument("--positive-repeat", type=int, default=1)
     ap.add_argument("--from-end", type=int, default=0, help="0: t = T, 1: t = T - 1, ...")
     a = ap.parse_args()
-    config = resolve_config("cpu", epochs=a.epochs)
+    config = train_config("cpu", epochs=a.epochs)
     index = read_index(a.data)
     if min(index.column("steps").to_pylist()) <= a.from_end:
         raise SystemExit(f"{a.data}: --from-end {a.from_end} needs attempts of more steps")

@@ -19,10 +19,10 @@ import json
 import numpy as np
 
 from handeye.config import parse_overrides
+from handeye.pipelines.recipes import cell_config
 from handeye.rollout.episode import AttemptConfig, run_attempt
 from handeye.rollout.policy import RandomPolicy
 from handeye.sim.cell import SimCell
-from handeye.sim.config import cell_config
 
 
 def main() -> None:

@@ -28,7 +28,8 @@ import torch
 
 from handeye.data.dataset import image_size
 from handeye.data.resize import resize_dataset
-from handeye.train import resolve_config, train
+from handeye.pipelines.recipes import train_config
+from handeye.train import train
 
 # the raw rate exactly as benchmarks/train.py measures it
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -79,7 +80,7 @@ def main() -> None:
             data = a.out / f"data{image}"
             resize_dataset(a.data, data, image, progress=True)
         overrides = {"model.image_size": image, "model.crop_size": crop, "epochs": a.epochs}
-        config = resolve_config("cpu", **overrides)
+        config = train_config("cpu", **overrides)
         t = time.perf_counter()
         result = train(config, data, a.out / f"train{image}-{crop}")
         seconds = time.perf_counter() - t

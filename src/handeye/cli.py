@@ -73,19 +73,17 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-class _PresetNames:
-    """``choices`` for a ``--preset`` flag: the names of a preset table, read when first
-    needed (a value checked, help written), so that building the parser imports no
-    network or simulator code and the flag always offers what the table holds."""
-
-    def __init__(self, module: str, table: str) -> None:
-        self.module, self.table = module, table
+class _RecipeNames:
+    """``choices`` for a ``--preset`` flag: the names of the one recipe table
+    (:data:`handeye.pipelines.recipes.RECIPES`), read when first needed (a value checked,
+    help written), so that building the parser imports no network or simulator code and
+    every flag offers what the table holds."""
 
     def _names(self) -> list[str]:
-        import importlib
+        _import_pybullet_quietly()  # the recipes' modules import it
+        from handeye.pipelines.recipes import RECIPES
 
-        _import_pybullet_quietly()  # the tables' modules may import it
-        return list(getattr(importlib.import_module(self.module), self.table))
+        return list(RECIPES)
 
     def __contains__(self, name: object) -> bool:
         return name in self._names()
@@ -429,10 +427,14 @@ def _train(p: argparse.ArgumentParser) -> Handler:
     p.add_argument(
         "--preset",
         default="cpu",
-        choices=_PresetNames("handeye.train.config", "TRAIN_PRESETS"),
-        help="model + training",
+        choices=_RecipeNames(),
+        help="the recipe whose network and training (loop.train) to use",
     )
-    p.add_argument("--config", default=None, help="YAML with TrainConfig keys over the preset")
+    p.add_argument(
+        "--config",
+        default=None,
+        help="YAML with TrainConfig keys over the preset's, e.g. benchmarks/recipes/cpu-fig3.yaml",
+    )
     p.add_argument("--epochs", type=positive_int, default=None, help="(default: the preset's)")
     p.add_argument("--batch-size", type=positive_int, default=None, help="(default: the preset's)")
     p.add_argument(
@@ -453,9 +455,10 @@ def _train(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--device", default=None, help="e.g. cpu, cuda:0 (default: cuda if present)")
 
     def run(a: argparse.Namespace) -> int:
-        from handeye.train import attempts_by_order, resolve_config, train
+        from handeye.pipelines.recipes import train_config
+        from handeye.train import attempts_by_order, train
 
-        config = resolve_config(
+        config = train_config(
             a.preset,
             a.config,
             epochs=a.epochs,
@@ -575,12 +578,13 @@ def _servo(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--out", required=True, help="directory for GIFs, PNG frames, summary.json")
 
     def run(a: argparse.Namespace) -> int:
+        from handeye.config import load_config
         from handeye.model.checkpoint import resolve_checkpoint
         from handeye.pipelines.servo import run_servo
-        from handeye.sim.config import cell_config
+        from handeye.sim.config import CellConfig
 
         ckpt = resolve_checkpoint(a.checkpoint)
-        cfg = cell_config(**{"objects.set": a.objects})
+        cfg = load_config(CellConfig, **{"objects.set": a.objects})
         results = run_servo(
             ckpt, a.out, robot_id=a.robot_id, attempts=a.attempts, steps=a.steps, cell_config=cfg
         )
@@ -617,7 +621,10 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--checkpoint", default=None, help="run dir or .pt: ε-greedy servo policy")
     p.add_argument("--epsilon", type=probability, default=None, help="ε of the servo policy (0.1)")
     p.add_argument(
-        "--cell-preset", default="cpu", choices=_PresetNames("handeye.sim.config", "PRESETS")
+        "--cell-preset",
+        default="cpu",
+        choices=_RecipeNames(),
+        help="the recipe whose collection cell (loop.cell) to use",
     )
     p.add_argument("--cell-config", default=None, help="cell config YAML over the preset")
     p.add_argument("--records-per-shard", type=positive_int, default=None, help="shard size (16)")
@@ -643,6 +650,7 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
 
     def run(a: argparse.Namespace) -> int:
         from handeye.collect import collect, collect_config
+        from handeye.pipelines.recipes import cell_config
 
         config = collect_config(
             a.attempts,
@@ -652,7 +660,7 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
             round=a.round,
             checkpoint=a.checkpoint,
             epsilon=a.epsilon,
-            cell_preset=a.cell_preset,
+            cell=cell_config(a.cell_preset),
             cell_path=a.cell_config,
             records_per_shard=a.records_per_shard,
             cpus_per_robot=a.cpus_per_robot,
@@ -670,13 +678,18 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
 # ---------------------------------------------------------------- evaluate (the paper's Table 1)
 
 
-def _evaluation_flags(p: argparse.ArgumentParser, protocol: str) -> None:
-    """The flags of an EvaluationConfig shared by ``evaluate`` and ``data-study``."""
+def _evaluation_flags(p: argparse.ArgumentParser, protocol: str, preset: bool = False) -> None:
+    """The flags of an EvaluationConfig shared by ``evaluate`` and ``data-study``;
+    ``preset``: the seed and workers default to the preset's (data-study's recipe)."""
+    seed, workers = ("the preset's", "the preset's") if preset else ("0", "0")
     p.add_argument("--protocol", default=protocol, choices=["with", "without", "both"])
     p.add_argument("--attempts", type=positive_int, default=None, help="with replacement (100)")
     p.add_argument("--repetitions", type=positive_int, default=None, help="without replacement (4)")
     p.add_argument(
-        "--workers", type=nonnegative_int, default=None, help="Ray workers; 0/1: in process (0)"
+        "--workers",
+        type=nonnegative_int,
+        default=None,
+        help=f"Ray workers; 0/1: in process ({workers})",
     )
     p.add_argument("--objects", default=None, choices=["train", "novel"], help="(novel)")
     p.add_argument("--steps", type=steps_int, default=None, help="T: step limit per attempt (10)")
@@ -685,7 +698,10 @@ def _evaluation_flags(p: argparse.ArgumentParser, protocol: str) -> None:
         p, "robot ids F..F+R-1 (100: held out of every training fleet; 0: the fleet's)"
     )
     p.add_argument(
-        "--seed", type=nonnegative_int, default=None, help="design seeds 0-99; report 1000- (0)"
+        "--seed",
+        type=nonnegative_int,
+        default=None,
+        help=f"design seeds 0-99; report 1000- ({seed})",
     )
     p.add_argument("--success", default=None, choices=["truth", "detector"], help="(truth)")
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
@@ -841,13 +857,16 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
 
 @command(
     "loop",
-    "the paper's schedule: random round, then 4 refits with the servo collecting",
-    "handeye loop --preset cpu --out runs/loop",
+    "the collection schedule: random rounds, then 4 refits with the servo collecting",
+    "handeye loop --preset cpu --attempts 400 --out runs/loop",
 )
 def _loop(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--out", required=True, help="directory for every round's data and models")
     p.add_argument(
-        "--preset", default="cpu", choices=_PresetNames("handeye.pipelines.loop", "LOOP_PRESETS")
+        "--preset",
+        default="cpu",
+        choices=_RecipeNames(),
+        help="the recipe whose schedule, cell and training (loop) to use",
     )
     p.add_argument("--config", default=None, help="YAML with LoopConfig keys over the preset")
     p.add_argument(
@@ -857,15 +876,23 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
         help="total attempts over all rounds, each round keeping its share, T and policy",
     )
     p.add_argument("--robots", type=positive_int, default=None, help="(the preset's)")
-    p.add_argument("--epochs", type=positive_int, default=None, help="epochs per refit")
     p.add_argument(
-        "--warm-start", action="store_true", help="start each refit from the previous network"
+        "--epochs",
+        type=positive_int,
+        default=None,
+        help="epochs of the first fit, and of every refit without --refit-epochs",
+    )
+    p.add_argument(
+        "--warm-start",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="start each refit from the previous network (default: the preset's)",
     )
     p.add_argument(
         "--refit-epochs",
         type=positive_int,
         default=None,
-        help="with --warm-start: epochs of each refit after the first fit (default: --epochs)",
+        help="with warm start: epochs of each refit after the first fit (the preset's)",
     )
     p.add_argument(
         "--seed", type=nonnegative_int, default=0, help="seed of the attempts and of every refit"
@@ -873,7 +900,8 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster")
 
     def run(a: argparse.Namespace) -> int:
-        from handeye.pipelines.loop import loop_config, run_loop, scale_rounds
+        from handeye.pipelines.loop import run_loop, scale_rounds
+        from handeye.pipelines.recipes import loop_config
 
         preset = loop_config(a.preset, a.config)
         over: dict[str, object] = {}
@@ -882,10 +910,13 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
                 over["rounds"] = scale_rounds(preset.rounds, a.attempts)
             except ValueError as e:
                 p.error(f"--attempts: {e}")
-        if a.warm_start:
-            over["warm_start"] = True
+        warm_start = preset.warm_start if a.warm_start is None else a.warm_start
+        if a.warm_start is not None:
+            over["warm_start"] = a.warm_start
+            if not a.warm_start:  # a refit from scratch takes train.epochs
+                over["refit_epochs"] = None
         if a.refit_epochs is not None:
-            if not a.warm_start:
+            if not warm_start:
                 p.error(
                     "--refit-epochs: only with --warm-start (a refit from scratch takes --epochs)"
                 )
@@ -917,18 +948,22 @@ def _data_study(p: argparse.ArgumentParser) -> Handler:
     p.add_argument(
         "--preset",
         default="cpu",
-        choices=_PresetNames("handeye.evaluate.study", "STUDY_PRESETS"),
-        help="model + training",
+        choices=_RecipeNames(),
+        help="the recipe whose Table 2 (its loop's training, Table 1's evaluation) to use",
     )
     p.add_argument("--config", default=None, help="YAML with StudyConfig keys over the preset")
     p.add_argument(
-        "--fractions", type=_fractions, default=None, help="comma list (0.12,0.25,0.5,1)"
+        "--fractions",
+        type=_fractions,
+        default=None,
+        help="comma list (the preset's; cpu: 0.12,0.25,0.5,1)",
     )
     p.add_argument("--epochs", type=positive_int, default=None, help="epochs of every training run")
-    _evaluation_flags(p, protocol="without")
+    _evaluation_flags(p, protocol="without", preset=True)
 
     def run(a: argparse.Namespace) -> int:
-        from handeye.evaluate.study import data_study, study_config
+        from handeye.evaluate.study import data_study
+        from handeye.pipelines.recipes import study_config
 
         overrides = _evaluation_overrides(a, prefix="evaluation.")
         if a.fractions is not None:
@@ -952,14 +987,16 @@ def _reproduce(p: argparse.ArgumentParser) -> Handler:
     p.add_argument(
         "--preset",
         default="cpu",
-        choices=_PresetNames("handeye.pipelines.reproduce", "REPRODUCE_PRESETS"),
+        choices=_RecipeNames(),
+        help="the recipe (tiny: cpu scaled down, for CI)",
     )
     p.add_argument("--config", default=None, help="YAML with ReproduceConfig keys over the preset")
     p.add_argument("--workers", type=nonnegative_int, default=None, help="evaluation workers (Ray)")
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
 
     def run(a: argparse.Namespace) -> int:
-        from handeye.pipelines.reproduce import reproduce_config, run_reproduce
+        from handeye.pipelines.recipes import reproduce_config
+        from handeye.pipelines.reproduce import run_reproduce
 
         over = {} if a.workers is None else {"evaluation.workers": a.workers}
         report = run_reproduce(reproduce_config(a.preset, a.config, **over), a.out, a.ray_address)

@@ -2,9 +2,10 @@
 
 Every config model derives from :class:`Config`, which rejects unknown keys and
 validates on construction, so a typo in a preset is an error that names the field.
-Named presets are Python tables next to each config (``TRAIN_PRESETS``, ``LOOP_PRESETS``,
-...); :func:`preset_config` builds any of them the same way: the preset, a YAML file's
-keys on top (nested blocks merged), then dotted overrides.
+The named presets are one table of composed recipes (``tiny``, ``cpu``, ``paper``:
+:mod:`handeye.pipelines.recipes`), of which every command takes its part;
+:func:`preset_config` builds any part the same way: the preset, a YAML file's keys on top
+(nested blocks merged), then dotted overrides.
 """
 
 from __future__ import annotations
@@ -106,16 +107,24 @@ def config_over(
         p = Path(path)
         where = f"{p}: "
         data = merge(data, read_yaml(p))
-    for key, value in (overrides or {}).items():
-        node = data
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = value
+    data = overridden(data, overrides or {})
     try:
         return cls.model_validate(data)
     except ValidationError as e:
         raise ConfigError(f"{where}invalid {cls.__name__}: {describe_validation(e)}") from None
+
+
+def overridden(data: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of a config's keys with ``a.b.c``-dotted ``overrides`` set, each replacing
+    what was there (a nested block given whole replaces the block)."""
+    out: dict[str, Any] = copy.deepcopy(dict(data))
+    for key, value in overrides.items():
+        node = out
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return out
 
 
 #: a preset: a config, a mapping of its keys (None: the defaults), or a function giving one

@@ -43,13 +43,13 @@ from pydantic import Field, model_validator
 
 from handeye import __version__
 from handeye.collect.nodes import MARKER_PREFIX, nodes_not_seeing
-from handeye.config import Config, ConfigError, check_image_size, load_config
+from handeye.config import Config, ConfigError, check_image_size, config_over, load_config
 from handeye.data.shards import episode_ids, list_shards, read_index, shard_config
 from handeye.errors import HandeyeError
 from handeye.ray_session import ray_session
 from handeye.rollout.episode import AttemptConfig, run_attempt
 from handeye.servo.servo import ServoConfig
-from handeye.sim.config import CellConfig, cell_config
+from handeye.sim.config import CellConfig
 
 if TYPE_CHECKING:
     from ray.actor import ActorHandle
@@ -144,7 +144,7 @@ def collect_config(
     round: int | None = None,
     checkpoint: str | Path | None = None,
     epsilon: float | None = None,
-    cell_preset: str = "cpu",
+    cell: CellConfig | None = None,
     cell_path: str | Path | None = None,
     records_per_shard: int | None = None,
     cpus_per_robot: float | None = None,
@@ -155,7 +155,9 @@ def collect_config(
     **overrides: Any,
 ) -> CollectConfig:
     """A :class:`CollectConfig` from the command line's options (None: the default) and
-    dotted ``overrides`` (e.g. ``**{"attempt.detector.drop_wait": 0.5}``)."""
+    dotted ``overrides`` (e.g. ``**{"attempt.detector.drop_wait": 0.5}``). The cell is
+    ``cell`` (a recipe's: ``--cell-preset``; None: the defaults) with the YAML file at
+    ``cell_path`` on top and then ``objects``."""
     if epsilon is not None and checkpoint is None:
         raise ConfigError("epsilon: only used by the servo policy; pass a checkpoint as well")
     if random_approach is not None and checkpoint is not None:
@@ -176,7 +178,8 @@ def collect_config(
     }
     values: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     cell_over = {} if objects is None else {"objects.set": objects}
-    values["cell"] = cell_config(cell_preset, cell_path, **cell_over).model_dump()
+    base = (cell or CellConfig()).model_dump()
+    values["cell"] = config_over(CellConfig, base, cell_path, cell_over).model_dump()
     return load_config(CollectConfig, None, **values, **overrides)
 
 

@@ -12,7 +12,7 @@ the evaluation in progress.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,10 +26,8 @@ from handeye.config import (
     WHERE_IT_RUNS,
     Config,
     ConfigError,
-    Preset,
     check_image_size,
     claim_directory,
-    preset_config,
 )
 from handeye.data.dataset import Source, split_by_order
 from handeye.data.shards import read_index
@@ -41,8 +39,7 @@ from handeye.evaluate.config import (
 from handeye.evaluate.evaluation import evaluate
 from handeye.evaluate.protocols import JobRunner, Rate, table_columns
 from handeye.evaluate.report import csv_table, markdown_table
-from handeye.sim.config import square_camera
-from handeye.train.config import TRAIN_PRESETS, TrainConfig
+from handeye.train.config import TrainConfig
 
 STUDY_FORMAT_VERSION = 1
 PAPER_FRACTIONS = (0.12, 0.25, 0.5, 1.0)
@@ -62,7 +59,7 @@ class StudyConfig(Config):
 
     #: the first F of the attempts in collection order, increasing, in (0, 1]
     fractions: tuple[float, ...] = PAPER_FRACTIONS
-    train: TrainConfig = TRAIN_PRESETS["cpu"]
+    train: TrainConfig
     #: the paper's Table 2: the servo, without replacement (first 10, 20, 30 attempts)
     evaluation: EvaluationConfig = Field(default_factory=_servo_without)
 
@@ -95,29 +92,6 @@ class StudyConfig(Config):
             fix="the evaluated cell must render what the network (train.model) trains on",
         )
         return self
-
-
-def _study_preset(train: TrainConfig) -> Callable[[], StudyConfig]:
-    """The study of ``train``: the paper's Table 2, its camera at the network's size."""
-
-    def make() -> StudyConfig:
-        evaluation = _servo_without().model_dump()
-        evaluation["cell"]["camera"].update(square_camera(train.model.image_size))
-        return StudyConfig.model_validate({"train": train, "evaluation": evaluation})
-
-    return make
-
-
-#: one study per network preset (``train.TRAIN_PRESETS``)
-STUDY_PRESETS: dict[str, Preset] = {name: _study_preset(t) for name, t in TRAIN_PRESETS.items()}
-
-
-def study_config(
-    preset: str = "cpu", path: str | Path | None = None, **overrides: Any
-) -> StudyConfig:
-    """A study of the ``preset`` network (the evaluated camera matches its image size), a
-    YAML file's keys on top, then ``a.b``-dotted overrides."""
-    return preset_config(StudyConfig, STUDY_PRESETS, preset, path, overrides, what="study")
 
 
 def fraction_name(fraction: float) -> str:

@@ -1,5 +1,5 @@
 """The grasp success networks g(I_t, v_t) (paper §3.1: Fig. 3; the cpu preset: a learned
-pointer), their presets, checkpoints and the inference wrapper the servo uses."""
+pointer), their config, checkpoints and the inference wrapper the servo uses."""
 
 from handeye.model.build import GraspModel, build_model
 from handeye.model.checkpoint import (
@@ -10,7 +10,7 @@ from handeye.model.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from handeye.model.config import MODEL_PRESETS, ModelConfig
+from handeye.model.config import ModelConfig
 from handeye.model.images import center_crop, normalize, pair, random_crop
 from handeye.model.network import GraspNet
 from handeye.model.objective import Batch, Loss, Objective, make_batch
@@ -19,7 +19,6 @@ from handeye.model.predictor import GraspPredictor
 
 __all__ = [
     "CHECKPOINT_FORMAT_VERSION",
-    "MODEL_PRESETS",
     "Batch",
     "Checkpoint",
     "CheckpointError",

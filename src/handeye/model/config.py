@@ -1,7 +1,8 @@
-"""The grasp network's typed config and its named presets.
+"""The grasp network's typed config.
 
-Three presets, two architectures (``ModelConfig.architecture``; why ``cpu`` differs from
-the paper, each difference with its measurement: docs/recipes.md):
+The recipes (:mod:`handeye.pipelines.recipes`) use three networks of two architectures
+(``ModelConfig.architecture``; why ``cpu`` differs from the paper, each difference with
+its measurement: docs/recipes.md):
 
 ``paper``
     Fig. 3 (:class:`handeye.model.network.GraspNet`, every layer of the paper's figure):
@@ -15,7 +16,7 @@ the paper, each difference with its measurement: docs/recipes.md):
     (``forward_model="projective"``), and the dense readout (``dense_readout``), which
     breaks the success head's ties at inference (``dense_tiebreak=0.5``).
 
-``cpu-fig3``
+``cpu-fig3`` (benchmarks/recipes/cpu-fig3.yaml, over the ``cpu`` recipe's training)
     Fig. 3 at the ``cpu`` size, what the pointer network replaced there: 64x64 stored
     images seen whole (``crop_size`` 64). Beside the size, the one change from ``paper``
     is the pooling strides, (2, 2, 2) instead of (3, 3, 2): with stride 3 a 64-pixel
@@ -46,7 +47,7 @@ from typing import Any, Literal
 
 from pydantic import Field, model_validator
 
-from handeye.config import CPU_IMAGE_SIZE, PAPER_IMAGE_SIZE, Config, ConfigError, config_over
+from handeye.config import Config, ConfigError, config_over
 
 IN_CHANNELS = 6  # I_0 and I_t, RGB each, concatenated along channels
 MOTION_DIM = 5  # dx, dy, dz, sin(dyaw), cos(dyaw)
@@ -150,25 +151,6 @@ class ModelConfig(Config):
         """Shape ``(C, h, w)`` of the trunk's output (pool2), where v_t joins."""
         s = self.map_sizes()["pool2"]
         return (self.filters, s, s)
-
-
-MODEL_PRESETS: dict[str, ModelConfig] = {
-    "paper": ModelConfig(image_size=PAPER_IMAGE_SIZE, crop_size=472, pool_strides=(3, 3, 2)),
-    # the cpu preset's network (measured against cpu-fig3: docs/recipes.md, "Network");
-    # its dense readout breaks the success head's ties (docs/notes/learning-history.md,
-    # "The dense readout in the preset")
-    "cpu": ModelConfig(
-        architecture="pointer",
-        image_size=CPU_IMAGE_SIZE,
-        crop_size=CPU_IMAGE_SIZE,  # the whole view: no crop
-        filters=32,
-        forward_model="projective",
-        dense_readout=True,
-        dense_tiebreak=0.5,
-    ),
-    # Fig. 3 at the cpu preset's image size: what the pointer network replaced there
-    "cpu-fig3": ModelConfig(image_size=CPU_IMAGE_SIZE, crop_size=64, pool_strides=(2, 2, 2)),
-}
 
 
 def with_inference_options(

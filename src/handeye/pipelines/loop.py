@@ -26,13 +26,13 @@ from rich.table import Table
 
 from handeye import report
 from handeye.collect.fleet import CollectConfig, collect
-from handeye.config import Config, Preset, preset_config
+from handeye.config import Config
 from handeye.data.shards import read_index
 from handeye.evaluate.stats import wilson_interval
 from handeye.ray_session import ray_session
 from handeye.rollout.episode import AttemptConfig
-from handeye.sim.config import CellConfig, cell_config
-from handeye.train.config import TrainConfig, resolve_config
+from handeye.sim.config import CellConfig
+from handeye.train.config import TrainConfig
 from handeye.train.trainer import train_once
 
 LOOP_FORMAT_VERSION = 1
@@ -73,7 +73,7 @@ class LoopConfig(Config):
     #: mixed into every round's attempt seeds (each refit's seed is ``train.seed``)
     seed: int = Field(0, ge=0)
     cell: CellConfig = CellConfig()
-    train: TrainConfig = resolve_config("cpu")
+    train: TrainConfig
     records_per_shard: int = Field(16, ge=1)
 
     @model_validator(mode="after")
@@ -125,7 +125,7 @@ def scale_rounds(rounds: list[RoundSpec], total: int) -> list[RoundSpec]:
     exact = [total * w / sum(weights) for w in weights]
     counts = [max(1, int(x)) for x in exact]
     by_remainder = sorted(range(len(rounds)), key=lambda i: int(exact[i]) - exact[i])
-    for i in by_remainder[: total - sum(counts)]:
+    for i in by_remainder[: max(0, total - sum(counts))]:
         counts[i] += 1
     while sum(counts) > total:  # the rounds raised to one came out of the largest
         counts[counts.index(max(counts))] -= 1
@@ -135,31 +135,6 @@ def scale_rounds(rounds: list[RoundSpec], total: int) -> list[RoundSpec]:
 def _share(n: int, parts: int, r: int) -> int:
     """Part r (1-based) of n split into ``parts`` near-equal whole parts."""
     return n // parts + (1 if r <= n % parts else 0)
-
-
-LOOP_PRESETS: dict[str, Preset] = {
-    # minutes on a 2-core CPU: 4 refits of 2 epochs over a few hundred attempts
-    "cpu": {
-        "robots": 4,
-        "rounds": schedule(400, first_steps=3, first_approach=0.5),
-        "train": resolve_config("cpu", epochs=2),
-    },
-    # the paper's order of magnitude: 800,000 attempts on a cluster, 512x512 images
-    "paper": {
-        "robots": 14,
-        "rounds": schedule(800_000),
-        "cell": cell_config("paper"),
-        "train": resolve_config("paper"),
-    },
-}
-
-
-def loop_config(
-    preset: str = "cpu", path: str | Path | None = None, **overrides: Any
-) -> LoopConfig:
-    """A preset, a YAML file's keys on top (nested blocks merged), then ``a.b``-dotted
-    overrides (a whole ``train`` or ``cell`` config given replaces the preset's)."""
-    return preset_config(LoopConfig, LOOP_PRESETS, preset, path, overrides, what="loop")
 
 
 def run_loop(

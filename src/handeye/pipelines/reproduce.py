@@ -22,30 +22,20 @@ import json
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 from pydantic import Field, model_validator
 from rich.console import Console
 
 from handeye import __version__, report
-from handeye.config import (
-    WHERE_IT_RUNS,
-    Config,
-    check_image_size,
-    claim_directory,
-    config_over,
-    merge,
-    preset_config,
-)
-from handeye.evaluate.config import REPORT_SEEDS, EvaluationConfig, Protocol
+from handeye.config import WHERE_IT_RUNS, Config, check_image_size, claim_directory, merge
+from handeye.evaluate.config import EvaluationConfig, Protocol
 from handeye.evaluate.evaluation import evaluate
 from handeye.evaluate.study import PAPER_FRACTIONS, StudyConfig, data_study, fraction_name
 from handeye.model.config import with_inference_options
-from handeye.pipelines.loop import LoopConfig, RoundSpec, loop_config, run_loop, schedule
+from handeye.pipelines.loop import LoopConfig, run_loop
 from handeye.pipelines.servo import run_servo
 from handeye.ray_session import ray_session
-from handeye.sim.config import CellConfig, square_camera
-from handeye.train.config import resolve_config
+from handeye.sim.config import CellConfig
 
 REPRODUCE_FORMAT_VERSION = 1
 
@@ -97,120 +87,6 @@ class ReproduceConfig(Config):
             train=self.loop.train,
             evaluation=EvaluationConfig.model_validate(evaluation),
         )
-
-
-#: what ``tiny`` changes of the ``cpu`` recipe: sizes alone (``tests/test_reproduce.py``
-#: checks that every other setting is the ``cpu`` recipe's)
-_TINY_SIZES: dict[str, Any] = {
-    "name": "tiny",
-    "loop.robots": 2,
-    # the cpu recipe's rounds, a few attempts each, with T = 3
-    "loop.rounds": [
-        {"attempts": 2, "steps": 3, "policy": "random", "random_approach": 0.5},
-        {"attempts": 1, "steps": 3, "policy": "random"},
-        {"attempts": 2, "steps": 3, "policy": "servo"},
-    ],
-    "loop.cell.camera": square_camera(32),
-    "loop.cell.objects.per_bin": 2,
-    "loop.train.name": "tiny",
-    "loop.train.model.image_size": 32,
-    "loop.train.model.crop_size": 32,
-    "loop.train.model.filters": 8,
-    "loop.train.model.fc_units": 8,
-    "loop.train.model.patch_size": 8,
-    "loop.train.epochs": 1,
-    "loop.train.batch_size": 8,
-    "loop.train.val_objects": 0.0,  # a held-out object would leave too few attempts
-    "evaluation": {
-        "robots": 1,
-        "attempt": {"steps": 2},
-        "cell": {"camera": square_camera(32)},
-        "with_replacement": {"attempts": 2, "session_attempts": 2, "objects": 2},
-        "without_replacement": {"repetitions": 1, "attempts": 2, "objects": 2, "windows": [1, 2]},
-    },
-    "fractions": [0.5, 1.0],
-}
-
-
-def _tiny() -> ReproduceConfig:
-    """The ``cpu`` recipe scaled down, for CI: every switch it sets set the same way (the
-    pointer network with the projective forward model, the dense readout and its
-    tie-break, teacher jitter, the warmed-up moving average, warm-started one-epoch
-    refits, closing-in and uniform random rounds before the servo's) at the sizes of
-    :data:`_TINY_SIZES`, which run every stage in seconds."""
-    return config_over(ReproduceConfig, _cpu().model_dump(), None, _TINY_SIZES, where="tiny")
-
-
-def _cpu() -> ReproduceConfig:
-    """Sized for a 2-core machine (its wall time: README.md): a random round of 16,000
-    attempts, then the paper's 4 refits with 500 servo attempts each; the paper's
-    evaluation sizes (100 with, 4 x 30 without replacement).
-
-    Where it differs from the paper's recipe, each measured (docs/recipes.md):
-    the pointer network instead of Fig. 3 (``handeye.model.pointer``), with the dense
-    readout trained on the simulator's distances to the nearest object (a training aid,
-    ``train.dense_points``) and breaking the success head's ties at inference
-    (``model.dense_tiebreak``); 14,000 of the random attempts close in on one point
-    with T = 3 (short moves down to the table, like the servo's) and 2,000 make the
-    default policy's uniform jumps with T = 3, instead of uniform jumps with T = 2
-    throughout; 89% of the attempts random instead of half (the network's AUC still
-    rises with more random attempts, and the servo rounds cost the most time per attempt);
-    the saved weights are a moving average of the trained
-    ones, warmed up (``train.ema_decay``, ``train.ema_warmup``); each refit starts from
-    the previous network and takes one epoch (the first fit takes 5); and every robot's
-    data is trained on (validation holds out 2% of the objects), as the paper evaluated
-    on the robots that collected."""
-    # cache_mb: the 18,000 attempts' 64 px frames, about 1 GB, stay decoded in memory
-    train = resolve_config(
-        "cpu",
-        epochs=5,
-        val_robots=[],
-        val_objects=0.02,
-        cache_mb=3072,
-        ema_decay=0.999,
-        ema_warmup=True,
-    )
-    servo_rounds = schedule(4000, first_steps=3)[1:]  # 4 x 500, T = 5, 6, 8, 10
-    closing_in = RoundSpec(attempts=14000, steps=3, policy="random", random_approach=0.5)
-    uniform = RoundSpec(attempts=2000, steps=3, policy="random")
-    return ReproduceConfig(
-        name="cpu",
-        loop=LoopConfig(
-            robots=4,
-            rounds=[closing_in, uniform, *servo_rounds],
-            warm_start=True,
-            refit_epochs=1,
-            train=train,
-        ),
-        evaluation=EvaluationConfig(workers=2, seed=REPORT_SEEDS[0]),
-    )
-
-
-def _paper() -> ReproduceConfig:
-    """The paper's values: 800,000 attempts by 14 robots, 512x512 images (a cluster)."""
-    loop = loop_config("paper")
-    camera = square_camera(loop.train.model.image_size)
-    return ReproduceConfig(
-        name="paper",
-        loop=loop,
-        evaluation=EvaluationConfig.model_validate(
-            {"workers": 14, "seed": REPORT_SEEDS[0], "cell": {"camera": camera}}
-        ),
-    )
-
-
-REPRODUCE_PRESETS: dict[str, Callable[[], ReproduceConfig]] = {
-    "tiny": _tiny,
-    "cpu": _cpu,
-    "paper": _paper,
-}
-
-
-def reproduce_config(
-    preset: str = "cpu", path: str | Path | None = None, **overrides: Any
-) -> ReproduceConfig:
-    """A preset, a YAML file's keys on top (nested blocks merged), then dotted overrides."""
-    return preset_config(ReproduceConfig, REPRODUCE_PRESETS, preset, path, overrides, "reproduce")
 
 
 # ---------------------------------------------------------------- the pipeline

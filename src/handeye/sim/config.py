@@ -1,19 +1,19 @@
 """Typed configuration of a simulated cell and of the per-robot variation.
 
-The defaults are the CPU preset (small images); the ``paper`` preset (:data:`PRESETS`)
-sets the paper's 512×512 camera. Every range is ``(low, high)`` and is sampled per robot from a
-generator seeded by the robot id alone, so robot K looks the same in every process.
+The defaults are the ``cpu`` recipe's cell (64x64 images); a recipe sets its camera to its
+network's image side (:mod:`handeye.pipelines.recipes`). Every range is ``(low, high)``
+and is sampled per robot from a generator seeded by the robot id alone, so robot K looks
+the same in every process.
 """
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from handeye.config import CPU_IMAGE_SIZE, PAPER_IMAGE_SIZE, Config, Preset, preset_config
+from handeye.config import CPU_IMAGE_SIZE, Config
 
 Range = tuple[float, float]
 
@@ -27,8 +27,8 @@ def _check_range(name: str, r: Range) -> Range:
 class CameraConfig(Config):
     """The over-the-shoulder camera. Poses are in the robot's frame (metres, degrees).
 
-    The default 72x72 matches the network's ``cpu`` preset (72 stored, 64 cropped); the
-    ``paper`` cell preset renders 512x512 (the paper's crop of its 640x512 camera).
+    The default 64x64 is what the ``cpu`` recipe's network takes; the ``paper`` recipe
+    renders 512x512 (the paper's crop of its 640x512 camera).
     """
 
     width: int = Field(CPU_IMAGE_SIZE, ge=16, le=1024)
@@ -174,17 +174,3 @@ class CellConfig(Config):
     workspace_height: float = Field(0.30, gt=0.05)
     #: where the gripper waits out of the camera's view: height above the bin floor (m)
     out_of_view_height: float = Field(0.45, gt=0.2)
-
-
-#: the cell presets: ``cpu`` renders what the ``cpu`` networks take, ``paper`` 512x512
-PRESETS: dict[str, Preset] = {
-    "cpu": None,
-    "paper": {"camera": square_camera(PAPER_IMAGE_SIZE), "arm_meshes": "original"},
-}
-
-
-def cell_config(
-    preset: str = "cpu", path: str | Path | None = None, **overrides: object
-) -> CellConfig:
-    """The cell config of a named preset, a YAML file's keys on top, then overrides."""
-    return preset_config(CellConfig, PRESETS, preset, path, overrides, what="cell")

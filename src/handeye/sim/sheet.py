@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
+from handeye.config import load_config
 from handeye.sim.cell import SimCell
-from handeye.sim.config import CellConfig, cell_config
+from handeye.sim.config import CellConfig
 
 #: the pose shown in every view: the workspace centre, this high above the table, yaw 0
 SHEET_HEIGHT = 0.10
@@ -43,7 +44,7 @@ def write_contact_sheet(
     """Render robots ``0..robots-1`` with the gripper at :func:`sheet_pose` into a grid of
     ``size``-pixel views labelled "robot k", and write it to ``out`` (PNG)."""
     side = DEFAULT_SIZE if size is None else int(size)
-    base: CellConfig = cell_config("cpu", config_path)
+    base = load_config(CellConfig, config_path)
     config = base.model_copy(
         update={"camera": base.camera.model_copy(update={"width": side, "height": side})}
     )

@@ -1,4 +1,4 @@
-"""The trainer's typed config and its presets (``cpu``, ``paper``).
+"""The trainer's typed config (each recipe's is ``loop.train``: :mod:`handeye.pipelines.recipes`).
 
 Optimizer: Adam, learning rate 1e-3, decayed by ``lr_decay`` per epoch. The paper does
 not name its optimizer. Adam at its standard rate trains this batch-normalised network
@@ -14,14 +14,13 @@ either (the paper tests on novel objects; its robots differ in camera pose and w
 from __future__ import annotations
 
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 from pydantic import Field, model_validator
 
-from handeye.config import config_over, drop_retired, preset_config
-from handeye.model.config import MODEL_PRESETS, ModelConfig
+from handeye.config import config_over, drop_retired
 from handeye.model.config import RETIRED_KEYS as RETIRED_MODEL_KEYS
+from handeye.model.config import ModelConfig
 from handeye.model.objective import Objective
 
 TRAIN_FORMAT_VERSION = 1
@@ -71,34 +70,6 @@ class TrainConfig(Objective):
         ):
             raise ValueError("dense_points: needs a pointer model with dense_readout: true")
         return self
-
-
-TRAIN_PRESETS: dict[str, TrainConfig] = {
-    "cpu": TrainConfig(
-        name="cpu",
-        model=MODEL_PRESETS["cpu"],
-        epochs=10,
-        batch_size=32,
-        pointer_jitter=1.5,
-        dense_points=8,
-    ),
-    # the paper's Fig. 3 at the cpu preset's size: the measured alternative to ``cpu``
-    "cpu-fig3": TrainConfig(
-        name="cpu-fig3", model=MODEL_PRESETS["cpu-fig3"], epochs=10, batch_size=32
-    ),
-    "paper": TrainConfig(
-        name="paper", model=MODEL_PRESETS["paper"], epochs=10, batch_size=32, num_workers=8
-    ),
-}
-
-
-def resolve_config(
-    preset: str = "cpu", path: str | Path | None = None, **overrides: Any
-) -> TrainConfig:
-    """A preset, then a YAML file's keys on top (nested blocks merged), then ``a.b``-dotted
-    ``overrides`` (``None`` values are ignored, so CLI flags left unset keep the preset)."""
-    given = {k: v for k, v in overrides.items() if v is not None}
-    return preset_config(TrainConfig, TRAIN_PRESETS, preset, path, given, what="train")
 
 
 #: switches removed after their experiments were measured, each with the stored value whose
