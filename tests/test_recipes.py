@@ -45,3 +45,22 @@ def test_the_fig3_variant_changes_the_cpu_recipes_network_alone() -> None:
 
 def test_there_are_recipes() -> None:
     assert len(RECIPES) >= 4
+
+
+def test_recipe_defaults_lists_the_keys_every_recipe_leaves_at_their_default() -> None:
+    """``benchmarks/diagnostics/recipe_defaults.py``: a key any recipe sets is not listed;
+    one no recipe sets is, with its default, and the rounds count only if all leave it."""
+    import subprocess
+    import sys
+
+    script = Path(__file__).parents[1] / "benchmarks" / "diagnostics" / "recipe_defaults.py"
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    keys = {line.split(" = ")[0]: line for line in out.stdout.splitlines() if " = " in line}
+    assert (
+        "loop.train.model.patch_images" in keys and "'i0'" in keys["loop.train.model.patch_images"]
+    )
+    assert "loop.rounds[].random_goal" in keys  # no round of any recipe aims at objects
+    for set_by_some in ("loop.train.ema_decay", "loop.warm_start", "loop.rounds[].random_approach"):
+        assert set_by_some not in keys
+    assert "keys left at their default by every recipe (tiny, cpu, paper)" in out.stdout

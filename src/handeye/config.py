@@ -37,8 +37,8 @@ class ConfigError(ValueError, HandeyeError):
     """A config file or override that does not fit its schema."""
 
 
-#: the square image side of the ``cpu`` network presets (stored and seen whole) and the
-#: default camera; the ``paper`` presets' side (the paper's 512x512 crop of 640x512)
+#: the square image side of the ``cpu`` recipe's network (stored and seen whole) and the
+#: default camera; the ``paper`` recipe's side (the paper's 512x512 crop of 640x512)
 CPU_IMAGE_SIZE = 64
 PAPER_IMAGE_SIZE = 512
 

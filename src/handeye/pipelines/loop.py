@@ -5,8 +5,8 @@ network is refit to all data so far, and the fleet collects with the latest netw
 (ε-greedy servo, ε = 0.1) while T grows towards 10; about half of all attempts are
 random. After the last round the network is fitted once more to everything: that is the
 loop's final model. ``rounds`` may list any sequence of random and servo rounds (the
-``cpu`` reproduce preset has two random rounds first); refits may start from the
-previous network (``warm_start``; the ``cpu`` reproduce preset uses it). Every round's
+``cpu`` recipe has two random rounds first); refits may start from the
+previous network (``warm_start``; the ``cpu`` recipe uses it). Every round's
 data (one dataset directory, rounds told apart by the record's ``round``), model and
 metrics are kept; ``summary.md``/``summary.json`` put them in one table, and ``summary.png`` plots
 the success rate by round and policy. Running the same command again continues where it
@@ -98,7 +98,7 @@ def schedule(
     split over ``refits`` servo rounds whose T grows evenly to ``last_steps``.
 
     ``first_approach`` > 0: the first round's random moves close in on one point (the
-    ``cpu`` preset's exploration, short moves down to the table like the servo's)."""
+    ``cpu`` recipe's exploration, short moves down to the table like the servo's)."""
     if total < 2 * refits:
         raise ValueError(f"schedule: total attempts {total} too few for {refits} refits")
     random_half = total // 2
