@@ -880,7 +880,7 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
         "--epochs",
         type=positive_int,
         default=None,
-        help="epochs of the first fit, and of every refit without --refit-epochs",
+        help="train.epochs: the first fit's, and each refit's where no refit epochs are set",
     )
     p.add_argument(
         "--warm-start",
