@@ -22,8 +22,18 @@ HANDEYE = [sys.executable, "-c", "import sys; from handeye.cli import main; sys.
 def interrupt_when(
     argv: list[str], ready: Callable[[], bool], signum: int, timeout: float = 300
 ) -> tuple[int, str]:
-    """Run ``argv``, send ``signum`` once ``ready()``; the exit status and stderr."""
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    """Run ``argv``, send ``signum`` once ``ready()``; the exit status and stderr.
+
+    The command starts with SIGINT at its default, as in a terminal's foreground: a shell
+    starts background jobs (``make test &``, nohup) with SIGINT ignored, and Python keeps
+    an ignored SIGINT ignored."""
+    proc = subprocess.Popen(
+        argv,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.monotonic() + timeout
     while not ready():
         assert proc.poll() is None, f"finished before it was interrupted: {proc.stderr}"
