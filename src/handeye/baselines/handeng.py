@@ -239,6 +239,19 @@ def find_objects(
     return objects
 
 
+def graspable_objects(
+    depth: NDArray[np.floating],
+    calibration: Calibration,
+    workspace: Workspace,
+    table_height: float,
+    config: HandEngConfig,
+) -> list[GraspObject]:
+    """Depth ``(H, W)`` metres -> the graspable objects it shows (:func:`find_objects` on
+    :func:`scene_points`)."""
+    points = scene_points(depth, calibration, workspace, table_height, config)
+    return find_objects(points, workspace, table_height, config)
+
+
 def grasp_pose(
     obj: GraspObject, workspace: Workspace, table_height: float, config: HandEngConfig
 ) -> FloatArray:
@@ -260,8 +273,7 @@ def plan_grasp(
     """The whole pipeline: depth ``(H, W)`` metres -> a grasp, or None if nothing graspable
     is seen (e.g. an empty bin). Picks the highest object (the top of a pile)."""
     cfg = config or HandEngConfig()
-    points = scene_points(depth, calibration, workspace, table_height, cfg)
-    objects = find_objects(points, workspace, table_height, cfg)
+    objects = graspable_objects(depth, calibration, workspace, table_height, cfg)
     if not objects:
         return None
     target = max(objects, key=lambda o: o.top)

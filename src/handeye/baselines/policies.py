@@ -23,7 +23,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from handeye.baselines.handeng import HandEngConfig, find_objects, plan_grasp, scene_points
+from handeye.baselines.handeng import HandEngConfig, graspable_objects, plan_grasp
 from handeye.baselines.open_loop import OpenLoopConfig, best_candidate, candidate_grasps
 from handeye.geometry import FloatArray, Workspace
 from handeye.robot import Robot
@@ -50,6 +50,16 @@ def pregrasp_pose(grasp: FloatArray, workspace: Workspace, height: float) -> Flo
     out = np.array(grasp, dtype=np.float64)
     out[2] = grasp[2] + height
     return workspace.clip(out)
+
+
+def depth_out_of_view(robot: Robot, who: str) -> NDArray[np.float32]:
+    """The arm moved out of view, then a depth image ``(H, W)`` of the bin (as I_0 is
+    taken: the arm at the start pose would be segmented as the highest object)."""
+    robot.move_out_of_view()
+    depth = robot.observe(depth=True).depth
+    if depth is None:
+        raise ValueError(f"{who}: robot.observe(depth=True) gave no depth")
+    return depth
 
 
 @dataclass
@@ -98,10 +108,7 @@ class HandEngineeredPolicy(_PlanThenGrasp):
     def plan(
         self, robot: Robot, i0: NDArray[np.uint8], it: NDArray[np.uint8], rng: np.random.Generator
     ) -> tuple[FloatArray | None, NDArray[np.float64] | None]:
-        robot.move_out_of_view()
-        depth = robot.observe(depth=True).depth
-        if depth is None:
-            raise ValueError("HandEngineeredPolicy: robot.observe(depth=True) gave no depth")
+        depth = depth_out_of_view(robot, "HandEngineeredPolicy")
         g = plan_grasp(depth, robot.calibration(), robot.workspace, robot.table_height, self.config)
         return (None if g is None else g.pose), None
 
@@ -120,13 +127,9 @@ def object_goal(
     cfg = config or HandEngConfig()
 
     def goal(robot: Robot, rng: np.random.Generator) -> FloatArray | None:
-        robot.move_out_of_view()
-        depth = robot.observe(depth=True).depth
-        if depth is None:
-            raise ValueError("object_goal: robot.observe(depth=True) gave no depth")
+        depth = depth_out_of_view(robot, "object_goal")
         ws, table = robot.workspace, robot.table_height
-        points = scene_points(depth, robot.calibration(), ws, table, cfg)
-        objects = find_objects(points, ws, table, cfg)
+        objects = graspable_objects(depth, robot.calibration(), ws, table, cfg)
         if not objects:
             return None
         chosen = objects[int(rng.integers(len(objects)))]
