@@ -11,7 +11,7 @@ import numpy as np
 import pybullet
 import pybullet_data
 import pytest
-from conftest import NO_ACTUATION_ERROR
+from conftest import NO_ACTUATION_ERROR, small_config
 
 from handeye.geometry import WorkspaceError, wrap_angle
 from handeye.rollout.episode import Attempt, AttemptConfig, run_attempt
@@ -244,6 +244,17 @@ def test_leaving_the_parked_arm_out_of_the_render_changes_no_image(make_cell: An
         cell.move_to(target)
     assert fast.arm_pixels() > 20
     np.testing.assert_array_equal(fast.observe().rgb, full.observe().rgb)
+
+
+def test_a_hidden_body_left_by_a_signal_is_not_restored_in_a_world_already_gone() -> None:
+    """A signal between ``left_out``'s yield and its with-block leaves the generator for
+    the garbage collector, which may close it after the cell's client disconnected:
+    closing it then raises nothing (an interrupted command printed a traceback)."""
+    cell = SimCell(1, small_config())
+    hiding = cell.camera.left_out(cell.world.objects.values())
+    hiding.__enter__()
+    cell.close()
+    hiding.gen.close()
 
 
 def test_an_unshadowed_image_is_what_moves_over_the_scenery_and_the_full_render(

@@ -190,8 +190,11 @@ class Camera:
         try:
             yield
         finally:
-            for body, link, rgba in shapes:
-                c.changeVisualShape(body, link, rgbaColor=rgba)
+            # A signal can land between the yield and the with-block, leaving this
+            # generator to be closed by the garbage collector after the world is gone.
+            if c.isConnected():
+                for body, link, rgba in shapes:
+                    c.changeVisualShape(body, link, rgbaColor=rgba)
 
     def _visual_colors(self, body: int) -> list[tuple[int, tuple[float, ...]]]:
         return [(d[1], d[7]) for d in self._client.getVisualShapeData(body)]
