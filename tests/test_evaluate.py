@@ -15,6 +15,7 @@ import pytest
 from fakes import FakeRobot
 
 from handeye.cli import main
+from handeye.config import ConfigError
 from handeye.evaluate import (
     ConditionsConfig,
     EvaluationConfig,
@@ -32,7 +33,7 @@ from handeye.evaluate import (
     wilson_interval,
 )
 from handeye.evaluate.conditions import PushDuringGrasp
-from handeye.evaluate.config import PushConfig
+from handeye.evaluate.config import PushConfig, stored_evaluation
 from handeye.evaluate.protocols import AttemptResult, Job, Session
 from handeye.model import GraspPredictor
 from handeye.rollout.policy import Action, Decision, RandomPolicy
@@ -333,6 +334,16 @@ def test_an_interrupted_evaluation_goes_on_where_it_stopped(tmp_path: Path) -> N
     ran[:] = []
     evaluate(small_config(seed=1), None, tmp_path, runner=runner)
     assert len(ran) == 10
+
+
+def test_a_stored_evaluation_drops_removed_switches_that_held_what_remains() -> None:
+    """An earlier run's evaluation.json with a removed switch at the behaviour that remains
+    loads; one that asked for the removed behaviour is refused, naming the key."""
+    stored = {"servo": {"refine_scale": None, "move_clearance": None, "close_ratio": 0.8}}
+    assert stored_evaluation(stored, "evaluation.json").servo.close_ratio == 0.8
+    for key, value in [("refine_scale", 0.3), ("move_clearance", 0.06)]:
+        with pytest.raises(ConfigError, match=f"evaluation.json: servo: {key}=.*removed"):
+            stored_evaluation({"servo": {key: value}}, "evaluation.json")
 
 
 def test_an_evaluation_reads_its_checkpoint_once(

@@ -113,20 +113,6 @@ def test_move_branch_executes_v_star() -> None:
     assert np.isclose(np.cos(step.target[3] - expected[3]), 1.0)
 
 
-def test_move_clearance_keeps_a_move_above_the_table() -> None:
-    """v*'s horizontal move and yaw, its height raised to the clearance where it was lower."""
-    raised = 0
-    for seed in range(5):
-        _, free = decide(ConstScorer(close=0.6, move=0.9), seed)
-        robot, step = decide(ConstScorer(close=0.6, move=0.9), seed, move_clearance=0.05)
-        assert step.branch == "move"
-        np.testing.assert_allclose(step.target[[0, 1, 3]], free.target[[0, 1, 3]])
-        floor = robot.table_height + 0.05
-        assert step.target[2] == pytest.approx(max(free.target[2], floor))
-        raised += free.target[2] < floor
-    assert raised  # some v* went lower than the clearance
-
-
 def test_thresholds_are_config() -> None:
     _, step = decide(ConstScorer(close=0.6, move=0.9), close_ratio=0.6)
     assert step.branch == "close"
@@ -146,28 +132,6 @@ def test_step_limit_closes_anyway_on_the_table() -> None:
     assert attempt.poses[-1][2] == pytest.approx(robot.table_height)
     # I_0 was taken with the arm out of view, before any move into the workspace
     assert [k for k, _ in robot.history[:2]] == ["open", "out_of_view"]
-
-
-def test_refine_scale_narrows_the_search_after_the_first_decision() -> None:
-    robot = FakeRobot()
-    robot.move_to([0.5, 0.0, 0.2, 0.0])
-
-    def spread(step: int, **cfg: object) -> np.ndarray:
-        out = servo_step(
-            ConstScorer(close=0.6, move=0.9), IMG, IMG, robot.pose(), robot.workspace,
-            robot.table_height, np.random.default_rng(0), ServoConfig.model_validate(cfg),
-            step=step,
-        )  # fmt: skip
-        assert out.cem is not None
-        return out.cem.samples[0].std(axis=0)
-
-    wide = spread(0, refine_scale=0.2)
-    np.testing.assert_allclose(spread(0), wide)  # the first decision searches as before
-    np.testing.assert_allclose(spread(3), wide)  # and so does every one without the option
-    narrow = spread(3, refine_scale=0.2)
-    assert np.all(narrow[[0, 1, 3]] < 0.4 * wide[[0, 1, 3]])
-    with pytest.raises(ValueError, match="refine_scale"):
-        ServoConfig(refine_scale=1.5)
 
 
 def test_region_constrains_the_commands() -> None:

@@ -79,10 +79,10 @@ def test_servo_trace_refuses_the_oracle_head_for_a_baseline() -> None:
 
 def test_servo_trace_sets_evaluation_keys() -> None:
     cmd = [sys.executable, str(SCRIPT), "--method", "servo", "--oracle-head", "--attempts", "1"]
-    refine = ["--set", "servo.refine_scale=0.3"]
+    refine = ["--set", "servo.close_ratio=0.95"]
     out = subprocess.run([*cmd, *refine], capture_output=True, text=True, check=True)
     result = json.loads(out.stdout[out.stdout.index("{") :])
-    assert result["set"] == {"servo.refine_scale": 0.3} and result["attempts"] == 1
+    assert result["set"] == {"servo.close_ratio": 0.95} and result["attempts"] == 1
     bad = subprocess.run([*cmd, "--set", "servo.refine=0.3"], capture_output=True, text=True)
     assert bad.returncode == 2 and "--set" in bad.stderr and "refine" in bad.stderr
 

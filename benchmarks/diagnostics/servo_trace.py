@@ -30,7 +30,7 @@ network by the simulator's ground truth (a command scores by how near its end's 
 point lies to an object's centre), what a perfect head would buy the servo and open loop.
 ``--condition`` applies one of ``handeye evaluate``'s conditions (``camera``, ``push``,
 ``actuation``), as it does; ``--push-speed`` sets the push's speed; ``--set`` sets any
-key of the evaluation's config (``EvaluationConfig``), e.g. ``servo.refine_scale=0.3`` or
+key of the evaluation's config (``EvaluationConfig``), e.g. ``servo.close_ratio=0.95`` or
 ``cell.variation.kinematic_error_xy=0`` (the arm's kinematic error, which it cannot
 sense). Closing distances and the oracles use where the gripper truly is.
 """

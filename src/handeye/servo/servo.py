@@ -59,7 +59,11 @@ class GraspScorer(Protocol):
 
 #: switches removed after their experiments were measured, each with the stored value whose
 #: behaviour remains (:func:`handeye.config.drop_retired`)
-RETIRED_KEYS: dict[str, Any] = {"close_scored_as": "descent"}
+RETIRED_KEYS: dict[str, Any] = {
+    "close_scored_as": "descent",
+    "refine_scale": None,
+    "move_clearance": None,
+}
 
 
 class ServoConfig(Config):
@@ -72,16 +76,6 @@ class ServoConfig(Config):
     """Raised height range above the table (metres), drawn uniformly."""
     region: RegionBox | None = None
     """Where grasps are allowed (final x, y); None: anywhere in the workspace."""
-    refine_scale: float | None = Field(default=None, gt=0.0, le=1.0)
-    """After an attempt's first decision, CEM's first Gaussian is this fraction of the
-    first decision's (both standard deviations, ``cem.init_std_fraction`` and
-    ``cem.init_yaw_std``): later decisions refine around the gripper instead of searching
-    the whole workspace again. None: every decision searches alike (the paper's CEM,
-    whose first Gaussian's width the paper does not give)."""
-    move_clearance: float | None = Field(default=None, ge=0.0)
-    """A move (the third branch) keeps the gripper at least this high above the table
-    (metres), so that it does not sweep objects aside on its way; closing still descends
-    straight down. None: v*'s sampled height, as Algorithm 1 executes it."""
 
     @model_validator(mode="after")
     def _ordered(self) -> ServoConfig:
@@ -133,7 +127,7 @@ def servo_step(
     def score(motions: FloatArray) -> NDArray[np.floating]:
         return np.asarray(scorer.score(i0, it, encode_motion(motions)))
 
-    res = cem(score, p0, workspace, table_height, rng, search_config(config, step), allowed)
+    res = cem(score, p0, workspace, table_height, rng, config.cem, allowed)
     closing = closing_pose(p0, workspace, table_height)
     descent = encode_motion((closing - p0)[None])  # ∅, projected to the table
     score_close = float(np.asarray(scorer.score(i0, it, descent)).reshape(-1)[0])
@@ -150,23 +144,7 @@ def servo_step(
         target[2] = np.clip(z, workspace.low[2], workspace.high[2])
     else:
         branch = "move"
-        if config.move_clearance is not None:
-            z = max(target[2], table_height + config.move_clearance)
-            target[2] = np.clip(z, workspace.low[2], workspace.high[2])
     return ServoStep(step, branch, p0, target, p, score_close, score_best, res)
-
-
-def search_config(config: ServoConfig, step: int) -> CemConfig:
-    """CEM's settings for decision ``step`` of an attempt (``refine_scale`` after the first)."""
-    if step == 0 or config.refine_scale is None:
-        return config.cem
-    k = config.refine_scale
-    return config.cem.model_copy(
-        update={
-            "init_std_fraction": config.cem.init_std_fraction * k,
-            "init_yaw_std": config.cem.init_yaw_std * k,
-        }
-    )
 
 
 @dataclass
