@@ -5,6 +5,7 @@ the file, key or flag at fault, exit status 2, no traceback and nothing left beh
 from __future__ import annotations
 
 import contextlib
+import importlib
 import json
 import os
 import shutil
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from handeye import cli
 from handeye.cli import _COMMANDS, _DATA_COMMANDS, build_parser, main
 from handeye.data.shards import list_shards, write_records
 from handeye.data.synthetic import make_records
@@ -174,6 +176,35 @@ def test_every_help_shows_defaults_and_an_example(capsys: pytest.CaptureFixture[
     with pytest.raises(SystemExit):
         main(["demo", "--help"])
     assert "(default: 4)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("argv", "keys", "cls"),
+    [
+        (["train"], cli.TRAIN_KEYS, "handeye.train.config:TrainConfig"),
+        (["evaluate"], cli.EVALUATION_KEYS, "handeye.evaluate.config:EvaluationConfig"),
+        (["loop"], cli.LOOP_KEYS, "handeye.pipelines.loop:LoopConfig"),
+        (["reproduce"], cli.REPRODUCE_KEYS, "handeye.pipelines.reproduce:ReproduceConfig"),
+        (["collect"], cli.CELL_KEYS, "handeye.sim.config:CellConfig"),
+    ],
+)
+def test_the_help_lists_config_keys_that_exist(
+    argv: list[str], keys: dict[str, str], cls: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Each key a command's --help lists for its YAML is a field of that config class, so
+    that the list cannot outlive a removed setting."""
+    module, name = cls.split(":")
+    root = getattr(importlib.import_module(module), name)
+    for key in keys:
+        model = root
+        *blocks, last = key.split(".")
+        for block in blocks:
+            model = model.model_fields[block].annotation
+        assert last in model.model_fields, key
+    with pytest.raises(SystemExit):
+        main([*argv, "--help"])
+    text = capsys.readouterr().out
+    assert all(f"  {key}: " in text for key in keys)
 
 
 # ---------------------------------------------------------------- configs

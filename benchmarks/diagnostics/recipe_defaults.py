@@ -8,8 +8,10 @@ against its default: the default of the nearest enclosing field that has one (so
 evaluation's cell is compared with EvaluationConfig's own default cell, not CellConfig's),
 else the class's. A list of configs (the rounds) counts a field as left at its default
 only where every item leaves it. Prints, one per line, each dotted key left at its default
-by every recipe, its default, and the command-line flags whose name is the key's last
-part (a hint of where a user sets it, not a proof).
+by every recipe, its default, the command-line flags whose name is the key's last
+part (a hint of where a user sets it, not a proof), and ``help`` where ``handeye
+reproduce --help`` lists it among the keys only a ``--config`` YAML sets
+(``handeye.cli.REPRODUCE_KEYS``).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from typing import Any
 from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 
+from handeye.cli import REPRODUCE_KEYS
 from handeye.pipelines.recipes import RECIPES, recipe
 
 MISSING = object()  # a required field: no default to be left at
@@ -79,12 +82,14 @@ def main() -> None:
     if a.markdown:
         print("| key | default | flag |\n|---|---|---|")
     for key, default in found.items():
-        flag = ", ".join(flags(key, source)) or "-"
+        flag = ", ".join(flags(key, source) + (["help"] if key in REPRODUCE_KEYS else [])) or "-"
         if a.markdown:
             print(f"| `{key}` | `{default!r}` | {flag} |")
         else:
             print(f"{key} = {default!r}  [{flag}]")
     print(f"\n{len(found)} keys left at their default by every recipe ({', '.join(RECIPES)})")
+    listed = sum(key in REPRODUCE_KEYS for key in found)
+    print(f"{listed} of them listed by handeye reproduce --help as --config keys")
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
@@ -101,6 +101,56 @@ def _add_parser(sub: Any, name: str, help_: str, example: str) -> argparse.Argum
         formatter_class=_Formatter,
     )
     return parser
+
+
+#: keys no flag sets that a ``--config`` YAML reaches, with what each does, by the config
+#: class they belong to (``tests/test_cli_errors.py`` checks that each is a field); the
+#: commands' ``--help`` lists them (:func:`_config_keys`), under their block's prefix
+TRAIN_KEYS: dict[str, str] = {
+    "lr_decay": "factor on the learning rate after each epoch (0.9)",
+    "pointer_weight": "pointer network: weight of the forward model's pixel error (1.0)",
+    "pointer_teacher": "pointer network: share of the patches read at the true pixel (0.5)",
+    "dense_weight": "pointer network: weight of the dense readout's error (1.0)",
+    "model.motion_scale": "metres a motion is divided by before the network (0.1)",
+    "model.patch_images": "pointer network: patch of i0 only, or of both I_0 and I_t (i0)",
+    "amp": "bfloat16 autocast on CUDA (true)",
+    "checkpoint_every": "steps between saves of last.pt; 0: once per epoch (0)",
+    "log_every": "steps between TensorBoard training scalars (10)",
+    "ece_bins": "bins of the calibration error in the metrics (10)",
+}
+CELL_KEYS: dict[str, str] = {"seed": "mixed into every robot's variation and the bin's draws (0)"}
+EVALUATION_KEYS: dict[str, str] = {
+    "servo.region": "{low: [x, y], high: [x, y]}: where the servo may close (anywhere)",
+    "servo.cem.init_std_fraction": "CEM's first Gaussian, share of the workspace (0.5)",
+    "servo.cem.init_yaw_std": "CEM's first Gaussian's yaw deviation, radians (pi/2)",
+    "servo.cem.candidates_per_round": "CEM: draws per try at the constraints (1024)",
+    "servo.cem.max_resample_rounds": "CEM: tries before a constraint error (20)",
+    "servo.cem.covariance_jitter": "CEM: added to the covariance's diagonal (1e-8)",
+    "open_loop.candidates": "grasps open loop scores on the first images (512)",
+    "pregrasp_height": "planners: metres above the grasp they descend from (0.10)",
+    "hand_engineered.voxel_size": "planner: metres per voxel of the depth cloud (0.01)",
+    "hand_engineered.min_height": "planner: lower points (metres over the table) are floor (0.008)",
+    "hand_engineered.max_height": "planner: higher points (metres over the table) dropped (0.3)",
+    "hand_engineered.crop_margin": "planner: points this near its x-y edges are dropped (0.02)",
+    "hand_engineered.min_object_voxels": "planner: smaller clusters are noise (4)",
+    "hand_engineered.height_step": "planner: metres of height step that split two objects (0.02)",
+    "cell.seed": CELL_KEYS["seed"],
+}
+LOOP_KEYS: dict[str, str] = {
+    "cell.seed": CELL_KEYS["seed"],
+    **{f"train.{key}": line for key, line in TRAIN_KEYS.items()},
+}
+REPRODUCE_KEYS: dict[str, str] = {
+    "gif_attempts": "servo attempts drawn as GIFs, as the paper's Fig. 3 (1)",
+    **{f"loop.{key}": line for key, line in LOOP_KEYS.items()},
+    **{f"evaluation.{key}": line for key, line in EVALUATION_KEYS.items()},
+}
+
+
+def _config_keys(keys: Mapping[str, str], flag: str = "--config") -> str:
+    """The help's list of ``keys`` that ``flag``'s YAML sets, each with its line."""
+    lines = "".join(f"  {key}: {line}\n" for key, line in keys.items())
+    return f"{flag} keys without a flag:\n{lines}\n"
 
 
 # ---------------------------------------------------------------- flag values
@@ -435,6 +485,7 @@ def _train(p: argparse.ArgumentParser) -> Handler:
         default=None,
         help="YAML with TrainConfig keys over the preset's, e.g. benchmarks/recipes/cpu-fig3.yaml",
     )
+    p.epilog = _config_keys(TRAIN_KEYS) + (p.epilog or "")
     p.add_argument("--epochs", type=positive_int, default=None, help="(default: the preset's)")
     p.add_argument("--batch-size", type=positive_int, default=None, help="(default: the preset's)")
     p.add_argument(
@@ -627,6 +678,7 @@ def _collect(p: argparse.ArgumentParser) -> Handler:
         help="the recipe whose collection cell (loop.cell) to use",
     )
     p.add_argument("--cell-config", default=None, help="cell config YAML over the preset")
+    p.epilog = _config_keys(CELL_KEYS, "--cell-config") + (p.epilog or "")
     p.add_argument("--records-per-shard", type=positive_int, default=None, help="shard size (16)")
     p.add_argument(
         "--cpus-per-robot", type=positive_float, default=None, help="(default: CPUs shared)"
@@ -806,6 +858,7 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
         "dense_tiebreak=0 (repeatable)",
     )
     p.add_argument("--config", default=None, help="YAML with EvaluationConfig keys")
+    p.epilog = _config_keys(EVALUATION_KEYS) + (p.epilog or "")
     p.add_argument("--out", required=True, help="directory for the table, CSV, plot and JSON")
     p.add_argument("--json", action="store_true", help="print the rates as JSON")
 
@@ -869,6 +922,7 @@ def _loop(p: argparse.ArgumentParser) -> Handler:
         help="the recipe whose schedule, cell and training (loop) to use",
     )
     p.add_argument("--config", default=None, help="YAML with LoopConfig keys over the preset")
+    p.epilog = _config_keys(LOOP_KEYS) + (p.epilog or "")
     p.add_argument(
         "--attempts",
         type=positive_int,
@@ -991,6 +1045,7 @@ def _reproduce(p: argparse.ArgumentParser) -> Handler:
         help="the recipe (tiny: cpu scaled down, for CI)",
     )
     p.add_argument("--config", default=None, help="YAML with ReproduceConfig keys over the preset")
+    p.epilog = _config_keys(REPRODUCE_KEYS) + (p.epilog or "")
     p.add_argument("--workers", type=nonnegative_int, default=None, help="evaluation workers (Ray)")
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
 
