@@ -64,3 +64,13 @@ def test_recipe_defaults_lists_the_keys_every_recipe_leaves_at_their_default() -
     for set_by_some in ("loop.train.ema_decay", "loop.warm_start", "loop.rounds[].random_approach"):
         assert set_by_some not in keys
     assert "keys left at their default by every recipe (tiny, cpu, paper)" in out.stdout
+
+
+@pytest.mark.parametrize("name", ["tiny", "cpu", "paper"])
+def test_a_recipe_evaluates_with_the_arm_it_collects_with(name: str) -> None:
+    """The evaluation's cell draws the arm's visual meshes as the collection's does: the
+    paper recipe's pybullet_data meshes, the cpu recipe's decimated ones."""
+    from handeye.pipelines.recipes import recipe
+
+    config = recipe(name)
+    assert config.evaluation.cell.arm_meshes == config.loop.cell.arm_meshes

@@ -163,9 +163,10 @@ def _paper() -> ReproduceConfig:
         train=train,
     )
     # a cell given keeps CellConfig's bin upkeep in the record (per_bin 5, swap_every 20),
-    # as this recipe always has; the evaluation switches it off (cell_config()) either way
+    # as this recipe always has; the evaluation switches it off (cell_config()) either way.
+    # The evaluation's arm is the collection's: pybullet_data's meshes (docs/recipes.md)
     evaluation = EvaluationConfig.model_validate(
-        {"workers": 14, "seed": REPORT_SEEDS[0], "cell": {}}
+        {"workers": 14, "seed": REPORT_SEEDS[0], "cell": {"arm_meshes": "original"}}
     )
     keys = {"name": "paper", "loop": loop.model_dump(), "evaluation": evaluation.model_dump()}
     return _composed(keys, "paper")
