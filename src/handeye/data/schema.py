@@ -34,6 +34,12 @@ class EpisodeRecord:
         when the gripper closed at ``poses[-1]`` without moving (the simulator's
         records). See :attr:`final_pose`.
     label: 1 success, 0 failure, from the success detector (never ground truth).
+    extra: an open JSON object, as a user's own data or an importer fills it (the Google
+        importer keeps its provenance there). Two groups of its keys are read, each in one
+        place: the camera calibration (``camera_T_base``, ``intrinsics``, ``image_size``:
+        :class:`handeye.data.dataset.RecordCamera`) and the simulator's ground truth
+        (``truth``: :mod:`handeye.data.truth`); both are training aids and diagnostics,
+        never network inputs.
     """
 
     episode_id: str
