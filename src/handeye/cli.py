@@ -142,6 +142,7 @@ LOOP_KEYS: dict[str, str] = {
 }
 REPRODUCE_KEYS: dict[str, str] = {
     "gif_attempts": "servo attempts drawn as GIFs, as the paper's Fig. 3 (1)",
+    "study_protocols": "Table 2's protocols, a subset of evaluation.protocols ([without])",
     **{f"loop.{key}": line for key, line in LOOP_KEYS.items()},
     **{f"evaluation.{key}": line for key, line in EVALUATION_KEYS.items()},
 }
