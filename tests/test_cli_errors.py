@@ -8,6 +8,7 @@ import contextlib
 import importlib
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -195,12 +196,23 @@ def test_the_help_lists_config_keys_that_exist(
     that the list cannot outlive a removed setting."""
     module, name = cls.split(":")
     root = getattr(importlib.import_module(module), name)
-    for key in keys:
+    for key, line in keys.items():
         model = root
         *blocks, last = key.split(".")
         for block in blocks:
             model = model.model_fields[block].annotation
         assert last in model.model_fields, key
+        # a default the line quotes is the field's
+        quoted = re.search(r"\(([-+0-9.e]+|true|false|i0)\)$", line)
+        if quoted:
+            default = model.model_fields[last].default
+            want = quoted.group(1)
+            if isinstance(default, bool):
+                assert want == str(default).lower(), key
+            elif isinstance(default, int | float):
+                assert float(want) == default, key
+            else:
+                assert want == default, key
     with pytest.raises(SystemExit):
         main([*argv, "--help"])
     text = capsys.readouterr().out

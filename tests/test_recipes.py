@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from handeye.evaluate.config import evaluation_config
-from handeye.pipelines.recipes import reproduce_config, train_config
+from handeye.pipelines.recipes import recipe, reproduce_config, train_config
 
 RECIPES = sorted((Path(__file__).parents[1] / "benchmarks" / "recipes").glob("*.yaml"))
 
@@ -70,7 +70,5 @@ def test_recipe_defaults_lists_the_keys_every_recipe_leaves_at_their_default() -
 def test_a_recipe_evaluates_with_the_arm_it_collects_with(name: str) -> None:
     """The evaluation's cell draws the arm's visual meshes as the collection's does: the
     paper recipe's pybullet_data meshes, the cpu recipe's decimated ones."""
-    from handeye.pipelines.recipes import recipe
-
     config = recipe(name)
     assert config.evaluation.cell.arm_meshes == config.loop.cell.arm_meshes
