@@ -53,6 +53,14 @@ def nearest_object_distances(
     return np.asarray(np.linalg.norm(offsets, axis=2).min(axis=1))
 
 
+def closing_distance(poses: NDArray[np.float64], extra: dict[str, Any], frame: int) -> float | None:
+    """Horizontal distance (metres) from where the gripper truly was at the last image I_T
+    (it closes straight below there) to the nearest object's centre as it lay in image
+    ``frame`` (0: I_0; -1: I_T, after the arm's own moves); None without ground truth."""
+    distances = nearest_object_distances(true_poses(poses, extra)[-1:], extra, frame)
+    return None if distances is None else float(distances[0])
+
+
 def true_poses(poses: NDArray[np.float64], extra: dict[str, Any]) -> NDArray[np.float64]:
     """Where the gripper truly was at I_1..I_T ``(T, 4)``: the ground truth a record keeps,
     else its readings ``poses`` (T, 4) (real data, or records without it)."""

@@ -3,6 +3,13 @@
 ``auc_moving_v_shuffled`` scores the moving steps (t < T) again with their v_t permuted
 among themselves: the images stay, the motions lose their link to them. A network that
 tells where a motion leads loses AUC there; one that judges the scene alone does not.
+
+Where the records carry the simulator's truth, two references for ``auc_final`` that no
+network changes (:func:`truth_references`): ``auc_final_truth_iT`` ranks the attempts by
+how near the true closing point lay to an object's centre as the objects lay at the last
+image I_T, ``auc_final_truth_i0`` as they lay at I_0. A network that reads the scene of
+I_0 alone can reach the second, not the first: the gap is what the arm's own moves
+changed before the close.
 """
 
 from __future__ import annotations
@@ -17,8 +24,10 @@ from numpy.typing import NDArray
 from torch.utils.data import Dataset
 
 from handeye.data.dataset import GraspSamples, Sample, Source
-from handeye.data.shards import read_index
+from handeye.data.shards import read_index, read_records
+from handeye.data.truth import closing_distance
 from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
+from handeye.train.metrics import roc_auc
 from handeye.train.trainer import validation_metrics
 
 
@@ -41,6 +50,26 @@ class ShuffledMotions(Dataset[Sample]):
         return self.data.final_step()
 
 
+def truth_references(data: Source) -> dict[str, float]:
+    """``auc_final_truth_iT`` and ``auc_final_truth_i0`` (module docstring) over the
+    attempts whose records carry the truth; empty where none does, or where their
+    outcomes are all alike."""
+    labels: list[int] = []
+    near: list[tuple[float, float]] = []
+    for r in read_records(data, columns=()):
+        last, first = (closing_distance(r.poses, r.extra, frame) for frame in (-1, 0))
+        if last is not None and first is not None:
+            labels.append(r.label)
+            near.append((last, first))
+    if len(set(labels)) < 2:
+        return {}
+    d = 1.0 / (1.0 + np.asarray(near))  # in (0, 1], nearer ranks higher
+    return {
+        "auc_final_truth_iT": roc_auc(d[:, 0], labels),
+        "auc_final_truth_i0": roc_auc(d[:, 1], labels),
+    }
+
+
 def score(
     checkpoint: str | Path,
     data: Source,
@@ -53,7 +82,7 @@ def score(
     """Figures of ``checkpoint`` (a file or a run directory) on every sample of ``data``:
     ``auc``, ``auc_moving``, ``auc_final``, ``auc_moving_v_shuffled``, ``loss``,
     ``base_loss`` (and ``pixel_error`` for a pointer network on calibrated data), plus
-    the counts."""
+    the counts and, on data with the simulator's truth, :func:`truth_references`."""
     return score_many(
         [checkpoint], data, batch_size=batch_size, seed=seed, cache_mb=cache_mb, device=device
     )[0]
@@ -77,6 +106,7 @@ def score_many(
     dev = torch.device(device)
     # per image size and labels: the samples and one v_t shuffle of the moving steps
     loaded: dict[tuple[int, bool], tuple[GraspSamples, NDArray[np.int64], int]] = {}
+    references = truth_references(data)
     results = []
     for checkpoint in checkpoints:
         path = resolve_checkpoint(checkpoint)
@@ -106,6 +136,7 @@ def score_many(
                 **{k: metrics[k] for k in ("auc", "auc_moving", "auc_final", "loss", "base_loss")},
                 "auc_moving_v_shuffled": shuffled["auc_moving"],
                 **({"pixel_error": metrics["pixel_error"]} if "pixel_error" in metrics else {}),
+                **references,
             }
         )
     return results
