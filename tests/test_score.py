@@ -52,7 +52,7 @@ def test_score_counts_every_sample_and_reports_the_figures(
     result = score(pointer, data)
     assert result["attempts"] == 40 and result["samples"] == 120 and result["moving_samples"] == 80
     assert result.keys() >= KEYS and "pixel_error" in result
-    assert result["auc_final_truth_iT"] == result["auc_final_truth_i0"] == 1.0  # test below
+    assert result["auc_final_truth_it"] == result["auc_final_truth_i0"] == 1.0  # test below
     assert all(0.0 <= result[k] <= 1.0 for k in KEYS if k.startswith("auc"))
     assert result["checkpoint"].endswith("best.pt")
 
@@ -76,25 +76,25 @@ def test_several_checkpoints_in_one_call_score_as_they_do_alone(
 
 def test_the_truth_references_rank_by_the_objects_of_i0_and_of_i_t(tmp_path: Path) -> None:
     """Synthetic outcomes are a closing point within the blob's radius: its distance
-    ranks them perfectly. A blob that the last image shows elsewhere ranks them by I_0's
+    ranks them perfectly. A blob that the later images show elsewhere ranks them by I_0's
     alone; records without the truth give no reference."""
     records = make_records(40, steps=3, size=32)
     with ShardWriter(tmp_path / "still", {"synthetic": True}) as w:
         for r in records:
             w.write(r)
     assert truth_references(tmp_path / "still") == {
-        "auc_final_truth_iT": 1.0,
+        "auc_final_truth_it": 1.0,
         "auc_final_truth_i0": 1.0,
     }
     with ShardWriter(tmp_path / "moved", {"synthetic": True}) as w:
         for r, other in zip(records, records[1:] + records[:1], strict=True):
-            # at I_T each blob lies where another attempt's blob lay
+            # from I_1 on, each blob lies where another attempt's blob lay
             frames = r.extra["truth"]["objects_at_image"]
             moved_to = other.extra["truth"]["objects_at_image"][0]
-            r.extra["truth"]["objects_at_image"] = [*frames[:-1], moved_to]
+            r.extra["truth"]["objects_at_image"] = [frames[0]] + [moved_to] * (len(frames) - 1)
             w.write(r)
     moved = truth_references(tmp_path / "moved")
-    assert moved["auc_final_truth_i0"] == 1.0 and moved["auc_final_truth_iT"] < 0.8
+    assert moved["auc_final_truth_i0"] == 1.0 and moved["auc_final_truth_it"] < 0.8
     with ShardWriter(tmp_path / "real", {"synthetic": True}) as w:
         for r in records:
             r.extra.pop("truth")

@@ -5,11 +5,12 @@ among themselves: the images stay, the motions lose their link to them. A networ
 tells where a motion leads loses AUC there; one that judges the scene alone does not.
 
 Where the records carry the simulator's truth, two references for ``auc_final`` that no
-network changes (:func:`truth_references`): ``auc_final_truth_iT`` ranks the attempts by
-how near the true closing point lay to an object's centre as the objects lay at the last
-image I_T, ``auc_final_truth_i0`` as they lay at I_0. A network that reads the scene of
-I_0 alone can reach the second, not the first: the gap is what the arm's own moves
-changed before the close.
+network changes (:func:`truth_references`): ``auc_final_truth_it`` ranks the attempts by
+how near the true closing point lay to an object's centre, with the objects as they lay
+in the final step's image I_t (t = T - 1, the last decision's, before the move down to
+the table), and ``auc_final_truth_i0`` with the objects as they lay in I_0. A network
+that reads the scene of I_0 alone can reach the second, not the first: the gap is what
+the arm's own moves changed before the last decision.
 """
 
 from __future__ import annotations
@@ -51,13 +52,13 @@ class ShuffledMotions(Dataset[Sample]):
 
 
 def truth_references(data: Source) -> dict[str, float]:
-    """``auc_final_truth_iT`` and ``auc_final_truth_i0`` (module docstring) over the
+    """``auc_final_truth_it`` and ``auc_final_truth_i0`` (module docstring) over the
     attempts whose records carry the truth; empty where none does, or where their
     outcomes are all alike."""
     labels: list[int] = []
     near: list[tuple[float, float]] = []
     for r in read_records(data, columns=()):
-        last, first = (closing_distance(r.poses, r.extra, frame) for frame in (-1, 0))
+        last, first = (closing_distance(r.poses, r.extra, frame) for frame in (-2, 0))
         if last is not None and first is not None:
             labels.append(r.label)
             near.append((last, first))
@@ -65,7 +66,7 @@ def truth_references(data: Source) -> dict[str, float]:
         return {}
     d = 1.0 / (1.0 + np.asarray(near))  # in (0, 1], nearer ranks higher
     return {
-        "auc_final_truth_iT": roc_auc(d[:, 0], labels),
+        "auc_final_truth_it": roc_auc(d[:, 0], labels),
         "auc_final_truth_i0": roc_auc(d[:, 1], labels),
     }
 
