@@ -56,8 +56,7 @@ def nearest_object_distances(
 def closing_distance(poses: NDArray[np.float64], extra: dict[str, Any], frame: int) -> float | None:
     """Horizontal distance (metres) from where the gripper truly was at the last image I_T
     (it closes straight below there) to the nearest object's centre as it lay in image
-    ``frame`` (0: I_0; -2: I_{T-1}, the last decision's; -1: I_T); None without ground
-    truth."""
+    ``frame`` (0: I_0; -1: I_T, after the arm's own moves); None without ground truth."""
     distances = nearest_object_distances(true_poses(poses, extra)[-1:], extra, frame)
     return None if distances is None else float(distances[0])
 

@@ -7,10 +7,10 @@ tells where a motion leads loses AUC there; one that judges the scene alone does
 Where the records carry the simulator's truth, two references for ``auc_final`` that no
 network changes (:func:`truth_references`): ``auc_final_truth_it`` ranks the attempts by
 how near the true closing point lay to an object's centre, with the objects as they lay
-in the final step's image I_t (t = T - 1, the last decision's, before the move down to
-the table), and ``auc_final_truth_i0`` with the objects as they lay in I_0. A network
-that reads the scene of I_0 alone can reach the second, not the first: the gap is what
-the arm's own moves changed before the last decision.
+in the final step's image I_t (t = T, taken on the table before the close: the image
+``auc_final`` scores), and ``auc_final_truth_i0`` with the objects as they lay in I_0. A
+network that reads the scene of I_0 alone can reach the second, not the first: the gap
+is what the arm's own moves changed.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def truth_references(data: Source) -> dict[str, float]:
     labels: list[int] = []
     near: list[tuple[float, float]] = []
     for r in read_records(data, columns=()):
-        last, first = (closing_distance(r.poses, r.extra, frame) for frame in (-2, 0))
+        last, first = (closing_distance(r.poses, r.extra, frame) for frame in (-1, 0))
         if last is not None and first is not None:
             labels.append(r.label)
             near.append((last, first))
