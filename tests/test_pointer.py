@@ -169,6 +169,38 @@ def test_dense_targets_measure_the_distance_to_the_nearest_object(tmp_path: Path
         GraspSamples(tmp_path, dense=5)
 
 
+def test_current_dense_targets_follow_the_objects_of_each_i_t(tmp_path: Path) -> None:
+    """With ``dense_frame="current"`` step t's targets measure the objects of I_t, at the
+    pixels of step 1; with the default, every step's are I_0's; the current frame needs
+    a patch that shows I_t."""
+    records = make_records(2, steps=3, size=32)
+    moved = np.array([0.1, -0.05])
+    with ShardWriter(tmp_path, {"synthetic": True}, records_per_shard=8) as w:
+        for r in records:  # the blob pushed by ``moved`` between I_1 and I_2
+            frames = r.extra["truth"]["objects_at_image"]
+            x, y, z = frames[0]["blob"]
+            pushed = {"blob": [x + moved[0], y + moved[1], z]}
+            r.extra["truth"]["objects_at_image"] = [*frames[:2], pushed, pushed]
+            w.write(r)
+    first = GraspSamples(tmp_path, pixels=True, dense=5, dense_margin=3)
+    current = GraspSamples(tmp_path, pixels=True, dense=5, dense_margin=3, dense_frame="current")
+    for a, record in enumerate(records):
+        blob = np.asarray(record.extra["blob_xy"])
+        for t, at in enumerate((blob, blob + moved, blob + moved)):
+            i = 3 * a + t
+            pixels = current[i].dense_pixels.numpy()
+            np.testing.assert_array_equal(pixels, first[i].dense_pixels.numpy())
+            xy = pixels / 32 * (2 * WORKSPACE_HALF) - WORKSPACE_HALF
+            for samples, where in ((current, at), (first, blob)):
+                want = np.minimum(np.linalg.norm(xy - where, axis=1), DENSE_RANGE) / DENSE_RANGE
+                np.testing.assert_allclose(samples[i].dense_targets.numpy(), want, atol=1e-5)
+    model = SMALL.model_copy(update={"dense_readout": True})
+    with pytest.raises(ValueError, match="patch_images: both"):
+        TrainConfig(model=model, dense_points=8, dense_frame="current")
+    both = model.model_copy(update={"patch_images": "both"})
+    assert TrainConfig(model=both, dense_points=8, dense_frame="current").dense_frame == "current"
+
+
 def test_dense_targets_train_the_patch_readout(tmp_path: Path) -> None:
     """The readout of I_0's patches learns where the object is from the dense targets."""
     with ShardWriter(tmp_path / "data", {"synthetic": True}, records_per_shard=64) as w:

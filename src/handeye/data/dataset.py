@@ -26,7 +26,7 @@ import zlib
 from collections import OrderedDict
 from collections.abc import Collection, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import pyarrow as pa
@@ -48,6 +48,8 @@ from handeye.data.truth import nearest_object_distances, true_poses
 from handeye.geometry import encode_motion, motion, pixels_to_plane, project
 
 Source = str | Path | Sequence[str | Path]
+#: which image's objects the dense targets measure: I_0's, or each sample's I_t's
+DenseFrame = Literal["first", "current"]
 _NO_PIXEL = np.full(2, np.nan, np.float32)
 #: dense targets: the nearest object's distance is clipped here and scaled to [0, 1]
 DENSE_RANGE = 0.1
@@ -73,7 +75,8 @@ class Sample(NamedTuple):
 class _Attempt(NamedTuple):
     """What a sample needs of its attempt's row: the frames (PNG bytes or decoded), the
     motions v_t (T, 5), the label, p_T's pixel as a fraction of the image (u, v) (2,) and
-    the dense targets (K, 3): pixel as a fraction of the image (u, v), target."""
+    the dense targets (F, K, 3), F = 1 (I_0's objects, every step) or T (each I_t's):
+    pixel as a fraction of the image (u, v), target."""
 
     frames: list[Any]
     motions: NDArray[np.float32]
@@ -114,13 +117,20 @@ class RecordCamera(NamedTuple):
 
 
 def dense_targets(
-    extra: dict[str, Any], table_z: float, size: tuple[int, int], k: int, margin: int, seed: int
+    extra: dict[str, Any],
+    table_z: float,
+    size: tuple[int, int],
+    k: int,
+    margin: int,
+    seed: int,
+    frame: int = 0,
 ) -> NDArray[np.float32]:
     """``k`` pixels of I_0 drawn with ``seed`` at least ``margin`` pixels inside its edges,
     each with the horizontal distance from the table point under it to the nearest
-    object's centre, clipped at :data:`DENSE_RANGE` and scaled to [0, 1]: ``(k, 3)``
-    (u and v as fractions of the width and height, target). NaN rows without ground
-    truth or calibration. A simulator-only training aid (``TrainConfig.dense_points``)."""
+    object's centre as the objects lay in image ``frame``, clipped at :data:`DENSE_RANGE`
+    and scaled to [0, 1]: ``(k, 3)`` (u and v as fractions of the width and height,
+    target). NaN rows without ground truth or calibration. A simulator-only training aid
+    (``TrainConfig.dense_points``)."""
     out = np.full((k, 3), np.nan, np.float32)
     camera = RecordCamera.from_extra(extra)
     if camera is None:
@@ -129,7 +139,7 @@ def dense_targets(
     rng = np.random.default_rng(seed)
     uv = rng.uniform([margin, margin], [max(margin, w - margin), max(margin, h - margin)], (k, 2))
     points = pixels_to_plane(uv, camera.view, camera.intrinsics, table_z)
-    distances = nearest_object_distances(points, extra)
+    distances = nearest_object_distances(points, extra, frame)
     if distances is None:
         return out
     out[:, 0], out[:, 1] = uv[:, 0] / w, uv[:, 1] / h
@@ -160,7 +170,9 @@ class GraspSamples(Dataset[Sample]):
     With ``pixels=True`` its ``pixel`` is the pixel ``(u, v)`` of p_T in the stored image
     (:func:`final_pixel`), NaN where unknown. With ``dense=K`` (and ``pixels``) its
     ``dense_pixels`` are K pixels of I_0 at least ``dense_margin`` inside its edges and
-    its ``dense_targets`` their targets (:func:`dense_targets`), NaN where unknown.
+    its ``dense_targets`` their targets (:func:`dense_targets`), NaN where unknown: with
+    the objects as they lay in I_0, or with ``dense_frame="current"`` in the sample's
+    I_t (the same pixels at every step of an attempt).
 
     Only the index stays in memory; an item reads its attempt's row group on demand and
     keeps the last ``lru_rows`` attempts (still PNG-encoded) in a
@@ -181,12 +193,14 @@ class GraspSamples(Dataset[Sample]):
         pixels: bool = False,
         dense: int = 0,
         dense_margin: int = 0,
+        dense_frame: DenseFrame = "first",
     ) -> None:
         if dense and not pixels:
             raise ValueError(
                 "GraspSamples: dense targets come with pixels=True (a pointer network)"
             )
         self.pixels, self.dense, self.dense_margin = pixels, dense, dense_margin
+        self.dense_frame = dense_frame
         index = read_index(root_or_shards, on_error)
         ids = index.column("episode_id").to_pylist()
         shards = index.column("shard").to_pylist()
@@ -233,7 +247,7 @@ class GraspSamples(Dataset[Sample]):
         row = self._row(a)
         i0 = _chw(row.frames[0])
         size = torch.tensor([i0.shape[2], i0.shape[1]], dtype=torch.float32)  # (W, H)
-        d = torch.from_numpy(row.dense)
+        d = torch.from_numpy(row.dense[min(t, len(row.dense)) - 1])
         return Sample(
             i0,
             _chw(row.frames[t]),
@@ -303,17 +317,24 @@ class GraspSamples(Dataset[Sample]):
         pixel = (
             final_pixel(seen[-1] if closing is None else final, extra) if self.pixels else _NO_PIXEL
         )
-        dense = np.zeros((0, 3), np.float32)
+        dense = np.zeros((1, 0, 3), np.float32)
         if self.dense:
             size = extra.get("image_size") or decode_rgb(row["images"][0]).shape[1::-1]
             eid = str(self.index.column("episode_id")[a].as_py())
-            dense = dense_targets(
-                extra,
-                float(final[2]),
-                tuple(size),
-                self.dense,
-                self.dense_margin,
-                zlib.crc32(eid.encode()),
+            frames = range(1, len(poses) + 1) if self.dense_frame == "current" else [0]
+            dense = np.stack(
+                [
+                    dense_targets(
+                        extra,
+                        float(final[2]),
+                        tuple(size),
+                        self.dense,
+                        self.dense_margin,
+                        zlib.crc32(eid.encode()),
+                        frame,
+                    )
+                    for frame in frames
+                ]
             )
         return _Attempt(row["images"], v, float(row["label"]), pixel, dense)
 

@@ -19,7 +19,7 @@ from torch import Tensor
 from torch.nn.functional import binary_cross_entropy_with_logits
 
 from handeye.config import Config
-from handeye.data.dataset import Sample
+from handeye.data.dataset import DenseFrame, Sample
 from handeye.model.images import crop_at, normalize, pair, random_offsets
 
 
@@ -81,6 +81,10 @@ class Objective(Config):
     #: object (simulator ground truth, a training aid), and that loss's weight
     dense_points: int = Field(default=0, ge=0)
     dense_weight: float = Field(default=1.0, ge=0)
+    #: which image's objects those distances measure: ``first``, I_0's (the readout reads
+    #: I_0's patch); ``current``, the objects as each sample's I_t shows them, after the
+    #: arm's own moves (needs ``model.patch_images: both``, whose patch shows I_t)
+    dense_frame: DenseFrame = "first"
 
 
 class Loss(NamedTuple):

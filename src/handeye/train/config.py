@@ -69,6 +69,12 @@ class TrainConfig(Objective):
             self.model.architecture == "pointer" and self.model.dense_readout
         ):
             raise ValueError("dense_points: needs a pointer model with dense_readout: true")
+        if self.dense_frame == "current" and self.model.patch_images != "both":
+            raise ValueError(
+                "dense_frame: current needs model.patch_images: both (a readout of I_0's "
+                f"patch alone cannot see where the objects lie in I_t), got "
+                f"{self.model.patch_images!r}"
+            )
         return self
 
 
