@@ -185,6 +185,22 @@ def test_a_round_collected_before_a_setting_existed_continues_at_its_default(
         fleet._check_same_round(tmp_path, config.model_copy(update={"random_approach": 0.5}))
 
 
+def test_a_round_collected_with_a_since_removed_switch_continues_where_it_held_what_remains(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import handeye.collect.fleet as fleet
+
+    config = fleet.CollectConfig(attempts=4)
+    old = config.model_dump(mode="json")
+    old["servo"]["refine_scale"] = None  # a servo switch removed since, at its kept value
+    monkeypatch.setattr(fleet, "_round_shards", lambda out, round: [tmp_path / "r0.parquet"])
+    monkeypatch.setattr(fleet, "shard_config", lambda path: {"collect": old})
+    fleet._check_same_round(tmp_path, config)
+    old["servo"]["refine_scale"] = 0.3  # a behaviour this version no longer has
+    with pytest.raises(ConfigError, match=r"r0.parquet: collect: servo: refine_scale=0.3"):
+        fleet._check_same_round(tmp_path, config)
+
+
 @pytest.mark.ray
 @pytest.mark.sim
 def test_killed_worker_is_restarted_and_nothing_is_lost_or_doubled(

@@ -43,11 +43,19 @@ from pydantic import Field, model_validator
 
 from handeye import __version__
 from handeye.collect.nodes import MARKER_PREFIX, nodes_not_seeing
-from handeye.config import Config, ConfigError, check_image_size, config_over, load_config
+from handeye.config import (
+    Config,
+    ConfigError,
+    check_image_size,
+    config_over,
+    drop_retired,
+    load_config,
+)
 from handeye.data.shards import episode_ids, list_shards, read_index, shard_config
 from handeye.errors import HandeyeError
 from handeye.ray_session import ray_session
 from handeye.rollout.episode import AttemptConfig, run_attempt
+from handeye.servo.servo import RETIRED_KEYS as SERVO_RETIRED
 from handeye.servo.servo import ServoConfig
 from handeye.sim.config import CellConfig
 
@@ -457,6 +465,8 @@ def _check_same_round(out: Path, config: CollectConfig) -> None:
     stored = shard_config(shards[0]).get("collect")
     if not isinstance(stored, dict):
         raise CollectError(f"{shards[0]}: no 'collect' settings in its metadata")
+    # a switch removed since holds the behaviour that remains, or no rerun can match it
+    stored = drop_retired(stored, {"servo": SERVO_RETIRED}, f"{shards[0]}: collect")
     new = config.model_dump(mode="json")
     # a setting newer than the shard is missing from it: the shard ran as at its default
     defaults = CollectConfig(attempts=0).model_dump(mode="json")
