@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import gc
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -255,6 +257,20 @@ def test_a_hidden_body_left_by_a_signal_is_not_restored_in_a_world_already_gone(
     hiding.__enter__()
     cell.close()
     hiding.gen.close()
+
+
+def test_a_client_whose_connect_a_signal_interrupted_is_collected_quietly(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A signal inside ``pybullet.connect`` leaves a client that never got its id: the
+    garbage collector's ``__del__`` on it reports nothing (an interrupted command printed
+    a traceback)."""
+    reported: list[Any] = []
+    monkeypatch.setattr(sys, "unraisablehook", reported.append)
+    client = Client.__new__(Client)  # as left by an __init__ cut short
+    del client
+    gc.collect()
+    assert reported == []
 
 
 def test_an_unshadowed_image_is_what_moves_over_the_scenery_and_the_full_render(

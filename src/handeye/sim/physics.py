@@ -36,9 +36,10 @@ class Client(BulletClient):
         super().__init__(connection_mode=pybullet.DIRECT)
 
     def __del__(self) -> None:
-        """Disconnect, except while the interpreter shuts down: the server goes with the
-        process then, and PyBullet's own state may already be gone."""
-        if not sys.is_finalizing():
+        """Disconnect, except while the interpreter shuts down (the server goes with the
+        process then, and PyBullet's own state may already be gone) or where no server was
+        ever connected (a signal that landed inside ``pybullet.connect``)."""
+        if not sys.is_finalizing() and "_client" in vars(self):
             super().__del__()
 
     def __getattr__(self, name: str) -> Any:
