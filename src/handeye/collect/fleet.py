@@ -67,6 +67,9 @@ COLLECT_FORMAT_VERSION = 1
 
 NEW_CELL = "new cell"  # an upkeep entry: the robot's cell was replaced
 
+#: the removed switches of the config's blocks (:func:`handeye.config.drop_retired`)
+RETIRED_KEYS: dict[str, Any] = {"servo": SERVO_RETIRED}
+
 #: settings that must match the shards a round already has for a rerun to continue it
 _SAME_ROUND = (
     "robots",
@@ -466,7 +469,7 @@ def _check_same_round(out: Path, config: CollectConfig) -> None:
     if not isinstance(stored, dict):
         raise CollectError(f"{shards[0]}: no 'collect' settings in its metadata")
     # a switch removed since holds the behaviour that remains, or no rerun can match it
-    stored = drop_retired(stored, {"servo": SERVO_RETIRED}, f"{shards[0]}: collect")
+    stored = drop_retired(stored, RETIRED_KEYS, f"{shards[0]}: collect")
     new = config.model_dump(mode="json")
     # a setting newer than the shard is missing from it: the shard ran as at its default
     defaults = CollectConfig(attempts=0).model_dump(mode="json")

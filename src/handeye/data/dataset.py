@@ -123,15 +123,16 @@ def dense_targets(
     k: int,
     margin: int,
     seed: int,
-    frame: int = 0,
+    frames: Sequence[int] = (0,),
 ) -> NDArray[np.float32]:
     """``k`` pixels of I_0 drawn with ``seed`` at least ``margin`` pixels inside its edges,
     each with the horizontal distance from the table point under it to the nearest
-    object's centre as the objects lay in image ``frame``, clipped at :data:`DENSE_RANGE`
-    and scaled to [0, 1]: ``(k, 3)`` (u and v as fractions of the width and height,
-    target). NaN rows without ground truth or calibration. A simulator-only training aid
+    object's centre as the objects lay in each image of ``frames``, clipped at
+    :data:`DENSE_RANGE` and scaled to [0, 1]: ``(len(frames), k, 3)`` (u and v as
+    fractions of the width and height, target; the same pixels in every frame). NaN rows
+    without ground truth or calibration. A simulator-only training aid
     (``TrainConfig.dense_points``)."""
-    out = np.full((k, 3), np.nan, np.float32)
+    out = np.full((len(frames), k, 3), np.nan, np.float32)
     camera = RecordCamera.from_extra(extra)
     if camera is None:
         return out
@@ -139,11 +140,13 @@ def dense_targets(
     rng = np.random.default_rng(seed)
     uv = rng.uniform([margin, margin], [max(margin, w - margin), max(margin, h - margin)], (k, 2))
     points = pixels_to_plane(uv, camera.view, camera.intrinsics, table_z)
-    distances = nearest_object_distances(points, extra, frame)
-    if distances is None:
-        return out
-    out[:, 0], out[:, 1] = uv[:, 0] / w, uv[:, 1] / h
-    out[:, 2] = np.minimum(distances, DENSE_RANGE) / DENSE_RANGE  # NaN where no ray meets it
+    for f, frame in enumerate(frames):
+        distances = nearest_object_distances(points, extra, frame)
+        if distances is None:
+            continue
+        out[f, :, 0], out[f, :, 1] = uv[:, 0] / w, uv[:, 1] / h
+        # NaN where no ray meets the table
+        out[f, :, 2] = np.minimum(distances, DENSE_RANGE) / DENSE_RANGE
     return out
 
 
@@ -321,20 +324,14 @@ class GraspSamples(Dataset[Sample]):
         if self.dense:
             size = extra.get("image_size") or decode_rgb(row["images"][0]).shape[1::-1]
             eid = str(self.index.column("episode_id")[a].as_py())
-            frames = range(1, len(poses) + 1) if self.dense_frame == "current" else [0]
-            dense = np.stack(
-                [
-                    dense_targets(
-                        extra,
-                        float(final[2]),
-                        tuple(size),
-                        self.dense,
-                        self.dense_margin,
-                        zlib.crc32(eid.encode()),
-                        frame,
-                    )
-                    for frame in frames
-                ]
+            dense = dense_targets(
+                extra,
+                float(final[2]),
+                tuple(size),
+                self.dense,
+                self.dense_margin,
+                zlib.crc32(eid.encode()),
+                range(1, len(poses) + 1) if self.dense_frame == "current" else (0,),
             )
         return _Attempt(row["images"], v, float(row["label"]), pixel, dense)
 
