@@ -50,11 +50,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from handeye.config import parse_overrides
-from handeye.pipelines.recipes import cell_config
 from handeye.rollout.episode import AttemptConfig, run_attempt
 from handeye.rollout.policy import EpsilonGreedy, Policy, RandomPolicy
 from handeye.sim.cell import Probe, SimCell
 from handeye.sim.config import CellConfig
+
+try:
+    from handeye.pipelines.recipes import cell_config
+except ImportError:  # a --baseline-src checkout from before the recipes (ba9f425)
+    from handeye.sim.config import cell_config  # type: ignore[attr-defined,no-redef]
 
 
 def _timer(totals: dict[str, float]) -> Probe:

@@ -1,11 +1,13 @@
 """Where a random attempt's physics steps go: steps and CPU ms per attempt, by the Robot
 call that made them (move_to, lift, move_out_of_view, close/open_gripper, wait, upkeep).
 
-One cell (robot 0 unless ``--robot``), random commands with T time steps, the cell's
-upkeep between attempts; each batch of physics steps (seen by the cell's probe,
+One cell (robot 0 unless ``--robot``), random commands with T time steps (with
+``--checkpoint``, the loop's ε-greedy servo on that network instead), the cell's upkeep
+between attempts; each batch of physics steps (seen by the cell's probe,
 ``SimCell.probe``) is attributed to the nearest such call on the stack.
 
     .venv/bin/python benchmarks/sim_phases.py [--attempts 20] [--steps 5] [--robot 0]
+        [--checkpoint models/handeye-cpu.pt]
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from handeye.rollout.episode import AttemptConfig, run_attempt
-from handeye.rollout.policy import RandomPolicy
+from handeye.rollout.policy import EpsilonGreedy, Policy, RandomPolicy
 from handeye.sim.cell import SimCell
 from handeye.sim.config import CellConfig
 
@@ -36,7 +38,17 @@ def main() -> None:
     ap.add_argument("--attempts", type=int, default=20)
     ap.add_argument("--steps", type=int, default=5, help="T, time steps per attempt")
     ap.add_argument("--robot", type=int, default=0)
+    ap.add_argument("--checkpoint", help="the servo on this network instead of random commands")
     a = ap.parse_args()
+    policy: Policy = RandomPolicy()
+    if a.checkpoint:
+        import torch
+
+        from handeye.model.predictor import GraspPredictor
+        from handeye.servo.servo import ServoPolicy
+
+        torch.set_num_threads(1)  # as in a robot actor
+        policy = EpsilonGreedy(ServoPolicy(GraspPredictor.from_checkpoint(a.checkpoint)), 0.1)
 
     cell = SimCell(a.robot, CellConfig())
     steps: collections.Counter[str] = collections.Counter()
@@ -60,7 +72,7 @@ def main() -> None:
     cell.probe = counted
     rng = np.random.default_rng(0)
     for _ in range(a.attempts):
-        run_attempt(cell, RandomPolicy(), rng, AttemptConfig(steps=a.steps), cell.held_object)
+        run_attempt(cell, policy, rng, AttemptConfig(steps=a.steps), cell.held_object)
         cell.maintain()
     for call, n in steps.most_common():
         print(f"{call:36s} {n / a.attempts:7.1f} steps  {1000 * cpu[call] / a.attempts:6.1f} ms")
@@ -69,6 +81,7 @@ def main() -> None:
         "attempts": a.attempts,
         "T": a.steps,
         "robot": a.robot,
+        "policy": f"servo ({a.checkpoint})" if a.checkpoint else "random",
         "steps_per_attempt": {k: round(v / a.attempts, 1) for k, v in steps.most_common()},
         "total_steps_per_attempt": round(sum(steps.values()) / a.attempts, 1),
     }

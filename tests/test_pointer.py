@@ -29,10 +29,10 @@ def test_cpu_preset_is_the_pointer_network_with_its_shapes() -> None:
     model = build_model(CPU)
     assert isinstance(model, PointerGraspNet)
     x, v = torch.randn(3, 6, 64, 64), torch.randn(3, 5)
-    fmap, i0 = model.trunk(x)
-    assert fmap.shape == (3, 32, 16, 16) and torch.equal(i0, x[:, :3])
-    assert model.locate((fmap, i0), v[:, None].expand(3, 7, 5)).shape == (3, 7, 2)
-    assert model.head((fmap, i0), torch.randn(3, 7, 5)).shape == (3, 7)
+    features = model.trunk(x)
+    assert features.map.shape == (3, 32, 16, 16) and torch.equal(features.images, x[:, :3])
+    assert model.locate(features, v[:, None].expand(3, 7, 5)).shape == (3, 7, 2)
+    assert model.head(features, torch.randn(3, 7, 5)).shape == (3, 7)
     assert model(x, v).shape == (3,)
     out = model(x, v, torch.full((3, 2), float("nan")))
     assert out.logits.shape == (3,) and out.pixels.shape == (3, 1, 2) and out.dense is None
@@ -105,8 +105,29 @@ def test_teacher_pixel_moves_the_patch_and_nan_keeps_the_prediction() -> None:
 def test_patches_cut_the_square_around_a_centre() -> None:
     image = torch.arange(16 * 16, dtype=torch.float32).reshape(1, 1, 16, 16).expand(1, 3, 16, 16)
     # the centre of pixel (row 4, col 10) in [-1, 1]: (10.5 / 16 * 2 - 1, 4.5 / 16 * 2 - 1)
-    out = patches(image.contiguous(), torch.tensor([[10.5 / 8 - 1, 4.5 / 8 - 1]]), 3)
+    out = patches(image.contiguous(), torch.tensor([[[10.5 / 8 - 1, 4.5 / 8 - 1]]]), 3)
     torch.testing.assert_close(out[0, 0], image[0, 0, 3:6, 9:12])
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_patches_of_several_images_are_those_of_one_sampling_call_per_patch(
+    dtype: torch.dtype,
+) -> None:
+    images = torch.randn(2, 3, 16, 16).to(dtype)
+    centers = (torch.rand(2, 3, 2) * 2.4 - 1.2).to(dtype)  # some past the edges
+    out = patches(images, centers, 5)
+    # each patch sampled from its own copy of its image: the same numbers, bit for bit
+    theta = torch.zeros(6, 2, 3, dtype=dtype)
+    theta[:, 0, 0] = theta[:, 1, 1] = 5 / 16
+    theta[:, :, 2] = centers.reshape(6, 2)
+    grid = torch.nn.functional.affine_grid(theta, [6, 3, 5, 5], align_corners=False)
+    one_by_one = torch.nn.functional.grid_sample(
+        images.repeat_interleave(3, 0), grid, align_corners=False, padding_mode="border"
+    )
+    assert out.shape == (6, 3, 5, 5) and torch.equal(out, one_by_one)
+    # pixel (row 4, col 10) of the second image, as the second patch of three
+    at = torch.tensor([[[0.0, 0.0], [10.5 / 8 - 1, 4.5 / 8 - 1], [0.0, 0.0]]]).expand(2, 3, 2)
+    torch.testing.assert_close(patches(images.float(), at, 3)[4], images[1, :, 3:6, 9:12].float())
 
 
 def test_pointer_config_checks_its_sizes() -> None:

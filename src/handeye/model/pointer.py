@@ -37,7 +37,16 @@ from torch import Tensor, nn
 from handeye.model.config import IN_CHANNELS, MOTION_DIM, ModelConfig
 from handeye.model.objective import Batch, Loss, Objective, masked_mean, success_loss
 
-PointerFeatures = tuple[Tensor, Tensor]  # (map (B, C, s/4, s/4), patch images (B, 3|6, s, s))
+
+class PointerFeatures(NamedTuple):
+    """What :meth:`PointerGraspNet.trunk` keeps of an image pair, for any number of
+    motions: ``map`` (B, C, s/4, s/4), the joint map; ``images`` (B, 3|6, s, s), those the
+    patches come from; ``frame`` (B, 11), the projective forward model's q and A, which
+    depend on the images alone (None with the MLP forward model)."""
+
+    map: Tensor
+    images: Tensor
+    frame: Tensor | None
 
 
 class PointerOutputs(NamedTuple):
@@ -66,15 +75,22 @@ def coordinates(b: int, h: int, w: int, like: Tensor) -> Tensor:
 
 
 def patches(images: Tensor, centers: Tensor, size: int) -> Tensor:
-    """images: (B, C, S, S); centers: (B, 2) in [-1, 1] (x right, y down, the image's
-    edges at +-1) -> (B, C, size, size): the axis-aligned patch of ``size`` pixels
-    centred there (the border repeated past the edges)."""
+    """images: (B, C, S, S); centers: (B, N, 2) in [-1, 1] (x right, y down, the image's
+    edges at +-1) -> (B * N, C, size, size): for each image its N axis-aligned patches of
+    ``size`` pixels centred there (the border repeated past the edges). One sampling call
+    per image reads all its patches (the grids stacked), with no copy of the image per
+    patch."""
     b, channels, s, _ = images.shape
-    theta = torch.zeros(b, 2, 3, device=images.device, dtype=images.dtype)
+    n = centers.shape[1]
+    theta = torch.zeros(b * n, 2, 3, device=images.device, dtype=images.dtype)
     theta[:, 0, 0] = theta[:, 1, 1] = size / s
-    theta[:, :, 2] = centers
-    grid = F.affine_grid(theta, [b, channels, size, size], align_corners=False)
-    return F.grid_sample(images, grid, align_corners=False, padding_mode="border")
+    theta[:, :, 2] = centers.reshape(b * n, 2)
+    grid = F.affine_grid(theta, [b * n, channels, size, size], align_corners=False)
+    out = F.grid_sample(
+        images, grid.reshape(b, n * size, size, 2), align_corners=False, padding_mode="border"
+    )  # (B, C, N * size, size)
+    out = out.reshape(b, channels, n, size, size).transpose(1, 2)
+    return out.reshape(b * n, channels, size, size)
 
 
 class PointerGraspNet(nn.Module):
@@ -122,20 +138,24 @@ class PointerGraspNet(nn.Module):
         self.register_buffer("motion_gain", gain, persistent=False)  # from the config
 
     def trunk(self, images: Tensor) -> PointerFeatures:
-        """images: (B, 6, s, s) normalised, I_0 first -> (the joint map, the images the
-        patches come from: I_0, or I_0 and I_t with ``patch_images="both"``)."""
+        """images: (B, 6, s, s) normalised, I_0 first -> their features: the joint map, the
+        images the patches come from (I_0, or I_0 and I_t with ``patch_images="both"``)
+        and the projective forward model's frame."""
         b, _, h, w = images.shape
-        x = torch.cat([images, coordinates(b, h, w, images)], 1)
-        return self.image_layers(x), images[:, : 3 * self.patch_frames]
+        fmap = self.image_layers(torch.cat([images, coordinates(b, h, w, images)], 1))
+        frame = None
+        if self.projective:
+            _, _, fh, fw = fmap.shape
+            frame = self.locator(torch.cat([fmap, coordinates(b, fh, fw, fmap)], 1))
+        return PointerFeatures(fmap, images[:, : 3 * self.patch_frames], frame)
 
     def locate(self, features: PointerFeatures, motions: Tensor) -> Tensor:
         """motions: (B, N, 5) encoded, metres -> (B, N, 2): the predicted pixel of the
         pose each motion leads to, in the crop's [-1, 1] coordinates (x right, y down)."""
-        fmap, _ = features
+        fmap, qa = features.map, features.frame
         b, c, h, w = fmap.shape
         n = motions.shape[1]
-        if self.projective:  # q and A from the images once, then each motion's pixel
-            qa = self.locator(torch.cat([fmap, coordinates(b, h, w, fmap)], 1))
+        if qa is not None:  # projective: q and A from the images once, each motion's pixel
             moved = torch.einsum("bij,bnj->bni", qa[:, 2:].reshape(b, 3, 3), motions[..., :3])
             moved = moved / self.config.motion_scale
             depth = (1 + moved[..., 2:]).clamp(min=0.1)  # relative to the gripper's, > 0
@@ -160,11 +180,7 @@ class PointerGraspNet(nn.Module):
     def _patch_features(self, images: Tensor, pixels: Tensor) -> Tensor:
         """images: (B, C, s, s); pixels: (B, N, 2) -> (B * N, F): the patch layers' output
         for the patches there."""
-        b, n = pixels.shape[:2]
-        crops = patches(
-            images.repeat_interleave(n, 0), pixels.reshape(b * n, 2), self.config.patch_size
-        )
-        out: Tensor = self.patch_layers(crops)
+        out: Tensor = self.patch_layers(patches(images, pixels, self.config.patch_size))
         return out
 
     def _success(self, patch: Tensor, motions: Tensor) -> Tensor:
