@@ -81,6 +81,8 @@ def test_closes_give_a_networks_mean_probability_per_group_and_refuse_data_witho
     doc = script.closes(tmp_path / "data", tmp_path / "run")
     groups = [g for g in doc["groups"] if g["attempts"]] + [doc["at_the_step_cap"]]
     assert groups and all(0.0 < g["p_mean"] < 1.0 for g in groups)
+    assert all(g["pixel_error_median"] >= 0.0 for g in groups)
+    assert 0.0 <= doc["auc_final"] <= 1.0 and 0.0 <= doc["auc_final_true_pixel"] <= 1.0
     with ShardWriter(tmp_path / "real", {"synthetic": True}) as w:
         for r in records:
             r.extra.pop("truth")

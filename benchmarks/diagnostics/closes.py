@@ -8,9 +8,13 @@ I_T shows them and as they lay in I_0. Prints one JSON document: for each group 
 distance at I_T (``groups``: under 1.5 cm, 1.5-3, 3-5, over 5 cm) the attempts, their
 success rate, the share whose nearest object at I_0 lay over 5 cm away too (nothing was
 ever there), and with ``--checkpoint`` the network's mean success probability on the
-attempt's last sample (the one ``handeye score`` calls ``auc_final``); the same for the
-attempts that used every time step the data allows (``at_the_step_cap``: a servo that
-never chose to close, closed by the rollout) and the others.
+attempt's last sample (the one ``handeye score`` calls ``auc_final``) and, for a pointer
+network, the median distance in crop pixels from its forward model's pixel of the close
+to the true one; the same for the attempts that used every time step the data allows
+(``at_the_step_cap``: a servo that never chose to close, closed by the rollout) and the
+others. With ``--checkpoint`` also ``auc_final`` and, for a pointer network,
+``auc_final_true_pixel``: the AUC of its head read at the true pixel of the close
+instead of its forward model's (whether pointing or reading limits the ranking).
 
     .venv/bin/python benchmarks/diagnostics/closes.py DATA [--checkpoint RUN_OR_FILE]
 """
@@ -34,6 +38,7 @@ from handeye.data.shards import read_records
 from handeye.data.truth import closing_distance
 from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint
 from handeye.model.objective import make_batch
+from handeye.train.metrics import roc_auc
 
 #: group edges of the closing distance at I_T (metres)
 EDGES = (0.0, 0.015, 0.03, 0.05, float("inf"))
@@ -41,29 +46,39 @@ EDGES = (0.0, 0.015, 0.03, 0.05, float("inf"))
 EMPTY = 0.05
 
 
-def final_probabilities(checkpoint: str | Path, data: Path) -> NDArray[np.float64]:
-    """The network's success probability on each attempt's last sample, in record order."""
+def final_scores(checkpoint: str | Path, data: Path) -> dict[str, NDArray[np.float64]]:
+    """On each attempt's last sample, in record order: ``p``, the network's success
+    probability; for a pointer network also ``pixel_error`` (crop pixels, NaN where the
+    data has no calibration) and ``p_true_pixel``, its head read at the true pixel."""
     model = load_checkpoint(resolve_checkpoint(checkpoint)).model.eval()
     samples = GraspSamples(data, cache=True, pixels=model.locates)
     last = Subset(samples, np.flatnonzero(samples.final_step()).tolist())
-    out = []
+    out: dict[str, list[NDArray[np.float64]]] = {"p": [], "pixel_error": [], "p_true_pixel": []}
     with torch.inference_mode():
         for items in DataLoader(last, batch_size=256, shuffle=False):
             batch = make_batch(items, model.config.crop_size, torch.device("cpu"), None)
-            out.append(torch.sigmoid(model(batch.images, batch.motions).float()).numpy())
-    return np.concatenate(out).astype(np.float64)
+            out["p"].append(torch.sigmoid(model(batch.images, batch.motions).float()).numpy())
+            if model.locates:
+                out["pixel_error"].append(model.pixel_errors(batch).float().numpy())
+                told = model(batch.images, batch.motions, batch.pixels)
+                out["p_true_pixel"].append(torch.sigmoid(told.logits.float()).numpy())
+    return {k: np.concatenate(v).astype(np.float64) for k, v in out.items() if v}
 
 
 def _group(
-    a: NDArray[np.float64], mask: NDArray[np.bool_], p: NDArray[np.float64] | None
+    a: NDArray[np.float64], mask: NDArray[np.bool_], scores: dict[str, NDArray[np.float64]]
 ) -> dict[str, Any]:
     n = int(mask.sum())
-    return {
+    out: dict[str, Any] = {
         "attempts": n,
         "success": float(a[mask, 0].mean()) if n else None,
         "nothing_there_at_i0": float((a[mask, 3] > EMPTY).mean()) if n else None,
-        **({"p_mean": float(p[mask].mean()) if n else None} if p is not None else {}),
     }
+    if "p" in scores:
+        out["p_mean"] = float(scores["p"][mask].mean()) if n else None
+    if "pixel_error" in scores:
+        out["pixel_error_median"] = float(np.nanmedian(scores["pixel_error"][mask])) if n else None
+    return out
 
 
 def closes(data: Path, checkpoint: str | Path | None = None) -> dict[str, Any]:
@@ -79,9 +94,9 @@ def closes(data: Path, checkpoint: str | Path | None = None) -> dict[str, Any]:
     if len(known) < len(rows):
         raise SystemExit(f"{data}: {len(rows) - len(known)} records lack the simulator's truth")
     a = np.array(known, np.float64)
-    p = None if checkpoint is None else final_probabilities(checkpoint, data)
-    if p is not None and len(p) != len(a):
-        raise SystemExit(f"{data}: {len(p)} last samples for {len(a)} records")
+    scores = {} if checkpoint is None else final_scores(checkpoint, data)
+    if scores and len(scores["p"]) != len(a):
+        raise SystemExit(f"{data}: {len(scores['p'])} last samples for {len(a)} records")
     distance, cap = a[:, 2], a[:, 1] == a[:, 1].max()
     doc: dict[str, Any] = {
         "data": str(data),
@@ -89,15 +104,18 @@ def closes(data: Path, checkpoint: str | Path | None = None) -> dict[str, Any]:
         "success": float(a[:, 0].mean()),
         "groups": [
             {"distance_cm": [100 * lo, None if hi == float("inf") else 100 * hi]}
-            | _group(a, (distance >= lo) & (distance < hi), p)
+            | _group(a, (distance >= lo) & (distance < hi), scores)
             for lo, hi in itertools.pairwise(EDGES)
         ],
         "step_cap": int(a[:, 1].max()),
-        "at_the_step_cap": _group(a, cap, p),
-        "before_it": _group(a, ~cap, p),
+        "at_the_step_cap": _group(a, cap, scores),
+        "before_it": _group(a, ~cap, scores),
     }
     if checkpoint is not None:
         doc["checkpoint"] = str(checkpoint)
+        for key, name in (("p", "auc_final"), ("p_true_pixel", "auc_final_true_pixel")):
+            if key in scores and 0 < a[:, 0].sum() < len(a):
+                doc[name] = roc_auc(scores[key], a[:, 0])
     return doc
 
 
