@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Iterator
+from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import pytest
+
+#: the diagnostic scripts, imported by their tests as modules
+DIAGNOSTICS = Path(__file__).parents[1] / "benchmarks" / "diagnostics"
 
 SMALL_CAMERA = {"width": 48, "height": 48}
 NO_ACTUATION_ERROR = {
@@ -14,6 +20,14 @@ NO_ACTUATION_ERROR = {
     "actuation_noise_yaw": 0.0,
     "kinematic_error_xy": 0.0,
 }
+
+
+def diagnostic(name: str) -> ModuleType:
+    """The script ``benchmarks/diagnostics/<name>.py`` as a module; it imports its
+    neighbours there, as the script does."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.syspath_prepend(str(DIAGNOSTICS))
+        return importlib.import_module(name)
 
 
 def small_config(**sections: Any) -> Any:

@@ -3,16 +3,15 @@ attempts that ran to the step cap, and what a network said at each close."""
 
 from __future__ import annotations
 
-import importlib
 import json
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
 
 import numpy as np
 import pytest
+from conftest import diagnostic
 
 from handeye.data.shards import ShardWriter
 from handeye.data.synthetic import make_record, make_records
@@ -26,10 +25,8 @@ SCRIPT = Path(__file__).parents[1] / "benchmarks" / "diagnostics" / "closes.py"
 
 
 @pytest.fixture(scope="module")
-def script() -> Iterator[ModuleType]:
-    with pytest.MonkeyPatch.context() as mp:
-        mp.syspath_prepend(str(SCRIPT.parent))
-        yield importlib.import_module("closes")
+def script() -> ModuleType:
+    return diagnostic("closes")
 
 
 def run(*args: str) -> dict:

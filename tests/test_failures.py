@@ -3,25 +3,21 @@ short witnessed session with scripted grasps for the ceiling."""
 
 from __future__ import annotations
 
-import importlib
 import json
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
 
 import pytest
+from conftest import diagnostic
 
 SCRIPT = Path(__file__).parents[1] / "benchmarks" / "diagnostics" / "failures.py"
 
 
 @pytest.fixture(scope="module")
-def failures() -> Iterator[ModuleType]:
-    """The script as a module (it imports servo_trace beside it, as a script does)."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.syspath_prepend(str(SCRIPT.parent))
-        yield importlib.import_module("failures")
+def failures() -> ModuleType:
+    return diagnostic("failures")
 
 
 @pytest.mark.parametrize(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 import json
 import subprocess
 import sys
@@ -11,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import diagnostic
 
 from handeye.baselines.handeng import HandEngConfig, find_objects, grasp_pose, scene_points
 from handeye.model import build_model
@@ -90,9 +90,7 @@ def test_servo_trace_sets_evaluation_keys() -> None:
 def test_servo_yaw_override_takes_the_planners_yaw_for_the_nearest_object() -> None:
     """``--servo-yaw planner``: a target near an object segmented in I_0's depth gets the
     planner's grasp yaw for it; ``random`` changes the yaw and nothing else."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.syspath_prepend(str(SCRIPT.parent))
-        trace = importlib.import_module("servo_trace")
+    trace = diagnostic("servo_trace")
     cell = SimCell(0)
     try:
         cell.fill(cell.sample_object_names(np.random.default_rng(0)), seed=0)
