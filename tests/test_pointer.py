@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from handeye.data.dataset import DENSE_RANGE, GraspSamples, final_pixel, motions
+from handeye.data.dataset import DENSE_NEAR_STD, DENSE_RANGE, GraspSamples, final_pixel, motions
 from handeye.data.shards import ShardWriter
 from handeye.data.synthetic import WORKSPACE_HALF, make_records
 from handeye.data.truth import true_poses
@@ -188,6 +188,29 @@ def test_dense_targets_measure_the_distance_to_the_nearest_object(tmp_path: Path
     assert not np.allclose(seen[0], seen[1])  # and drawn anew for each attempt
     with pytest.raises(ValueError, match="pixels=True"):
         GraspSamples(tmp_path, dense=5)
+
+
+def test_near_dense_targets_lie_near_the_objects(tmp_path: Path) -> None:
+    """``dense_near``: that share of the pixels lies within a few DENSE_NEAR_STD of the
+    object's centre (the rest as uniform as before), their targets still the distance."""
+    with ShardWriter(tmp_path, {"synthetic": True}, records_per_shard=8) as w:
+        for r in make_records(8, steps=1, size=32):
+            w.write(r)
+    records = make_records(8, steps=1, size=32)
+    uniform = GraspSamples(tmp_path, pixels=True, dense=8, dense_margin=1)
+    near = GraspSamples(tmp_path, pixels=True, dense=8, dense_margin=1, dense_near=0.5)
+    close, spread = [], []
+    for i, record in enumerate(records):
+        pixels = near[i].dense_pixels.numpy()
+        xy = pixels / 32 * (2 * WORKSPACE_HALF) - WORKSPACE_HALF
+        d = np.linalg.norm(xy - record.extra["blob_xy"], axis=1)
+        want = np.minimum(d, DENSE_RANGE) / DENSE_RANGE
+        np.testing.assert_allclose(near[i].dense_targets.numpy(), want, atol=1e-5)
+        close.extend(d[:4])
+        spread.extend(d[4:])
+        # the uniform pixels come from the same draws as without ``dense_near``
+        np.testing.assert_array_equal(pixels[4:], uniform[i].dense_pixels.numpy()[4:])
+    assert np.median(close) < 2 * DENSE_NEAR_STD < np.median(spread)
 
 
 def test_current_dense_targets_follow_the_objects_of_each_i_t(tmp_path: Path) -> None:

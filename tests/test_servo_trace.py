@@ -116,3 +116,35 @@ def test_servo_yaw_override_takes_the_planners_yaw_for_the_nearest_object() -> N
         assert uniform[3] != aim[3] and np.array_equal(uniform[:3], aim[:3])
     finally:
         cell.close()
+
+
+def test_planner_variant_grasps_the_object_it_is_told_to() -> None:
+    """``--planner-pick``: ``lowest`` grasps the lowest graspable object the planner
+    segments, ``highest`` plans as the planner does; ``random_yaw`` keeps the position."""
+    trace = diagnostic("servo_trace")
+    cell = SimCell(0)
+    try:
+        cell.fill(cell.sample_object_names(np.random.default_rng(0)), seed=0)
+        cell.move_out_of_view()
+        cfg = HandEngConfig()
+        args = (cell.workspace, cell.table_height, cfg)
+        depth = cell.observe(depth=True).depth
+        objects = find_objects(scene_points(depth, cell.calibration(), *args), *args)
+        assert len({round(o.top, 4) for o in objects}) > 1  # a choice to make
+        image = np.zeros((2, 2, 3), np.uint8)
+
+        def grasp(pick: str, random_yaw: bool = False) -> np.ndarray:
+            policy = trace.PlannerVariant(0.10, cfg, pick, random_yaw)
+            policy.act(cell, image, image, 0, np.random.default_rng(1))
+            assert policy._grasp is not None
+            return policy._grasp
+
+        lowest = min(objects, key=lambda o: o.top)
+        highest = max(objects, key=lambda o: o.top)
+        assert np.allclose(grasp("lowest"), grasp_pose(lowest, *args))
+        assert np.allclose(grasp("highest"), grasp_pose(highest, *args))
+        turned = grasp("highest", random_yaw=True)
+        assert np.allclose(turned[:3], grasp_pose(highest, *args)[:3])
+        assert turned[3] != pytest.approx(grasp_pose(highest, *args)[3])
+    finally:
+        cell.close()

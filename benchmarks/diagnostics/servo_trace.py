@@ -12,6 +12,7 @@ score sits at the network's highest output; ``--out`` keeps the rows.
     .venv/bin/python benchmarks/diagnostics/servo_trace.py [--method servo]
         [--checkpoint models/handeye-cpu.pt] [--objects train|novel] [--seed 1]
         [--attempts 100] [--model KEY=VALUE] [--ties first|latest] [--random-yaw]
+        [--planner-pick highest|random|lowest]
         [--move-first] [--servo-yaw network|random|planner] [--oracle-pixels]
         [--oracle-head] [--condition NAME] [--push-speed M/S]
         [--set KEY=VALUE] [--out ROWS.json]
@@ -19,7 +20,9 @@ score sits at the network's highest output; ``--out`` keeps the rows.
 ``--model`` sets network config keys at inference (e.g. ``dense_tiebreak=0``);
 ``--ties latest`` makes CEM's latest iteration win ties at the best score (its argmax
 takes the first otherwise); ``--random-yaw`` replaces the hand-engineered grasp's yaw
-by a uniform one (how much the yaw buys); ``--move-first`` makes the servo execute v*
+by a uniform one (how much the yaw buys); ``--planner-pick`` makes the planner grasp a
+uniformly drawn graspable object, or the lowest, instead of the highest (how much its
+choice of object buys); ``--move-first`` makes the servo execute v*
 where its first decision would close from the start pose; ``--servo-yaw`` replaces the
 yaw of every servo target by a uniform one or by the planner's grasp yaw for the object
 segmented in I_0's depth nearest the target (how much a yaw-aware head could buy);
@@ -56,7 +59,7 @@ from handeye.baselines.handeng import (
     grasp_pose,
     scene_points,
 )
-from handeye.baselines.policies import METHODS, HandEngineeredPolicy
+from handeye.baselines.policies import METHODS, HandEngineeredPolicy, depth_out_of_view
 from handeye.config import ConfigError, config_over, parse_overrides
 from handeye.data.dataset import pose_pixels
 from handeye.evaluate.conditions import PushDuringGrasp
@@ -247,14 +250,34 @@ class YawOverride:
         return Action(target, action.close, action.info)
 
 
-class RandomYaw(HandEngineeredPolicy):
-    """The hand-engineered grasp at a uniform yaw."""
+@dataclass
+class PlannerVariant(HandEngineeredPolicy):
+    """The hand-engineered planner with its choices changed: ``pick`` which graspable
+    object (``highest``, the planner's; ``random``, uniform among those it segments;
+    ``lowest``); ``random_yaw``, the grasp at a uniform yaw instead of across the short
+    side. How much each of the planner's choices buys."""
+
+    pick: str = "highest"
+    random_yaw: bool = False
 
     def plan(
         self, robot: Robot, i0: NDArray[np.uint8], it: NDArray[np.uint8], rng: np.random.Generator
     ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:
-        grasp, scores = super().plan(robot, i0, it, rng)
-        if grasp is not None:
+        if self.pick == "highest":
+            grasp, scores = super().plan(robot, i0, it, rng)
+        else:
+            depth = depth_out_of_view(robot, "PlannerVariant")
+            ws, table = robot.workspace, robot.table_height
+            cloud = scene_points(depth, robot.calibration(), ws, table, self.config)
+            objects = find_objects(cloud, ws, table, self.config)
+            grasp, scores = None, None
+            if objects:
+                if self.pick == "lowest":
+                    chosen = min(objects, key=lambda o: o.top)
+                else:
+                    chosen = objects[int(rng.integers(len(objects)))]
+                grasp = grasp_pose(chosen, ws, table, self.config)
+        if grasp is not None and self.random_yaw:
             grasp = grasp.copy()
             grasp[3] = rng.uniform(-np.pi, np.pi)
         return grasp, scores
@@ -356,6 +379,12 @@ def main() -> int:
     ap.add_argument("--model", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--ties", default="first", choices=["first", "latest"])
     ap.add_argument("--random-yaw", action="store_true")
+    ap.add_argument(
+        "--planner-pick",
+        default="highest",
+        choices=["highest", "random", "lowest"],
+        help="the graspable object the planner grasps (its own choice: the highest)",
+    )
     ap.add_argument("--move-first", action="store_true", help="the servo never closes first")
     ap.add_argument(
         "--servo-yaw",
@@ -383,8 +412,8 @@ def main() -> int:
         if conditions["push"] is None:
             ap.error("--push-speed: only with --condition push")
         conditions["push"]["speed"] = a.push_speed
-    if a.random_yaw and a.method != "hand-engineered":
-        ap.error("--random-yaw: only with --method hand-engineered")
+    if (a.random_yaw or a.planner_pick != "highest") and a.method != "hand-engineered":
+        ap.error("--random-yaw, --planner-pick: only with --method hand-engineered")
     config, settings, sessions = session_plan(ap, a, [a.method], conditions)
     if a.oracle_head and (a.method not in ("servo", "open-loop") or a.oracle_pixels):
         ap.error("--oracle-head: only with the servo or open loop, without --oracle-pixels")
@@ -421,8 +450,10 @@ def main() -> int:
         if a.method != "servo":
             ap.error("--servo-yaw: only with --method servo")
         policy = YawOverride(policy, a.servo_yaw, config.hand_engineered, a.seed)
-    if a.random_yaw:
-        policy = RandomYaw(config.pregrasp_height, config.hand_engineered)
+    if a.random_yaw or a.planner_pick != "highest":
+        policy = PlannerVariant(
+            config.pregrasp_height, config.hand_engineered, a.planner_pick, a.random_yaw
+        )
     rows: list[dict[str, Any]] = []
     scale: dict[str, float] = {}
     for session in sessions:
@@ -479,6 +510,7 @@ def main() -> int:
         "model": changes,
         "ties": a.ties,
         "random_yaw": a.random_yaw,
+        "planner_pick": a.planner_pick,
         "move_first": a.move_first,
         "servo_yaw": a.servo_yaw,
         "oracle_pixels": a.oracle_pixels,

@@ -53,6 +53,9 @@ DenseFrame = Literal["first", "current"]
 _NO_PIXEL = np.full(2, np.nan, np.float32)
 #: dense targets: the nearest object's distance is clipped here and scaled to [0, 1]
 DENSE_RANGE = 0.1
+#: dense pixels drawn near an object (``dense_targets(near=...)``): the standard deviation
+#: (metres, per axis on the table) of their offset from its centre
+DENSE_NEAR_STD = 0.03
 
 
 class Sample(NamedTuple):
@@ -124,6 +127,7 @@ def dense_targets(
     margin: int,
     seed: int,
     frames: Sequence[int] = (0,),
+    near: float = 0.0,
 ) -> NDArray[np.float32]:
     """``k`` pixels of I_0 drawn with ``seed`` at least ``margin`` pixels inside its edges,
     each with the horizontal distance from the table point under it to the nearest
@@ -131,14 +135,31 @@ def dense_targets(
     :data:`DENSE_RANGE` and scaled to [0, 1]: ``(len(frames), k, 3)`` (u and v as
     fractions of the width and height, target; the same pixels in every frame). NaN rows
     without ground truth or calibration. A simulator-only training aid
-    (``TrainConfig.dense_points``)."""
+    (``TrainConfig.dense_points``).
+
+    A ``near`` fraction of the pixels (rounded) lie under the table point of an object's
+    centre in I_0, drawn uniformly among the objects, moved by Gaussian noise of
+    :data:`DENSE_NEAR_STD` per axis; one whose pixel falls outside the margin is drawn
+    uniformly instead, as the rest are."""
     out = np.full((len(frames), k, 3), np.nan, np.float32)
     camera = RecordCamera.from_extra(extra)
     if camera is None:
         return out
     w, h = size
     rng = np.random.default_rng(seed)
-    uv = rng.uniform([margin, margin], [max(margin, w - margin), max(margin, h - margin)], (k, 2))
+    low = np.array([margin, margin], np.float64)
+    high = np.array([max(margin, w - margin), max(margin, h - margin)], np.float64)
+    uv = rng.uniform(low, high, (k, 2))
+    objects = (extra.get("truth") or {}).get("objects_at_image") or [{}]
+    centres = np.array(list(objects[0].values()), np.float64).reshape(-1, 3)
+    n_near = round(near * k)
+    if n_near and len(centres):
+        chosen = centres[rng.integers(len(centres), size=n_near)]
+        spots = chosen[:, :2] + rng.normal(0.0, DENSE_NEAR_STD, (n_near, 2))
+        poses = np.column_stack([spots, np.full(n_near, table_z), np.zeros(n_near)])
+        drawn = pose_pixels(poses, extra).astype(np.float64) * np.array([w, h])
+        inside = np.all((drawn >= low) & (drawn <= high), axis=1)  # False where NaN
+        uv[:n_near][inside] = drawn[inside]
     points = pixels_to_plane(uv, camera.view, camera.intrinsics, table_z)
     for f, frame in enumerate(frames):
         distances = nearest_object_distances(points, extra, frame)
@@ -175,7 +196,8 @@ class GraspSamples(Dataset[Sample]):
     ``dense_pixels`` are K pixels of I_0 at least ``dense_margin`` inside its edges and
     its ``dense_targets`` their targets (:func:`dense_targets`), NaN where unknown: with
     the objects as they lay in I_0, or with ``dense_frame="current"`` in the sample's
-    I_t (the same pixels at every step of an attempt).
+    I_t (the same pixels at every step of an attempt); a ``dense_near`` fraction of them
+    near I_0's objects.
 
     Only the index stays in memory; an item reads its attempt's row group on demand and
     keeps the last ``lru_rows`` attempts (still PNG-encoded) in a
@@ -197,13 +219,14 @@ class GraspSamples(Dataset[Sample]):
         dense: int = 0,
         dense_margin: int = 0,
         dense_frame: DenseFrame = "first",
+        dense_near: float = 0.0,
     ) -> None:
         if dense and not pixels:
             raise ValueError(
                 "GraspSamples: dense targets come with pixels=True (a pointer network)"
             )
         self.pixels, self.dense, self.dense_margin = pixels, dense, dense_margin
-        self.dense_frame = dense_frame
+        self.dense_frame, self.dense_near = dense_frame, dense_near
         index = read_index(root_or_shards, on_error)
         ids = index.column("episode_id").to_pylist()
         shards = index.column("shard").to_pylist()
@@ -332,6 +355,7 @@ class GraspSamples(Dataset[Sample]):
                 self.dense_margin,
                 zlib.crc32(eid.encode()),
                 range(1, len(poses) + 1) if self.dense_frame == "current" else (0,),
+                self.dense_near,
             )
         return _Attempt(row["images"], v, float(row["label"]), pixel, dense)
 

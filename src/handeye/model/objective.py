@@ -85,6 +85,11 @@ class Objective(Config):
     #: I_0's patch); ``current``, the objects as each sample's I_t shows them, after the
     #: arm's own moves (needs ``model.patch_images: both``, whose patch shows I_t)
     dense_frame: DenseFrame = "first"
+    #: the fraction of those K pixels drawn near an object rather than uniformly: at the
+    #: centre of one of I_0's objects moved by Gaussian noise on the table
+    #: (:data:`handeye.data.dataset.DENSE_NEAR_STD`), where the readout must tell 1 cm
+    #: from 3 cm; uniform pixels mostly land beyond its range, on the empty table
+    dense_near: float = Field(default=0.0, ge=0, le=1)
 
 
 class Loss(NamedTuple):

@@ -655,6 +655,7 @@ def _sample_sets(
         dense=config.dense_points,
         dense_margin=side - config.model.crop_size,  # inside every random crop
         dense_frame=config.dense_frame,
+        dense_near=config.dense_near,
     )
     val_set = (
         GraspSamples(data_dir, attempts=val_ids, cache=cache, pixels=pixels) if val_ids else None
