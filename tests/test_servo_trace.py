@@ -12,7 +12,14 @@ import pytest
 import torch
 from conftest import diagnostic
 
-from handeye.baselines.handeng import HandEngConfig, find_objects, grasp_pose, scene_points
+from handeye.baselines.handeng import (
+    HandEngConfig,
+    find_objects,
+    grasp_pose,
+    plan_grasp,
+    scene_points,
+)
+from handeye.geometry import encode_motion
 from handeye.model import build_model
 from handeye.model.checkpoint import save_checkpoint
 from handeye.pipelines.recipes import train_config
@@ -148,3 +155,32 @@ def test_planner_variant_grasps_the_object_it_is_told_to() -> None:
         assert turned[3] != pytest.approx(grasp_pose(highest, *args)[3])
     finally:
         cell.close()
+
+
+def test_planner_oracle_scores_best_at_the_planners_grasp_point() -> None:
+    """``--oracle-target planner``: commands score by how near they end to the grasp point
+    the planner picks on I_0's depth; the flag needs ``--oracle-head``."""
+    trace = diagnostic("servo_trace")
+    cell = SimCell(0)
+    try:
+        cell.fill(cell.sample_object_names(np.random.default_rng(0)), seed=0)
+        robot = trace.FirstDepth(cell)
+        robot.move_out_of_view()
+        robot.observe(depth=True)
+        oracle = trace.PlannerOracle(HandEngConfig())
+        oracle.cell = cell
+        oracle.look(robot, 0)
+        planned = plan_grasp(robot.depth, cell.calibration(), cell.workspace, cell.table_height)
+        assert planned is not None and oracle.goal is not None
+        np.testing.assert_allclose(oracle.goal, planned.pose[:2])
+        here = cell.true_pose()
+        to_goal = np.array([*(oracle.goal - here[:2]), 0.0, 0.0])
+        aside = to_goal + np.array([0.05, 0.0, 0.0, 0.0])
+        image = np.zeros((2, 2, 3), np.uint8)
+        scores = oracle.score(image, image, encode_motion(np.stack([to_goal, aside])))
+        assert scores[0] == pytest.approx(0.95) and scores[1] < 0.2
+    finally:
+        cell.close()
+    cmd = [sys.executable, str(SCRIPT), "--method", "servo", "--oracle-target", "planner"]
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    assert out.returncode == 2 and "--oracle-target" in out.stderr

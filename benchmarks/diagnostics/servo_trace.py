@@ -14,7 +14,8 @@ score sits at the network's highest output; ``--out`` keeps the rows.
         [--attempts 100] [--model KEY=VALUE] [--ties first|latest] [--random-yaw]
         [--planner-pick highest|random|lowest]
         [--move-first] [--servo-yaw network|random|planner] [--oracle-pixels]
-        [--oracle-head] [--condition NAME] [--push-speed M/S]
+        [--oracle-head [--oracle-target centres|planner]] [--condition NAME]
+        [--push-speed M/S]
         [--set KEY=VALUE] [--out ROWS.json]
 
 ``--model`` sets network config keys at inference (e.g. ``dense_tiebreak=0``);
@@ -30,7 +31,9 @@ segmented in I_0's depth nearest the target (how much a yaw-aware head could buy
 the pointer network's forward model by the camera calibration (the true pixel of every
 command), what a perfect forward model would buy; ``--oracle-head`` replaces the whole
 network by the simulator's ground truth (a command scores by how near its end's table
-point lies to an object's centre), what a perfect head would buy the servo and open loop.
+point lies to an object's centre), what a perfect head would buy the servo and open loop;
+with ``--oracle-target planner`` to the planner's grasp point instead, what closing the
+loop buys a grasp chosen as the planner chooses.
 ``--condition`` applies one of ``handeye evaluate``'s conditions (``camera``, ``push``,
 ``actuation``), as it does; ``--push-speed`` sets the push's speed; ``--set`` sets any
 key of the evaluation's config (``EvaluationConfig``), e.g. ``servo.close_ratio=0.95`` or
@@ -57,6 +60,7 @@ from handeye.baselines.handeng import (
     HandEngConfig,
     find_objects,
     grasp_pose,
+    plan_grasp,
     scene_points,
 )
 from handeye.baselines.policies import METHODS, HandEngineeredPolicy, depth_out_of_view
@@ -160,6 +164,9 @@ class OracleHead:
         self.robot: Any = None
         self.cell: SimCell | None = None
 
+    def look(self, robot: Robot, step: int) -> None:
+        """Told the robot before each decision (nothing to do for the centres)."""
+
     def score(
         self, i0: NDArray[np.uint8], it: NDArray[np.uint8], motions: NDArray[np.float32]
     ) -> NDArray[np.floating]:
@@ -168,6 +175,37 @@ class OracleHead:
         goals = apply_motion(here, decode_motion(motions))
         objects = np.array(list(self.cell.object_positions().values())).reshape(-1, 3)
         d = np.linalg.norm(goals[:, None, :2] - objects[None, :, :2], axis=2).min(axis=1)
+        return 0.05 + 0.9 * np.exp(-((d / self.scale) ** 2))
+
+
+class PlannerOracle(OracleHead):
+    """:class:`OracleHead` aimed at the hand-engineered planner's grasp point instead of
+    every object's centre: ``d`` the distance from a command's end to the centre of the
+    footprint the planner would grasp, planned once on I_0's depth (the calibration
+    known). What the servo's closed loop buys a grasp chosen as the planner chooses.
+    Its robot must be a :class:`FirstDepth`; with no graspable object, every command
+    scores alike."""
+
+    def __init__(self, config: HandEngConfig, scale: float = 0.02) -> None:
+        super().__init__(scale)
+        self.config = config
+        self.goal: NDArray[np.float64] | None = None
+
+    def look(self, robot: Robot, step: int) -> None:
+        if step == 0:
+            assert isinstance(robot, FirstDepth) and robot.depth is not None
+            ws, table = robot.workspace, robot.table_height
+            g = plan_grasp(robot.depth, robot.calibration(), ws, table, self.config)
+            self.goal = None if g is None else g.pose[:2].copy()
+
+    def score(
+        self, i0: NDArray[np.uint8], it: NDArray[np.uint8], motions: NDArray[np.float32]
+    ) -> NDArray[np.floating]:
+        assert self.cell is not None
+        if self.goal is None:
+            return np.full(len(motions), 0.5)
+        goals = apply_motion(self.cell.true_pose(), decode_motion(motions))
+        d = np.linalg.norm(goals[:, :2] - self.goal[None], axis=1)
         return 0.05 + 0.9 * np.exp(-((d / self.scale) ** 2))
 
 
@@ -187,6 +225,7 @@ class WithRobot:
         rng: np.random.Generator,
     ) -> Action:
         self.oracle.robot = robot
+        self.oracle.look(robot, step)
         return self.policy.act(robot, i0, it, step, rng)
 
 
@@ -398,6 +437,12 @@ def main() -> int:
     ap.add_argument(
         "--oracle-head", action="store_true", help="the ground truth in place of the network"
     )
+    ap.add_argument(
+        "--oracle-target",
+        default="centres",
+        choices=["centres", "planner"],
+        help="what --oracle-head aims at: every object's centre, or the planner's grasp point",
+    )
     ap.add_argument("--condition", action="append", default=[], choices=list(CONDITIONS))
     ap.add_argument(
         "--push-speed", type=float, default=None, help="the push's speed, m/s (PushConfig: 1)"
@@ -425,7 +470,12 @@ def main() -> int:
     )
     ceiling = head_ceiling(scorer) if scorer is not None else None
     used: Any = LatestWinsTies(scorer) if scorer is not None and a.ties == "latest" else scorer
-    oracle = OracleHead() if a.oracle_head else None
+    if a.oracle_target != "centres" and not a.oracle_head:
+        ap.error("--oracle-target: only with --oracle-head")
+    oracle: OracleHead | None = None
+    if a.oracle_head:
+        planned = a.oracle_target == "planner"
+        oracle = PlannerOracle(config.hand_engineered) if planned else OracleHead()
     policy: Policy = evaluated_policy(a.method, oracle or used, config)
     if a.move_first:
         if not isinstance(policy, ServoPolicy):
@@ -470,7 +520,8 @@ def main() -> int:
             index: int = session.index,
             acting: Policy = acting,
         ) -> Outcome:
-            robot = FirstDepth(cell) if a.servo_yaw == "planner" else cell
+            first = a.servo_yaw == "planner" or a.oracle_target == "planner"
+            robot = FirstDepth(cell) if first else cell
             att = run_attempt(robot, acting, rng, config.attempt, cell.held_object, cell)
             assert att.truth is not None and att.true_poses is not None
             closing = att.true_poses[-1]  # where the gripper truly was
@@ -515,6 +566,7 @@ def main() -> int:
         "servo_yaw": a.servo_yaw,
         "oracle_pixels": a.oracle_pixels,
         "oracle_head": a.oracle_head,
+        "oracle_target": a.oracle_target,
         "conditions": config.conditions.names(),
         "push_speed": None if config.conditions.push is None else config.conditions.push.speed,
         "set": settings,
