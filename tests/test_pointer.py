@@ -95,8 +95,8 @@ def test_teacher_pixel_moves_the_patch_and_nan_keeps_the_prediction() -> None:
     x, v = torch.randn(2, 6, 32, 32), torch.randn(2, 5)
     with torch.no_grad():
         plain = model(x, v)
-        same, predicted, _ = model(x, v, torch.full((2, 2), float("nan")))
-        forced, _, _ = model(x, v, torch.tensor([[0.9, -0.9], [float("nan")] * 2]))
+        same, predicted, _, _ = model(x, v, torch.full((2, 2), float("nan")))
+        forced, _, _, _ = model(x, v, torch.tensor([[0.9, -0.9], [float("nan")] * 2]))
     torch.testing.assert_close(same, plain)
     assert not torch.isclose(forced[0], plain[0]) and torch.isclose(forced[1], plain[1])
     assert predicted.shape == (2, 1, 2)
@@ -175,7 +175,7 @@ def test_dense_targets_measure_the_distance_to_the_nearest_object(tmp_path: Path
     seen = []
     for i in range(0, len(samples), 3):
         item = samples[i]
-        assert len(item) == 7
+        assert len(item) == 8
         pixels, targets = item[5].numpy(), item[6].numpy()
         assert pixels.shape == (5, 2) and targets.shape == (5,)
         assert ((pixels >= 3) & (pixels <= 29)).all()
@@ -454,3 +454,69 @@ def test_pixels_come_from_the_true_poses_and_motions_from_the_readings(tmp_path:
         assert not np.allclose(want, final_pixel(poses[-1], record.extra) * 32, atol=0.1)
     with pytest.raises(ValueError, match="gripper_at_image"):
         true_poses(np.zeros((3, 4)), {"truth": {"gripper_at_image": [[0.0] * 4] * 2}})
+
+
+def test_the_gripper_yaw_head_reads_the_final_yaw() -> None:
+    """``head_yaw: gripper``: the head reads the change of yaw and the final yaw, the I_t
+    estimate (or the teacher) turned by it, as (cos 2y, sin 2y); its estimate is trained
+    on the arm's reading and scored in degrees; it needs the projective forward model."""
+    with pytest.raises(ValueError, match="head_yaw"):
+        ModelConfig.model_validate(SMALL.model_dump() | {"head_yaw": "gripper"})
+    config = SMALL.model_copy(update={"forward_model": "projective", "head_yaw": "gripper"})
+    torch.manual_seed(0)
+    model = build_model(config)
+    assert isinstance(model, PointerGraspNet)
+    x = torch.randn(2, 6, 32, 32)
+    dyaw = torch.tensor([[0.3, -1.0, 2.5], [0.0, 1.2, -2.0]])
+    v = torch.zeros(2, 3, 5)
+    v[..., 3], v[..., 4] = torch.sin(dyaw), torch.cos(dyaw)
+    features = model.trunk(x)
+    assert features.frame is not None and features.frame.shape == (2, 13)
+    told = torch.tensor([0.7, float("nan")])
+    got = model.yaw_inputs(features, v, told)
+    assert got.shape == (2, 3, 4)
+    torch.testing.assert_close(got[..., :2], v[..., 3:])
+    final = told[0] + dyaw[0]
+    torch.testing.assert_close(
+        got[0, :, 2:], torch.stack([torch.cos(2 * final), torch.sin(2 * final)], -1)
+    )
+    guess = torch.atan2(features.frame[1, 12], features.frame[1, 11]) / 2  # the estimate
+    final = guess + dyaw[1]
+    torch.testing.assert_close(
+        got[1, :, 2:], torch.stack([torch.cos(2 * final), torch.sin(2 * final)], -1)
+    )
+    assert model.head(features, v).shape == (2, 3)
+    # the loss trains the estimate toward the arm's reading; the error is in degrees
+    n = 4
+    truth = torch.zeros(n, 2)
+    none = (torch.zeros(n, 0, 2), torch.zeros(n, 0))
+    labels = torch.ones(n)
+    yaws = torch.tensor([0.1, 1.0, -1.4, 2.9])
+    batch = Batch(torch.randn(n, 6, 32, 32), torch.randn(n, 5), labels, truth, *none, yaws)
+    gen = torch.Generator().manual_seed(0)
+    objective = Objective(yaw_weight=0.0)
+    base = float(model.loss(batch, objective, gen).total.detach())
+    gen = torch.Generator().manual_seed(0)
+    weighted = float(model.loss(batch, Objective(yaw_weight=1.0), gen).total.detach())
+    assert weighted > base
+    errors = model.yaw_errors(batch)
+    assert errors is not None and errors.shape == (n,) and ((errors >= 0) & (errors <= 90)).all()
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    for _ in range(150):
+        opt.zero_grad()
+        model.loss(batch, Objective(yaw_weight=1.0, pointer_weight=0.0)).total.backward()
+        opt.step()
+    trained = model.yaw_errors(batch)
+    assert trained is not None and float(trained.mean()) < 5.0
+    assert build_model(SMALL).yaw_errors(batch) is None  # the relative head has none
+
+
+def test_a_sample_carries_the_arms_yaw_at_i_t(tmp_path: Path) -> None:
+    records = make_records(2, steps=3, size=32)
+    with ShardWriter(tmp_path, {"synthetic": True}, records_per_shard=8) as w:
+        for r in records:
+            w.write(r)
+    samples = GraspSamples(tmp_path)
+    for a, record in enumerate(records):
+        for t in range(3):
+            assert float(samples[3 * a + t].yaw) == pytest.approx(record.poses[t][3], abs=1e-6)

@@ -73,19 +73,22 @@ class Sample(NamedTuple):
     pixel: torch.Tensor
     dense_pixels: torch.Tensor
     dense_targets: torch.Tensor
+    yaw: torch.Tensor
 
 
 class _Attempt(NamedTuple):
     """What a sample needs of its attempt's row: the frames (PNG bytes or decoded), the
     motions v_t (T, 5), the label, p_T's pixel as a fraction of the image (u, v) (2,) and
     the dense targets (F, K, 3), F = 1 (I_0's objects, every step) or T (each I_t's):
-    pixel as a fraction of the image (u, v), target."""
+    pixel as a fraction of the image (u, v), target; the arm's yaw reading at each I_t
+    (T,)."""
 
     frames: list[Any]
     motions: NDArray[np.float32]
     label: float
     pixel: NDArray[np.float32]
     dense: NDArray[np.float32]
+    yaws: NDArray[np.float32]
 
 
 def motions(
@@ -282,6 +285,7 @@ class GraspSamples(Dataset[Sample]):
             torch.from_numpy(row.pixel) * size,
             d[:, :2] * size,
             d[:, 2],
+            torch.tensor(row.yaws[t - 1]),
         )
 
     def labels(self) -> NDArray[np.float64]:
@@ -357,7 +361,8 @@ class GraspSamples(Dataset[Sample]):
                 range(1, len(poses) + 1) if self.dense_frame == "current" else (0,),
                 self.dense_near,
             )
-        return _Attempt(row["images"], v, float(row["label"]), pixel, dense)
+        yaws = poses[:, 3].astype(np.float32)
+        return _Attempt(row["images"], v, float(row["label"]), pixel, dense, yaws)
 
 
 def _chw(frame: bytes | NDArray[np.uint8]) -> torch.Tensor:

@@ -105,6 +105,14 @@ class ModelConfig(Config):
     #: (1 + A_z v): a pinhole camera's image of the point v away from the gripper, so
     #: exact for any length of move once q and A are right (no calibration is input)
     forward_model: Literal["mlp", "projective"] = "mlp"
+    #: pointer with the projective forward model only: the yaw the success head reads
+    #: beside its patch. ``relative``: v's change of yaw alone, so the head cannot know
+    #: which way the fingers will close (every attempt starts at a random yaw).
+    #: ``gripper``: also the gripper's final yaw in the robot's frame as (cos 2y, sin 2y)
+    #: (the fingers are alike under a half turn), the forward model's estimate of the
+    #: gripper's yaw in I_t turned by v's change of yaw; the estimate is trained on the
+    #: arm's yaw reading (``TrainConfig.yaw_weight``), a training label, never an input
+    head_yaw: Literal["relative", "gripper"] = "relative"
     #: pointer with ``dense_readout`` only: the scores the servo and open loop rank
     #: commands by (``GraspPredictor.score``) are the success probability minus this
     #: times the dense readout (the predicted distance to the nearest object's centre,
@@ -121,6 +129,12 @@ class ModelConfig(Config):
             )
         if self.dense_tiebreak and not (self.architecture == "pointer" and self.dense_readout):
             raise ValueError("dense_tiebreak: needs a pointer model with dense_readout: true")
+        if self.head_yaw == "gripper" and not (
+            self.architecture == "pointer" and self.forward_model == "projective"
+        ):
+            raise ValueError(
+                "head_yaw: gripper needs a pointer model with forward_model: projective"
+            )
         if self.architecture == "pointer":
             if self.crop_size % 16 or self.patch_size % 4 or self.patch_size > self.crop_size:
                 raise ValueError(

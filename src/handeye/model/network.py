@@ -108,3 +108,7 @@ class GraspNet(nn.Module):
     def pixel_errors(self, batch: Batch) -> Tensor | None:
         """None: Fig. 3 predicts no pixel to score (validation's ``pixel_error``)."""
         return None
+
+    def yaw_errors(self, batch: Batch) -> Tensor | None:
+        """None: Fig. 3 estimates no yaw (validation's ``yaw_error``)."""
+        return None

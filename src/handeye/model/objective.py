@@ -28,7 +28,8 @@ class Batch:
     """A network's training or validation input. ``images`` (B, 6, crop, crop) float,
     normalised; ``motions`` (B, 5); ``labels`` (B,); the pointer networks' labels in the
     crop's [-1, 1] coordinates (x right, y down), NaN where unknown: ``pixels`` (B, 2),
-    where p_T appears, ``dense_pixels`` (B, K, 2) and ``dense_targets`` (B, K), K >= 0."""
+    where p_T appears, ``dense_pixels`` (B, K, 2) and ``dense_targets`` (B, K), K >= 0;
+    ``yaws`` (B,), the arm's yaw reading at I_t (radians, robot frame)."""
 
     images: Tensor
     motions: Tensor
@@ -36,6 +37,7 @@ class Batch:
     pixels: Tensor
     dense_pixels: Tensor
     dense_targets: Tensor
+    yaws: Tensor | None = None
 
 
 def make_batch(
@@ -59,6 +61,7 @@ def make_batch(
         ((samples.pixel - corner) / crop * 2 - 1).to(device),
         ((samples.dense_pixels - corner[:, None]) / crop * 2 - 1).to(device),
         samples.dense_targets.to(device),
+        samples.yaw.to(device),
     )
 
 
@@ -90,6 +93,9 @@ class Objective(Config):
     #: (:data:`handeye.data.dataset.DENSE_NEAR_STD`), where the readout must tell 1 cm
     #: from 3 cm; uniform pixels mostly land beyond its range, on the empty table
     dense_near: float = Field(default=0.0, ge=0, le=1)
+    #: pointer networks with ``model.head_yaw: gripper``: the weight of the squared error
+    #: of the forward model's estimate of the gripper's yaw in I_t, as (cos 2y, sin 2y)
+    yaw_weight: float = Field(default=1.0, ge=0)
 
 
 class Loss(NamedTuple):

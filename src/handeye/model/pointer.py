@@ -42,7 +42,9 @@ class PointerFeatures(NamedTuple):
     """What :meth:`PointerGraspNet.trunk` keeps of an image pair, for any number of
     motions: ``map`` (B, C, s/4, s/4), the joint map; ``images`` (B, 3|6, s, s), those the
     patches come from; ``frame`` (B, 11), the projective forward model's q and A, which
-    depend on the images alone (None with the MLP forward model)."""
+    depend on the images alone (None with the MLP forward model), with ``head_yaw:
+    gripper`` (B, 13): then also its estimate of the gripper's yaw in I_t, (cos 2y,
+    sin 2y) unnormalised."""
 
     map: Tensor
     images: Tensor
@@ -51,11 +53,13 @@ class PointerFeatures(NamedTuple):
 
 class PointerOutputs(NamedTuple):
     """A training pass: ``logits`` (B,); ``pixels`` (B, 1, 2), the predicted pixel of
-    p_T; ``dense`` (B, K) readout or None."""
+    p_T; ``dense`` (B, K) readout or None; ``yaw`` (B, 2), the estimate of the gripper's
+    yaw in I_t (``head_yaw: gripper``) or None."""
 
     logits: Tensor
     pixels: Tensor
     dense: Tensor | None
+    yaw: Tensor | None = None
 
 
 def _block(c_in: int, c_out: int, stride: int) -> nn.Sequential:
@@ -110,6 +114,8 @@ class PointerGraspNet(nn.Module):
             _block(IN_CHANNELS + 2, c, 2), _block(c, c, 2), _block(c, c, 1)
         )
         self.projective = config.forward_model == "projective"
+        self.gripper_yaw = config.head_yaw == "gripper"
+        frame = 11 + 2 * self.gripper_yaw  # q (2), A (9), the yaw estimate (2)
         if not self.projective:
             self.motor = nn.Sequential(
                 nn.Linear(MOTION_DIM, c), nn.ReLU(inplace=True), nn.Linear(c, c)
@@ -120,13 +126,13 @@ class PointerGraspNet(nn.Module):
             nn.Flatten(),
             nn.Linear(c * (s // 16) ** 2, config.fc_units),
             nn.ReLU(inplace=True),
-            nn.Linear(config.fc_units, 11 if self.projective else 2),
+            nn.Linear(config.fc_units, frame if self.projective else 2),
         )
         self.patch_layers = nn.Sequential(  # (B*N, 3, p, p) -> (B*N, c * (p/4)^2)
             _block(3 * self.patch_frames, c, 1), _block(c, c, 2), _block(c, c, 2), nn.Flatten()
         )
         self.success = nn.Sequential(
-            nn.Linear(c * (p // 4) ** 2 + 2, config.fc_units),
+            nn.Linear(c * (p // 4) ** 2 + 2 + 2 * self.gripper_yaw, config.fc_units),
             nn.ReLU(inplace=True),
             nn.Linear(config.fc_units, 1),
         )
@@ -156,7 +162,7 @@ class PointerGraspNet(nn.Module):
         b, c, h, w = fmap.shape
         n = motions.shape[1]
         if qa is not None:  # projective: q and A from the images once, each motion's pixel
-            moved = torch.einsum("bij,bnj->bni", qa[:, 2:].reshape(b, 3, 3), motions[..., :3])
+            moved = torch.einsum("bij,bnj->bni", qa[:, 2:11].reshape(b, 3, 3), motions[..., :3])
             moved = moved / self.config.motion_scale
             depth = (1 + moved[..., 2:]).clamp(min=0.1)  # relative to the gripper's, > 0
             pixels: Tensor = (qa[:, None, :2] + moved[..., :2]) / depth
@@ -167,10 +173,36 @@ class PointerGraspNet(nn.Module):
         out: Tensor = self.locator(joined)
         return out.reshape(b, n, 2)
 
-    def score(self, features: PointerFeatures, motions: Tensor, pixels: Tensor) -> Tensor:
-        """Logits (B, N) of the patches at ``pixels`` (B, N, 2) with each motion's yaw."""
+    def score(
+        self, features: PointerFeatures, motions: Tensor, pixels: Tensor, yaw: Tensor | None = None
+    ) -> Tensor:
+        """Logits (B, N) of the patches at ``pixels`` (B, N, 2) with each motion's yaw
+        (:meth:`yaw_inputs`; ``yaw`` (B,), the gripper's yaw at I_t where known, in
+        training)."""
         patch = self._patch_features(features[1], pixels.clamp(-1.2, 1.2))
-        return self._success(patch, motions)
+        return self._success(patch, self.yaw_inputs(features, motions, yaw))
+
+    def yaw_inputs(
+        self, features: PointerFeatures, motions: Tensor, yaw: Tensor | None = None
+    ) -> Tensor:
+        """(B, N, 2 | 4): what the success head reads of each motion's yaw: its change
+        (sin, cos) and, with ``head_yaw: gripper``, the gripper's final yaw (cos 2y,
+        sin 2y): the estimate of its yaw in I_t (or ``yaw`` (B,) radians where finite,
+        the teacher in training) turned by the change."""
+        change = motions[..., 3:]
+        if not self.gripper_yaw:
+            return change
+        assert features.frame is not None
+        estimate = features.frame[:, 11:13].float()
+        estimate = estimate / estimate.norm(dim=1, keepdim=True).clamp(min=1e-6)
+        if yaw is not None:
+            told = torch.stack([torch.cos(2 * yaw), torch.sin(2 * yaw)], 1).float()
+            estimate = torch.where(yaw.isfinite()[:, None], told, estimate.detach())
+        c, s = estimate[:, None, 0], estimate[:, None, 1]  # (B, 1)
+        sin, cos = change[..., 0].float(), change[..., 1].float()  # (B, N)
+        cos2, sin2 = cos * cos - sin * sin, 2 * sin * cos
+        final = torch.stack([c * cos2 - s * sin2, s * cos2 + c * sin2], -1)
+        return torch.cat([change, final.to(change.dtype)], -1)
 
     def dense(self, i0: Tensor, pixels: Tensor) -> Tensor:
         """i0: (B, 3, s, s) normalised; pixels: (B, K, 2) in [-1, 1] -> (B, K): the dense
@@ -183,10 +215,11 @@ class PointerGraspNet(nn.Module):
         out: Tensor = self.patch_layers(patches(images, pixels, self.config.patch_size))
         return out
 
-    def _success(self, patch: Tensor, motions: Tensor) -> Tensor:
-        """The success head on patch features (B * N, F) with each motion's yaw -> (B, N)."""
-        b, n = motions.shape[:2]
-        out: Tensor = self.success(torch.cat([patch, motions[..., 3:].reshape(b * n, 2)], 1))
+    def _success(self, patch: Tensor, yaws: Tensor) -> Tensor:
+        """The success head on patch features (B * N, F) with each motion's yaw inputs
+        (B, N, Y) (:meth:`yaw_inputs`) -> (B, N)."""
+        b, n, y = yaws.shape
+        out: Tensor = self.success(torch.cat([patch, yaws.reshape(b * n, y)], 1))
         return out.reshape(b, n)
 
     def _readout(self, patch: Tensor, n: int) -> Tensor:
@@ -213,7 +246,7 @@ class PointerGraspNet(nn.Module):
             return self.score(features, motions, pixels)
         where = pixels.clamp(-1.2, 1.2)
         patch = self._patch_features(features[1], where)
-        logits = self._success(patch, motions)
+        logits = self._success(patch, self.yaw_inputs(features, motions))
         # one read of each patch serves both heads, unless a pixel lay off the image,
         # where the success head reads the clamped patch and the readout does not
         same = torch.equal(where, pixels)
@@ -233,6 +266,7 @@ class PointerGraspNet(nn.Module):
         motions: Tensor,
         teacher: Tensor,
         dense: Tensor | None = None,
+        teacher_yaw: Tensor | None = None,
     ) -> PointerOutputs: ...
 
     def forward(
@@ -241,6 +275,7 @@ class PointerGraspNet(nn.Module):
         motions: Tensor,
         teacher: Tensor | None = None,
         dense: Tensor | None = None,
+        teacher_yaw: Tensor | None = None,
     ) -> Tensor | PointerOutputs:
         """images: (B, 6, s, s), motions: (B, 5) -> logits (B,) of the success
         probability (no ``dense_tiebreak``: that acts in :meth:`head` alone).
@@ -248,17 +283,22 @@ class PointerGraspNet(nn.Module):
         With ``teacher`` (B, 2) (training): the success head reads the patch at the
         teacher's pixel where it is finite, at the predicted one elsewhere (the
         prediction detached there), and the result is :class:`PointerOutputs`: the
-        logits, the predicted pixel of p_T, and with ``dense`` pixels (B, K, 2) their dense
-        readout (:meth:`dense`)."""
+        logits, the predicted pixel of p_T, with ``dense`` pixels (B, K, 2) their dense
+        readout (:meth:`dense`) and with ``head_yaw: gripper`` the yaw estimate; the head
+        reads ``teacher_yaw`` (B,) radians where finite, the detached estimate
+        elsewhere."""
         features = self.trunk(images)
         v = motions.unsqueeze(1)
         if teacher is None:  # the success probability's logit: no tie-break in it
             return self.success_logits(features, v).squeeze(1)
         pixels = self.locate(features, v)
         forced = torch.where(teacher.isfinite(), teacher, pixels[:, 0].detach())
-        logits = self.score(features, v, forced.unsqueeze(1)).squeeze(1)
+        logits = self.score(features, v, forced.unsqueeze(1), teacher_yaw).squeeze(1)
         readout = None if dense is None else self.dense(features[1], dense)
-        return PointerOutputs(logits, pixels, readout)
+        yaw = None
+        if self.gripper_yaw and features.frame is not None:
+            yaw = features.frame[:, 11:13]
+        return PointerOutputs(logits, pixels, readout, yaw)
 
     def loss(
         self, batch: Batch, objective: Objective, generator: torch.Generator | None = None
@@ -266,9 +306,10 @@ class PointerGraspNet(nn.Module):
         """The success cross-entropy of the patches at the predicted pixels, where a
         ``pointer_teacher`` fraction of the samples (drawn with ``generator``) read it at
         p_T's true pixel instead, moved by ``pointer_jitter`` pixels of noise (where the
-        pixel is known); plus ``pointer_weight`` times the forward model's squared pixel
-        error at p_T and, with dense targets, ``dense_weight`` times the dense readout's
-        squared error."""
+        pixel is known), and with ``head_yaw: gripper`` with the arm's yaw reading; plus
+        ``pointer_weight`` times the forward model's squared pixel error at p_T, with
+        dense targets ``dense_weight`` times the dense readout's squared error and with
+        ``head_yaw: gripper`` ``yaw_weight`` times the yaw estimate's."""
         x, v, y = batch.images, batch.motions, batch.labels
         jitter = objective.pointer_jitter * 2 / self.config.crop_size  # pixels -> [-1, 1]
         use = torch.rand(len(y), 1, generator=generator).to(x.device) < objective.pointer_teacher
@@ -277,11 +318,14 @@ class PointerGraspNet(nn.Module):
             noise = torch.randn(told.shape, generator=generator).to(x.device)
             told = told + jitter * noise
         forced = torch.where(use, told, torch.full_like(batch.pixels, math.nan))
+        yaw_forced = None
+        if self.gripper_yaw and batch.yaws is not None:
+            yaw_forced = torch.where(use[:, 0], batch.yaws, math.nan)
         where, known = None, None
         if batch.dense_pixels.shape[1]:
             known = batch.dense_targets.isfinite() & batch.dense_pixels.isfinite().all(-1)
             where = torch.where(known[..., None], batch.dense_pixels, 0.0)
-        out = self(x, v, forced, where)
+        out = self(x, v, forced, where, yaw_forced)
         aux: Tensor | float = 0.0
         if out.dense is not None and known is not None:
             aux = objective.dense_weight * masked_mean(
@@ -290,6 +334,12 @@ class PointerGraspNet(nn.Module):
         truth = batch.pixels[:, None]
         seen = truth.isfinite().all(-1, keepdim=True)
         aux = aux + objective.pointer_weight * masked_mean(out.pixels.float() - truth, seen)
+        if out.yaw is not None and batch.yaws is not None:
+            arm = batch.yaws
+            told_yaw = torch.stack([torch.cos(2 * arm), torch.sin(2 * arm)], 1)
+            aux = aux + objective.yaw_weight * masked_mean(
+                out.yaw.float() - told_yaw, arm.isfinite()[:, None]
+            )
         success = success_loss(out.logits, y)
         return Loss(success + aux, success, out.logits)
 
@@ -298,3 +348,15 @@ class PointerGraspNet(nn.Module):
         (NaN where unknown): validation's ``pixel_error``."""
         predicted = self.locate(self.trunk(batch.images), batch.motions[:, None])
         return ((predicted[:, 0] - batch.pixels) * self.config.crop_size / 2).norm(dim=1)
+
+    def yaw_errors(self, batch: Batch) -> Tensor | None:
+        """(B,) how many degrees the estimate of the gripper's yaw in I_t lies from the
+        arm's reading, a half turn alike (validation's ``yaw_error``); None without
+        ``head_yaw: gripper``."""
+        if not self.gripper_yaw or batch.yaws is None:
+            return None
+        frame = self.trunk(batch.images).frame
+        assert frame is not None
+        estimate = torch.atan2(frame[:, 12].float(), frame[:, 11].float()) / 2
+        off = torch.remainder(estimate - batch.yaws + math.pi / 2, math.pi) - math.pi / 2
+        return torch.rad2deg(off.abs())

@@ -189,10 +189,11 @@ def validation_metrics(
     :func:`classification_metrics` and ``base_loss`` (the log loss of always predicting
     the set's own positive rate, the score to beat); for :class:`GraspSamples` also the
     AUC of the last steps (``auc_final``) and of the others (``auc_moving``, where only
-    the motor command says where the gripper will close). ``groups``: sample masks of
+    the motor command says where the gripper will close), and the pointer network's
+    ``pixel_error`` and ``yaw_error`` where it has them. ``groups``: sample masks of
     named subsets, each scored the same way under ``"<name>/"``."""
     model.eval()
-    probs, labels, errors = [], [], []
+    probs, labels, errors, yaw_errors = [], [], [], []
     crop = model.config.crop_size
     loader = DataLoader(data, batch_size=batch_size, shuffle=False)
     with torch.inference_mode():
@@ -203,6 +204,9 @@ def validation_metrics(
             pixel_errors = model.pixel_errors(batch)
             if pixel_errors is not None:
                 errors.append(pixel_errors.cpu().numpy())
+            yaws = model.yaw_errors(batch)
+            if yaws is not None:
+                yaw_errors.append(yaws.cpu().numpy())
     p = np.concatenate(probs) if probs else np.zeros(0)
     y_ = np.concatenate(labels) if labels else np.zeros(0)
     steps = getattr(data, "final_step", None)  # GraspSamples and views of one
@@ -211,6 +215,8 @@ def validation_metrics(
     err = np.concatenate(errors) if errors else np.zeros(0)
     if np.isfinite(err).any():  # the forward model: pixels off, in the crop
         metrics["pixel_error"] = float(np.nanmean(err))
+    if yaw_errors:  # the estimate of the gripper's yaw: degrees off the arm's reading
+        metrics["yaw_error"] = float(np.nanmean(np.concatenate(yaw_errors)))
     for name, mask in (groups or {}).items():
         sub = _metrics(p[mask], y_[mask], None if final is None else final[mask], bins)
         metrics |= {f"{name}/{k}": v for k, v in sub.items()}
