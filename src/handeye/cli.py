@@ -113,6 +113,8 @@ TRAIN_KEYS: dict[str, str] = {
     "dense_weight": "pointer network: weight of the dense readout's error (1.0)",
     "dense_frame": "dense targets to the objects of I_0 (first) or of each I_t (current) (first)",
     "dense_near": "share of the dense pixels drawn near I_0's objects, not uniformly (0)",
+    "yaw_weight": "with model.head_yaw gripper: weight of the yaw estimate's error (1.0)",
+    "model.head_yaw": "pointer: the head reads the change of yaw, or the final (relative)",
     "model.motion_scale": "metres a motion is divided by before the network (0.1)",
     "model.patch_images": "pointer network: patch of i0 only, or of both I_0 and I_t (i0)",
     "amp": "bfloat16 autocast on CUDA (true)",
