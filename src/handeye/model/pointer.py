@@ -97,6 +97,12 @@ def patches(images: Tensor, centers: Tensor, size: int) -> Tensor:
     return out.reshape(b * n, channels, size, size)
 
 
+def doubled(yaw: Tensor) -> Tensor:
+    """yaw (B,) radians -> (B, 2) float32: (cos 2y, sin 2y), alike for a parallel
+    gripper's two yaws a half turn apart."""
+    return torch.stack([torch.cos(2 * yaw), torch.sin(2 * yaw)], 1).float()
+
+
 class PointerGraspNet(nn.Module):
     """g(I_0, I_t, v): logits of p(success), and the pixel v leads to."""
 
@@ -196,7 +202,7 @@ class PointerGraspNet(nn.Module):
         estimate = features.frame[:, 11:13].float()
         estimate = estimate / estimate.norm(dim=1, keepdim=True).clamp(min=1e-6)
         if yaw is not None:
-            told = torch.stack([torch.cos(2 * yaw), torch.sin(2 * yaw)], 1).float()
+            told = doubled(yaw)
             estimate = torch.where(yaw.isfinite()[:, None], told, estimate.detach())
         c, s = estimate[:, None, 0], estimate[:, None, 1]  # (B, 1)
         sin, cos = change[..., 0].float(), change[..., 1].float()  # (B, N)
@@ -336,9 +342,8 @@ class PointerGraspNet(nn.Module):
         aux = aux + objective.pointer_weight * masked_mean(out.pixels.float() - truth, seen)
         if out.yaw is not None and batch.yaws is not None:
             arm = batch.yaws
-            told_yaw = torch.stack([torch.cos(2 * arm), torch.sin(2 * arm)], 1)
             aux = aux + objective.yaw_weight * masked_mean(
-                out.yaw.float() - told_yaw, arm.isfinite()[:, None]
+                out.yaw.float() - doubled(arm), arm.isfinite()[:, None]
             )
         success = success_loss(out.logits, y)
         return Loss(success + aux, success, out.logits)
