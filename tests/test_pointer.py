@@ -506,7 +506,8 @@ def test_the_gripper_yaw_head_reads_the_final_yaw() -> None:
         opt.zero_grad()
         model.loss(batch, Objective(yaw_weight=1.0, pointer_weight=0.0)).total.backward()
         opt.step()
-    trained = model.yaw_errors(batch)
+    with torch.no_grad():
+        trained = model.yaw_errors(batch)
     assert trained is not None and float(trained.mean()) < 5.0
     assert build_model(SMALL).yaw_errors(batch) is None  # the relative head has none
 

@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -94,93 +96,90 @@ def test_servo_trace_sets_evaluation_keys() -> None:
     assert bad.returncode == 2 and "--set" in bad.stderr and "refine" in bad.stderr
 
 
-def test_servo_yaw_override_takes_the_planners_yaw_for_the_nearest_object() -> None:
+Looked = tuple[Any, SimCell, Any]
+
+
+@pytest.fixture
+def looked() -> Iterator[Looked]:
+    """The diagnostic as a module, a filled cell and a ``FirstDepth`` over it that holds
+    I_0's depth (the arm out of view)."""
+    trace = diagnostic("servo_trace")
+    cell = SimCell(0)
+    try:
+        cell.fill(cell.sample_object_names(np.random.default_rng(0)), seed=0)
+        robot = trace.FirstDepth(cell)
+        robot.move_out_of_view()
+        robot.observe(depth=True)
+        yield trace, cell, robot
+    finally:
+        cell.close()
+
+
+def test_servo_yaw_override_takes_the_planners_yaw_for_the_nearest_object(looked: Looked) -> None:
     """``--servo-yaw planner``: a target near an object segmented in I_0's depth gets the
     planner's grasp yaw for it; ``random`` changes the yaw and nothing else."""
-    trace = diagnostic("servo_trace")
-    cell = SimCell(0)
-    try:
-        cell.fill(cell.sample_object_names(np.random.default_rng(0)), seed=0)
-        robot = trace.FirstDepth(cell)
-        robot.move_out_of_view()
-        robot.observe(depth=True)
-        cfg = HandEngConfig()
-        args = (cell.workspace, cell.table_height, cfg)
-        obj = find_objects(scene_points(robot.depth, cell.calibration(), *args), *args)[0]
-        aim = np.array([*obj.centre, cell.table_height + 0.05, 3.0])
+    trace, cell, robot = looked
+    cfg = HandEngConfig()
+    args = (cell.workspace, cell.table_height, cfg)
+    obj = find_objects(scene_points(robot.depth, cell.calibration(), *args), *args)[0]
+    aim = np.array([*obj.centre, cell.table_height + 0.05, 3.0])
 
-        class Aim:
-            def act(self, *_: object) -> Action:
-                return Action(aim.copy(), False, Decision(0, "move", aim, aim))
+    class Aim:
+        def act(self, *_: object) -> Action:
+            return Action(aim.copy(), False, Decision(0, "move", aim, aim))
 
-        image = np.zeros((2, 2, 3), np.uint8)
-        rng = np.random.default_rng(1)
-        planner = trace.YawOverride(Aim(), "planner", cfg)
-        got = planner.act(robot, image, image, 0, rng).target
-        assert got[3] == pytest.approx(grasp_pose(obj, *args)[3])
-        assert np.array_equal(got[:3], aim[:3])
-        uniform = trace.YawOverride(Aim(), "random", cfg).act(robot, image, image, 0, rng).target
-        assert uniform[3] != aim[3] and np.array_equal(uniform[:3], aim[:3])
-    finally:
-        cell.close()
+    image = np.zeros((2, 2, 3), np.uint8)
+    rng = np.random.default_rng(1)
+    planner = trace.YawOverride(Aim(), "planner", cfg)
+    got = planner.act(robot, image, image, 0, rng).target
+    assert got[3] == pytest.approx(grasp_pose(obj, *args)[3])
+    assert np.array_equal(got[:3], aim[:3])
+    uniform = trace.YawOverride(Aim(), "random", cfg).act(robot, image, image, 0, rng).target
+    assert uniform[3] != aim[3] and np.array_equal(uniform[:3], aim[:3])
 
 
-def test_planner_variant_grasps_the_object_it_is_told_to() -> None:
+def test_planner_variant_grasps_the_object_it_is_told_to(looked: Looked) -> None:
     """``--planner-pick``: ``lowest`` grasps the lowest graspable object the planner
     segments, ``highest`` plans as the planner does; ``random_yaw`` keeps the position."""
-    trace = diagnostic("servo_trace")
-    cell = SimCell(0)
-    try:
-        cell.fill(cell.sample_object_names(np.random.default_rng(0)), seed=0)
-        cell.move_out_of_view()
-        cfg = HandEngConfig()
-        args = (cell.workspace, cell.table_height, cfg)
-        depth = cell.observe(depth=True).depth
-        objects = find_objects(scene_points(depth, cell.calibration(), *args), *args)
-        assert len({round(o.top, 4) for o in objects}) > 1  # a choice to make
-        image = np.zeros((2, 2, 3), np.uint8)
+    trace, cell, robot = looked
+    cfg = HandEngConfig()
+    args = (cell.workspace, cell.table_height, cfg)
+    depth = robot.depth
+    objects = find_objects(scene_points(depth, cell.calibration(), *args), *args)
+    assert len({round(o.top, 4) for o in objects}) > 1  # a choice to make
+    image = np.zeros((2, 2, 3), np.uint8)
 
-        def grasp(pick: str, random_yaw: bool = False) -> np.ndarray:
-            policy = trace.PlannerVariant(0.10, cfg, pick, random_yaw)
-            policy.act(cell, image, image, 0, np.random.default_rng(1))
-            assert policy._grasp is not None
-            return policy._grasp
+    def grasp(pick: str, random_yaw: bool = False) -> np.ndarray:
+        policy = trace.PlannerVariant(0.10, cfg, pick, random_yaw)
+        policy.act(cell, image, image, 0, np.random.default_rng(1))
+        assert policy._grasp is not None
+        return policy._grasp
 
-        lowest = min(objects, key=lambda o: o.top)
-        highest = max(objects, key=lambda o: o.top)
-        assert np.allclose(grasp("lowest"), grasp_pose(lowest, *args))
-        assert np.allclose(grasp("highest"), grasp_pose(highest, *args))
-        turned = grasp("highest", random_yaw=True)
-        assert np.allclose(turned[:3], grasp_pose(highest, *args)[:3])
-        assert turned[3] != pytest.approx(grasp_pose(highest, *args)[3])
-    finally:
-        cell.close()
+    lowest = min(objects, key=lambda o: o.top)
+    highest = max(objects, key=lambda o: o.top)
+    assert np.allclose(grasp("lowest"), grasp_pose(lowest, *args))
+    assert np.allclose(grasp("highest"), grasp_pose(highest, *args))
+    turned = grasp("highest", random_yaw=True)
+    assert np.allclose(turned[:3], grasp_pose(highest, *args)[:3])
+    assert turned[3] != pytest.approx(grasp_pose(highest, *args)[3])
 
 
-def test_planner_oracle_scores_best_at_the_planners_grasp_point() -> None:
+def test_planner_oracle_scores_best_at_the_planners_grasp_point(looked: Looked) -> None:
     """``--oracle-target planner``: commands score by how near they end to the grasp point
     the planner picks on I_0's depth; the flag needs ``--oracle-head``."""
-    trace = diagnostic("servo_trace")
-    cell = SimCell(0)
-    try:
-        cell.fill(cell.sample_object_names(np.random.default_rng(0)), seed=0)
-        robot = trace.FirstDepth(cell)
-        robot.move_out_of_view()
-        robot.observe(depth=True)
-        oracle = trace.PlannerOracle(HandEngConfig())
-        oracle.cell = cell
-        oracle.look(robot, 0)
-        planned = plan_grasp(robot.depth, cell.calibration(), cell.workspace, cell.table_height)
-        assert planned is not None and oracle.goal is not None
-        np.testing.assert_allclose(oracle.goal, planned.pose[:2])
-        here = cell.true_pose()
-        to_goal = np.array([*(oracle.goal - here[:2]), 0.0, 0.0])
-        aside = to_goal + np.array([0.05, 0.0, 0.0, 0.0])
-        image = np.zeros((2, 2, 3), np.uint8)
-        scores = oracle.score(image, image, encode_motion(np.stack([to_goal, aside])))
-        assert scores[0] == pytest.approx(0.95) and scores[1] < 0.2
-    finally:
-        cell.close()
+    trace, cell, robot = looked
+    oracle = trace.PlannerOracle(HandEngConfig())
+    oracle.cell = cell
+    oracle.look(robot, 0)
+    planned = plan_grasp(robot.depth, cell.calibration(), cell.workspace, cell.table_height)
+    assert planned is not None and oracle.goal is not None
+    np.testing.assert_allclose(oracle.goal, planned.pose[:2])
+    here = cell.true_pose()
+    to_goal = np.array([*(oracle.goal - here[:2]), 0.0, 0.0])
+    aside = to_goal + np.array([0.05, 0.0, 0.0, 0.0])
+    image = np.zeros((2, 2, 3), np.uint8)
+    scores = oracle.score(image, image, encode_motion(np.stack([to_goal, aside])))
+    assert scores[0] == pytest.approx(0.95) and scores[1] < 0.2
     cmd = [sys.executable, str(SCRIPT), "--method", "servo", "--oracle-target", "planner"]
     out = subprocess.run(cmd, capture_output=True, text=True)
     assert out.returncode == 2 and "--oracle-target" in out.stderr
