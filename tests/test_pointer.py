@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +16,7 @@ from handeye.data.synthetic import WORKSPACE_HALF, make_records
 from handeye.data.truth import true_poses
 from handeye.geometry import pixels_to_plane, project
 from handeye.model import GraspPredictor, ModelConfig, PointerGraspNet, build_model
-from handeye.model.checkpoint import load_checkpoint
+from handeye.model.checkpoint import load_checkpoint, save_checkpoint
 from handeye.model.images import normalize
 from handeye.model.objective import Batch, Objective
 from handeye.model.pointer import patches
@@ -521,3 +523,31 @@ def test_a_sample_carries_the_arms_yaw_at_i_t(tmp_path: Path) -> None:
     for a, record in enumerate(records):
         for t in range(3):
             assert float(samples[3 * a + t].yaw) == pytest.approx(record.poses[t][3], abs=1e-6)
+
+
+def test_a_relative_yaw_checkpoint_widens_to_the_gripper_yaw_with_the_same_scores(
+    tmp_path: Path,
+) -> None:
+    """``scripts/with_gripper_yaw.py``: the widened network scores every command as the
+    original did (the final yaw's weights start at zero) and estimates a yaw; it refuses a
+    network without the projective forward model."""
+    script = Path(__file__).parents[1] / "scripts" / "with_gripper_yaw.py"
+    config = SMALL.model_copy(update={"forward_model": "projective"})
+    torch.manual_seed(0)
+    original = save_checkpoint(tmp_path / "a.pt", build_model(config))
+    out = tmp_path / "b.pt"
+    subprocess.run([sys.executable, str(script), str(original), str(out)], check=True)
+    old, new = load_checkpoint(original).model.eval(), load_checkpoint(out).model.eval()
+    assert isinstance(new, PointerGraspNet) and new.config.head_yaw == "gripper"
+    x, v = torch.randn(2, 6, 32, 32), torch.randn(2, 7, 5)
+    with torch.no_grad():
+        torch.testing.assert_close(new.head(new.trunk(x), v), old.head(old.trunk(x), v))
+        frame = new.trunk(x).frame
+    assert frame is not None and frame.shape == (2, 13)
+    mlp = save_checkpoint(tmp_path / "mlp.pt", build_model(SMALL))
+    refused = subprocess.run(
+        [sys.executable, str(script), str(mlp), str(tmp_path / "c.pt")],
+        capture_output=True,
+        text=True,
+    )
+    assert refused.returncode == 2 and "projective" in refused.stderr
