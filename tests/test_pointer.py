@@ -501,17 +501,17 @@ def test_the_gripper_yaw_head_reads_the_final_yaw() -> None:
     gen = torch.Generator().manual_seed(0)
     weighted = float(model.loss(batch, Objective(yaw_weight=1.0), gen).total.detach())
     assert weighted > base
-    errors = model.yaw_errors(batch)
-    assert errors is not None and errors.shape == (n,) and ((errors >= 0) & (errors <= 90)).all()
+    errors = model.estimate_errors(batch)["yaw_error"]
+    assert errors.shape == (n,) and ((errors >= 0) & (errors <= 90)).all()
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
     for _ in range(150):
         opt.zero_grad()
         model.loss(batch, Objective(yaw_weight=1.0, pointer_weight=0.0)).total.backward()
         opt.step()
     with torch.no_grad():
-        trained = model.yaw_errors(batch)
-    assert trained is not None and float(trained.mean()) < 5.0
-    assert build_model(SMALL).yaw_errors(batch) is None  # the relative head has none
+        trained = model.estimate_errors(batch)["yaw_error"]
+    assert float(trained.mean()) < 5.0
+    assert "yaw_error" not in build_model(SMALL).estimate_errors(batch)  # the relative head
 
 
 def test_a_sample_carries_the_arms_yaw_at_i_t(tmp_path: Path) -> None:

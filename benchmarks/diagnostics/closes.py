@@ -59,7 +59,9 @@ def final_scores(checkpoint: str | Path, data: Path) -> dict[str, NDArray[np.flo
             batch = make_batch(items, model.config.crop_size, torch.device("cpu"), None)
             out["p"].append(torch.sigmoid(model(batch.images, batch.motions).float()).numpy())
             if model.locates:
-                out["pixel_error"].append(model.pixel_errors(batch).float().numpy())
+                out["pixel_error"].append(
+                    model.estimate_errors(batch)["pixel_error"].float().numpy()
+                )
                 told = model(batch.images, batch.motions, batch.pixels)
                 out["p_true_pixel"].append(torch.sigmoid(told.logits.float()).numpy())
     return {k: np.concatenate(v).astype(np.float64) for k, v in out.items() if v}

@@ -105,10 +105,7 @@ class GraspNet(nn.Module):
         success = success_loss(logits, batch.labels)
         return Loss(success, success, logits)
 
-    def pixel_errors(self, batch: Batch) -> Tensor | None:
-        """None: Fig. 3 predicts no pixel to score (validation's ``pixel_error``)."""
-        return None
-
-    def yaw_errors(self, batch: Batch) -> Tensor | None:
-        """None: Fig. 3 estimates no yaw (validation's ``yaw_error``)."""
-        return None
+    def estimate_errors(self, batch: Batch) -> dict[str, Tensor]:
+        """Nothing: Fig. 3 estimates no pixel or yaw to score (validation's ``pixel_error``
+        and ``yaw_error``)."""
+        return {}

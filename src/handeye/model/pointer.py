@@ -348,20 +348,19 @@ class PointerGraspNet(nn.Module):
         success = success_loss(out.logits, y)
         return Loss(success + aux, success, out.logits)
 
-    def pixel_errors(self, batch: Batch) -> Tensor:
-        """(B,) how many crop pixels the forward model's pixel of p_T lies from its label
-        (NaN where unknown): validation's ``pixel_error``."""
-        predicted = self.locate(self.trunk(batch.images), batch.motions[:, None])
-        return ((predicted[:, 0] - batch.pixels) * self.config.crop_size / 2).norm(dim=1)
-
-    def yaw_errors(self, batch: Batch) -> Tensor | None:
-        """(B,) how many degrees the estimate of the gripper's yaw in I_t lies from the
-        arm's reading, a half turn alike (validation's ``yaw_error``); None without
-        ``head_yaw: gripper``."""
-        if not self.gripper_yaw or batch.yaws is None:
-            return None
-        frame = self.trunk(batch.images).frame
-        assert frame is not None
-        estimate = torch.atan2(frame[:, 12].float(), frame[:, 11].float()) / 2
-        off = torch.remainder(estimate - batch.yaws + math.pi / 2, math.pi) - math.pi / 2
-        return torch.rad2deg(off.abs())
+    def estimate_errors(self, batch: Batch) -> dict[str, Tensor]:
+        """Per sample (B,), how far the network's estimates lie from their training labels,
+        from one pass of the trunk (validation's metrics of the same names):
+        ``pixel_error``, crop pixels from the forward model's pixel of p_T to its label
+        (NaN where unknown); with ``head_yaw: gripper`` ``yaw_error``, degrees from the
+        estimate of the gripper's yaw in I_t to the arm's reading, a half turn alike."""
+        features = self.trunk(batch.images)
+        predicted = self.locate(features, batch.motions[:, None])
+        pixel = ((predicted[:, 0] - batch.pixels) * self.config.crop_size / 2).norm(dim=1)
+        out = {"pixel_error": pixel}
+        if self.gripper_yaw and batch.yaws is not None and features.frame is not None:
+            frame = features.frame.float()
+            estimate = torch.atan2(frame[:, 12], frame[:, 11]) / 2
+            off = torch.remainder(estimate - batch.yaws + math.pi / 2, math.pi) - math.pi / 2
+            out["yaw_error"] = torch.rad2deg(off.abs())
+        return out

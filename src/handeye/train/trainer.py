@@ -193,7 +193,8 @@ def validation_metrics(
     ``pixel_error`` and ``yaw_error`` where it has them. ``groups``: sample masks of
     named subsets, each scored the same way under ``"<name>/"``."""
     model.eval()
-    probs, labels, errors, yaw_errors = [], [], [], []
+    probs, labels = [], []
+    errors: dict[str, list[NDArray[np.float32]]] = {}
     crop = model.config.crop_size
     loader = DataLoader(data, batch_size=batch_size, shuffle=False)
     with torch.inference_mode():
@@ -201,22 +202,17 @@ def validation_metrics(
             batch = make_batch(items, crop, device, None)
             probs.append(torch.sigmoid(model(batch.images, batch.motions).float()).cpu().numpy())
             labels.append(batch.labels.cpu().numpy())
-            pixel_errors = model.pixel_errors(batch)
-            if pixel_errors is not None:
-                errors.append(pixel_errors.cpu().numpy())
-            yaws = model.yaw_errors(batch)
-            if yaws is not None:
-                yaw_errors.append(yaws.cpu().numpy())
+            for name, off in model.estimate_errors(batch).items():
+                errors.setdefault(name, []).append(off.float().cpu().numpy())
     p = np.concatenate(probs) if probs else np.zeros(0)
     y_ = np.concatenate(labels) if labels else np.zeros(0)
     steps = getattr(data, "final_step", None)  # GraspSamples and views of one
     final = steps() if callable(steps) else None
     metrics = _metrics(p, y_, final, bins)
-    err = np.concatenate(errors) if errors else np.zeros(0)
-    if np.isfinite(err).any():  # the forward model: pixels off, in the crop
-        metrics["pixel_error"] = float(np.nanmean(err))
-    if yaw_errors:  # the estimate of the gripper's yaw: degrees off the arm's reading
-        metrics["yaw_error"] = float(np.nanmean(np.concatenate(yaw_errors)))
+    for name, parts in errors.items():  # pixels off in the crop; degrees of yaw off
+        values = np.concatenate(parts)
+        if np.isfinite(values).any():
+            metrics[name] = float(np.nanmean(values))
     for name, mask in (groups or {}).items():
         sub = _metrics(p[mask], y_[mask], None if final is None else final[mask], bins)
         metrics |= {f"{name}/{k}": v for k, v in sub.items()}
