@@ -17,15 +17,14 @@ import sys
 import torch
 
 from handeye.errors import HandeyeError
-from handeye.model import PointerGraspNet, build_model
+from handeye.model import ModelConfig, PointerGraspNet, build_model
 from handeye.model.checkpoint import load_checkpoint, resolve_checkpoint, save_checkpoint
 
 
 def widened(old: PointerGraspNet) -> PointerGraspNet:
     """``old`` (``head_yaw: relative``, projective) as a ``head_yaw: gripper`` network with
     the same scores."""
-    config = old.config.model_copy(update={"head_yaw": "gripper"})
-    new = build_model(type(config).model_validate(config.model_dump()))
+    new = build_model(ModelConfig.model_validate(old.config.model_dump() | {"head_yaw": "gripper"}))
     assert isinstance(new, PointerGraspNet)
     state = new.state_dict()
     with torch.no_grad():

@@ -60,6 +60,7 @@ from handeye.baselines.handeng import (
     HandEngConfig,
     find_objects,
     grasp_pose,
+    graspable_objects,
     plan_grasp,
     scene_points,
 )
@@ -307,8 +308,7 @@ class PlannerVariant(HandEngineeredPolicy):
         else:
             depth = depth_out_of_view(robot, "PlannerVariant")
             ws, table = robot.workspace, robot.table_height
-            cloud = scene_points(depth, robot.calibration(), ws, table, self.config)
-            objects = find_objects(cloud, ws, table, self.config)
+            objects = graspable_objects(depth, robot.calibration(), ws, table, self.config)
             grasp, scores = None, None
             if objects:
                 if self.pick == "lowest":
