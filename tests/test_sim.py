@@ -494,6 +494,54 @@ def test_an_object_at_rest_sleeps_and_the_gripper_still_pushes_it(make_cell: Any
     assert np.linalg.norm(cell.object_position(name)[:2] - rest[:2]) > 0.01
 
 
+def test_a_restored_state_brings_back_the_scene_and_the_arm_and_moves_alike(
+    make_cell: Any,
+) -> None:
+    """After a move that pushes objects, a restored state has every object and the arm
+    where they were, and its motors hold them there: the same move from it ends the
+    same, twice. A state of a cell rebuilt since, or never saved, is refused."""
+    cell = make_cell(0, variation=NO_ACTUATION_ERROR)
+    cell.move_out_of_view()
+    objects, pose, image = cell.object_positions(), cell.true_pose(), cell.observe().rgb
+    state = cell.save_state()
+    name = cell.object_names()[0]
+    x, y, _ = cell.object_position(name)
+    target = cell.workspace.clip(np.array([x, y, cell.table_height + 0.01, 0.3]))
+    ends = []
+    for _ in range(2):
+        cell.restore_state(state)
+        assert cell.object_positions() == objects
+        np.testing.assert_allclose(cell.true_pose(), pose, atol=1e-9)
+        np.testing.assert_array_equal(cell.observe().rgb, image)
+        cell.physics.step(30)  # the motors hold the parked arm
+        np.testing.assert_allclose(cell.true_pose()[:3], pose[:3], atol=1e-3)
+        cell.move_to(target)
+        ends.append((cell.true_pose(), cell.object_positions()))
+    np.testing.assert_allclose(ends[0][0], ends[1][0], atol=1e-4)
+    for n in objects:
+        np.testing.assert_allclose(ends[0][1][n], ends[1][1][n], atol=1e-3)
+    cell.forget_state(state)
+    with pytest.raises(KeyError, match="no saved state"):
+        cell.restore_state(state)
+
+
+def test_the_gripper_placed_at_a_pose_reads_it_without_a_physics_step(make_cell: Any) -> None:
+    """place_gripper takes the arm's reading, as move_to does (with the kinematic error
+    the arm cannot sense), and puts the gripper there at once."""
+    cell = make_cell(1)
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        target = cell.workspace.sample(rng)
+        steps = cell.physics_steps
+        reached = cell.place_gripper(target)
+        assert cell.physics_steps == steps
+        assert np.linalg.norm(reached[:3] - target[:3]) < REACH_POS
+        assert abs(wrap_angle(reached[3] - target[3])) < 0.05
+        np.testing.assert_allclose(cell.pose(), reached)
+        cell.physics.step(20)  # the motors hold it there
+        assert np.linalg.norm(cell.pose()[:3] - target[:3]) < REACH_POS
+
+
 def test_several_cells_in_one_process_are_independent(make_cell: Any) -> None:
     a, b = make_cell(0, variation=NO_ACTUATION_ERROR), make_cell(0, variation=NO_ACTUATION_ERROR)
     before = b.pose()

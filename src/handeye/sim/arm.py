@@ -328,6 +328,25 @@ class Arm:
             aim[:3] += error
         return self.pose()
 
+    def place(self, goal: FloatArray) -> FloatArray:
+        """Put the gripper at ``goal`` (4,) at once, without physics, the fingers as they
+        are (a simulator-only shortcut: counterfactual grasps start from a pose this way
+        instead of driving there); return the pose reached."""
+        aim = goal.copy()
+        for _ in range(IK_CORRECTIONS + 1):  # IK from the current joints leaves a residual
+            q = self.ik(aim, 4 * self.config.control.ik_iterations_goal)
+            for j, angle in zip(ARM_JOINTS, q, strict=True):
+                self._client.resetJointState(self.body, j, float(angle), 0.0)
+            error = goal[:3] - self.pose()[:3]
+            if np.linalg.norm(error) < GOAL_TOLERANCE:
+                break
+            aim = aim.copy()
+            aim[:3] += error
+        self.targets = q
+        self.parked = False
+        self.apply_motors()
+        return self.pose()
+
     def drive_joints(self, goal: NDArray[np.float64], goal_pose: FloatArray) -> None:
         """Move the arm physically to the joint configuration ``goal`` (gripper pose
         ``goal_pose``) along a straight line in joint space, no faster than

@@ -14,7 +14,7 @@ error (:class:`handeye.sim.variation.KinematicError`), which the arm cannot sens
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from handeye.geometry import FloatArray, Workspace, as_pose, wrap_angle
 from handeye.robot import Calibration, Observation
@@ -53,6 +53,9 @@ class SimCell:
         the bin measured by ray casts, the arm's park posture above it, the bin's box
         collision, an empty bin and the camera."""
         c, cfg = self._client, self.config
+        #: the arm's motor state of each saved simulation state (save_state); a rebuilt
+        #: world has none
+        self._saved: dict[int, tuple[NDArray[np.float64], float, bool]] = {}
         scene = load_scene(c, cfg, self.variation)
         model = load_arm(c, cfg, self.variation)
         bin = measure_bin(c, scene.tray, cfg)
@@ -113,6 +116,38 @@ class SimCell:
         goal[:2] = self.variation.kinematic_error.truth_of(goal)
         self.arm.drive(goal, noisy=True)
         return self.pose()
+
+    def place_gripper(self, target: ArrayLike) -> FloatArray:
+        """Put the gripper at ``target`` (the arm's reading, as for :meth:`move_to`) at
+        once, without physics. Simulation only, not in the Robot API: counterfactual
+        grasps from a saved state start this way."""
+        goal = self.workspace.check(target, "place_gripper target").copy()
+        goal[:2] = self.variation.kinematic_error.truth_of(goal)
+        self.arm.place(goal)
+        return self.pose()
+
+    def save_state(self) -> int:
+        """Save the simulation as it is now; :meth:`restore_state` returns to it.
+        Simulation only, not in the Robot API (counterfactual grasps from one scene)."""
+        state = self._client.saveState()
+        arm = self.arm
+        self._saved[state] = (arm.targets.copy(), arm.finger_target, arm.parked)
+        return int(state)
+
+    def restore_state(self, state: int) -> None:
+        """Return to a state of :meth:`save_state`: bodies, joints and the arm's motors."""
+        if state not in self._saved:
+            raise KeyError(f"restore_state: no saved state {state} in this cell")
+        self._client.restoreState(stateId=state)
+        arm = self.arm
+        targets, arm.finger_target, arm.parked = self._saved[state]
+        arm.targets = targets.copy()
+        arm.apply_motors()
+
+    def forget_state(self, state: int) -> None:
+        """Free a state of :meth:`save_state`."""
+        if self._saved.pop(state, None) is not None:
+            self._client.removeState(state)
 
     def move_by(self, motion: ArrayLike) -> FloatArray:
         delta = as_pose(motion, "move_by motion")

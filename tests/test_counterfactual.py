@@ -1,0 +1,55 @@
+"""``scripts/collect_counterfactual.py``: grasps from one saved scene, written as attempts."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from handeye.data.dataset import GraspSamples
+from handeye.data.shards import read_records
+
+SCRIPT = Path(__file__).parents[1] / "scripts" / "collect_counterfactual.py"
+
+
+def test_the_grasps_of_a_scene_share_i0_and_read_as_t2_attempts(tmp_path: Path) -> None:
+    """Every grasp of a scene starts from its I_0 and saved state: one I_0 for all, two
+    moving images each, the label the simulator's truth, the objects' positions at every
+    image; the trainer's dataset reads them with the final pixel and dense targets."""
+    out = tmp_path / "cf"
+    args = ["--robots", "0", "--scenes", "2", "--grasps", "3", "--per-bin", "3"]
+    done = subprocess.run(
+        [sys.executable, str(SCRIPT), *args, "--workers", "1", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert '"grasps": 6' in done.stdout
+    records = sorted(read_records(out), key=lambda r: r.attempt)
+    assert [r.attempt for r in records] == list(range(6))
+    for scene in (records[:3], records[3:]):
+        for r in scene:
+            assert r.steps == 2 and r.policy == "counterfactual" and len(r.images) == 3
+            np.testing.assert_array_equal(r.images[0], scene[0].images[0])
+            assert r.label == int(r.lifted_truth)
+            truth = r.extra["truth"]
+            assert len(truth["objects_at_image"]) == 3 and truth["objects_at_image"][0]
+            assert truth["objects_at_image"][0] == scene[0].extra["truth"]["objects_at_image"][0]
+            # the gripper starts above the table and ends on it
+            assert r.poses[0, 2] > r.poses[1, 2]
+    assert not np.array_equal(records[0].images[0], records[3].images[0])  # a new scene
+    samples = GraspSamples(out, pixels=True, dense=4)
+    assert len(samples) == 12
+    assert bool(torch.isfinite(samples[0].pixel).all()) and samples[0].dense_targets.shape == (4,)
+
+
+def test_bad_counts_are_refused_without_a_traceback(tmp_path: Path) -> None:
+    done = subprocess.run(
+        [sys.executable, str(SCRIPT), "--robots", "0", "--scenes", "0", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 2 and "--scenes" in done.stderr and "Traceback" not in done.stderr
