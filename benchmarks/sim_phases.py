@@ -1,5 +1,6 @@
 """Where a random attempt's physics steps go: steps and CPU ms per attempt, by the Robot
-call that made them (move_to, lift, move_out_of_view, close/open_gripper, wait, upkeep).
+call that made them (move_to, lift, move_out_of_view, close/open_gripper, wait, upkeep),
+over all attempts and for the successes and the failures apart.
 
 One cell (robot 0 unless ``--robot``), random commands with T time steps (with
 ``--checkpoint``, the loop's ε-greedy servo on that network instead), the cell's upkeep
@@ -71,9 +72,17 @@ def main() -> None:
 
     cell.probe = counted
     rng = np.random.default_rng(0)
+    by_label: dict[int, collections.Counter[str]] = {
+        0: collections.Counter(),
+        1: collections.Counter(),
+    }
+    attempts = {0: 0, 1: 0}
     for _ in range(a.attempts):
-        run_attempt(cell, policy, rng, AttemptConfig(steps=a.steps), cell.held_object)
+        before = steps.copy()
+        label = run_attempt(cell, policy, rng, AttemptConfig(steps=a.steps), cell.held_object).label
         cell.maintain()
+        by_label[label].update(steps - before)
+        attempts[label] += 1
     for call, n in steps.most_common():
         print(f"{call:36s} {n / a.attempts:7.1f} steps  {1000 * cpu[call] / a.attempts:6.1f} ms")
     result = {
@@ -84,6 +93,15 @@ def main() -> None:
         "policy": f"servo ({a.checkpoint})" if a.checkpoint else "random",
         "steps_per_attempt": {k: round(v / a.attempts, 1) for k, v in steps.most_common()},
         "total_steps_per_attempt": round(sum(steps.values()) / a.attempts, 1),
+        "successes": attempts[1],
+        # the same per attempt, successes and failures apart (the detector's waits differ)
+        **{
+            f"steps_per_{name}": {
+                k: round(v / attempts[label], 1) for k, v in by_label[label].most_common()
+            }
+            for label, name in ((1, "success"), (0, "failure"))
+            if attempts[label]
+        },
     }
     print(json.dumps(result))
 
