@@ -35,6 +35,7 @@ from handeye.config import ConfigError, read_yaml
 from handeye.data.shards import ShardWriter
 from handeye.rollout.episode import Attempt
 from handeye.rollout.success import Detection
+from handeye.sim.cell import SimCell
 from handeye.sim.config import CellConfig
 
 #: the round number in episode ids and shard names: apart from a loop's rounds
@@ -43,11 +44,8 @@ ROUND = 90
 YAW_OFFSET = 0.3
 
 
-def scene_grasps(cell: object, rng: np.random.Generator, a: argparse.Namespace) -> list[Attempt]:
+def scene_grasps(cell: SimCell, rng: np.random.Generator, a: argparse.Namespace) -> list[Attempt]:
     """One scene (fill, I_0, save) and its grasps, each from the saved state."""
-    from handeye.sim.cell import SimCell
-
-    assert isinstance(cell, SimCell)
     cell.fill(cell.sample_object_names(rng), seed=int(rng.integers(2**31)))
     cell.open_gripper()
     cell.move_out_of_view()
@@ -113,8 +111,6 @@ def scene_grasps(cell: object, rng: np.random.Generator, a: argparse.Namespace) 
 
 def run_robot(job: tuple[int, argparse.Namespace, dict[str, object]]) -> dict[str, object]:
     """Every scene of one robot, written to its own shards."""
-    from handeye.sim.cell import SimCell
-
     robot, a, cell_dict = job
     config = CellConfig.model_validate(cell_dict)
     cell = SimCell(robot, config)

@@ -246,13 +246,7 @@ class Twin:
         out: list[bool] = []
         for _ in range(k):
             twin.client.restoreState(fileName=self.path)
-            arm, real = twin.arm, cell.arm  # the motor targets are the arm's, not Bullet's
-            arm.targets, arm.finger_target, arm.parked = (
-                real.targets.copy(),
-                real.finger_target,
-                real.parked,
-            )
-            arm.apply_motors()
+            twin.arm.set_motors(cell.arm.motors())  # the arm's, not in Bullet's state
             xy = centres[rng.integers(len(names)), :2] + rng.normal(0.0, PROBE_SPREAD, 2)
             yaw = rng.uniform(-np.pi / 2, np.pi / 2)
             target = cell.workspace.clip([*xy, cell.table_height, yaw])

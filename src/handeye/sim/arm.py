@@ -328,6 +328,17 @@ class Arm:
             aim[:3] += error
         return self.pose()
 
+    def motors(self) -> tuple[NDArray[np.float64], float, bool]:
+        """What the arm drives toward, which Bullet's saved states leave out: the joint
+        targets, the fingers' target and whether it is parked."""
+        return self.targets.copy(), self.finger_target, self.parked
+
+    def set_motors(self, motors: tuple[NDArray[np.float64], float, bool]) -> None:
+        """Drive toward what :meth:`motors` gave (after restoring a saved state)."""
+        targets, self.finger_target, self.parked = motors
+        self.targets = targets.copy()
+        self.apply_motors()
+
     def place(self, goal: FloatArray) -> FloatArray:
         """Put the gripper at ``goal`` (4,) at once, without physics, the fingers as they
         are (a simulator-only shortcut: counterfactual grasps start from a pose this way

@@ -128,10 +128,11 @@ class SimCell:
 
     def save_state(self) -> int:
         """Save the simulation as it is now; :meth:`restore_state` returns to it.
-        Simulation only, not in the Robot API (counterfactual grasps from one scene)."""
+        Simulation only, not in the Robot API (counterfactual grasps from one scene).
+        Bullet leaves the objects' sleeping states out, so what follows a restore may
+        drift slightly from what followed the save."""
         state = self._client.saveState()
-        arm = self.arm
-        self._saved[state] = (arm.targets.copy(), arm.finger_target, arm.parked)
+        self._saved[state] = self.arm.motors()
         return int(state)
 
     def restore_state(self, state: int) -> None:
@@ -139,10 +140,7 @@ class SimCell:
         if state not in self._saved:
             raise KeyError(f"restore_state: no saved state {state} in this cell")
         self._client.restoreState(stateId=state)
-        arm = self.arm
-        targets, arm.finger_target, arm.parked = self._saved[state]
-        arm.targets = targets.copy()
-        arm.apply_motors()
+        self.arm.set_motors(self._saved[state])
 
     def forget_state(self, state: int) -> None:
         """Free a state of :meth:`save_state`."""
