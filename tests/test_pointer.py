@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -512,6 +513,114 @@ def test_the_gripper_yaw_head_reads_the_final_yaw() -> None:
         trained = model.estimate_errors(batch)["yaw_error"]
     assert float(trained.mean()) < 5.0
     assert "yaw_error" not in build_model(SMALL).estimate_errors(batch)  # the relative head
+
+
+GRIPPER_FRAME = SMALL.model_copy(
+    update={
+        "forward_model": "projective",
+        "head_yaw": "gripper",
+        "patch_frame": "gripper",
+        "dense_readout": True,
+        "dense_tiebreak": 0.5,
+    }
+)
+
+
+def _pinhole(model: PointerGraspNet) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sets ``model``'s q and A to a tilted camera's, as the projective test does; its
+    view, intrinsics and the gripper's position."""
+    angle = 0.7
+    rot = np.array(
+        [[0.0, -1, 0], [-np.cos(angle), 0, -np.sin(angle)], [np.sin(angle), 0, -np.cos(angle)]]
+    )
+    view = np.eye(4)
+    view[:3, :3], view[:3, 3] = rot, [0.02, 0.05, 0.8]
+    k = np.array([[40.0, 0, 16], [0, 40, 16], [0, 0, 1]])
+    gripper = np.array([0.05, -0.03, 0.1])
+    m = np.array([[2 / 32, 0, -1], [0, 2 / 32, -1], [0, 0, 1]]) @ k
+    c = rot @ gripper + view[:3, 3]
+    qa = np.concatenate([(m @ c / c[2])[:2], (m @ rot / c[2] * SMALL.motion_scale).ravel()])
+    last = model.locator[-1]
+    assert isinstance(last, torch.nn.Linear)
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias[:11] = torch.tensor(qa, dtype=torch.float32)
+    return view, k, gripper
+
+
+def test_the_gripper_frame_patch_is_the_table_along_the_fingers() -> None:
+    """``patch_frame: gripper``: a patch's axes are the image of ``patch_extent`` metres
+    on the table along the fingers' final yaw and across it, at the motion's end, through
+    the forward model alone (here a known camera's); it needs the gripper's yaw."""
+    with pytest.raises(ValueError, match="patch_frame"):
+        ModelConfig.model_validate(SMALL.model_dump() | {"patch_frame": "gripper"})
+    model = build_model(GRIPPER_FRAME).eval()
+    assert isinstance(model, PointerGraspNet)
+    view, k, gripper = _pinhole(model)
+    moves = np.array([[0.08, -0.05, -0.1], [-0.1, 0.12, -0.08], [0.0, 0.0, 0.0]])
+    dyaw = np.array([0.4, -1.3, 2.0])
+    v = torch.zeros(1, 3, 5)
+    v[0, :, :3] = torch.tensor(moves, dtype=torch.float32)
+    v[0, :, 3], v[0, :, 4] = torch.sin(torch.tensor(dyaw)), torch.cos(torch.tensor(dyaw))
+    with torch.no_grad():
+        features = model.trunk(torch.randn(1, 6, 32, 32))
+        told = torch.tensor([0.3])
+        axes = model.patch_axes(features, v, model.yaw_inputs(features, v, told))[0].numpy()
+    extent, step = GRIPPER_FRAME.patch_extent, 1e-4
+    for j, (move, yaw) in enumerate(zip(moves, 0.3 + dyaw, strict=True)):
+        end = gripper + move
+        along = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        across = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+        at = project(end[None], view, k)[0][0]
+        expected = (
+            np.stack(
+                [(project((end + step * d)[None], view, k)[0][0] - at) for d in (along, across)], 1
+            )
+            / 16
+            / step
+            * extent
+        )  # pixels -> [-1, 1]
+        # the fingers are alike under a half turn: the patch may be the other way round
+        sign = np.sign(np.sum(axes[j] * expected))
+        np.testing.assert_allclose(axes[j], sign * expected, rtol=1e-3, atol=1e-5)
+
+
+def test_the_gripper_frame_patch_turns_with_the_fingers() -> None:
+    """A quarter turn of the fingers turns the patch the head reads by a quarter turn;
+    the head and the tie-break run on it, and training moves the forward model's q and A
+    through the pixel loss alone (the patch's frame is detached)."""
+    torch.manual_seed(0)
+    model = build_model(GRIPPER_FRAME).eval()
+    assert isinstance(model, PointerGraspNet)
+    x = torch.randn(1, 6, 32, 32)
+    dyaw = torch.tensor([0.5, 0.5 + math.pi / 2])
+    v = torch.zeros(1, 2, 5)
+    v[0, :, :3] = torch.tensor([0.03, -0.02, -0.05])
+    v[..., 3], v[..., 4] = torch.sin(dyaw), torch.cos(dyaw)
+    with torch.no_grad():
+        features = model.trunk(x)
+        pixels = model.locate(features, v)
+        axes = model.patch_axes(features, v, model.yaw_inputs(features, v))
+        assert axes is not None
+        cut = patches(features.images, pixels, 8, axes)
+        torch.testing.assert_close(cut[1], torch.rot90(cut[0], 1, (1, 2)), atol=1e-5, rtol=0)
+        assert model.head(features, v).shape == (1, 2)
+    n = 4
+    dense = (torch.rand(n, 3, 2) * 2 - 1, torch.rand(n, 3))
+    batch = Batch(
+        torch.randn(n, 6, 32, 32),
+        torch.randn(n, 5),
+        torch.ones(n),
+        torch.zeros(n, 2),
+        *dense,
+        torch.zeros(n),
+    )
+    model.train()
+    model.loss(batch, Objective(), torch.Generator().manual_seed(0)).total.backward()
+    assert (
+        model.locator[-1].weight.grad is not None
+        and model.patch_layers[0][0].weight.grad.abs().sum() > 0
+    )
 
 
 def test_a_sample_carries_the_arms_yaw_at_i_t(tmp_path: Path) -> None:

@@ -113,6 +113,16 @@ class ModelConfig(Config):
     #: gripper's yaw in I_t turned by v's change of yaw; the estimate is trained on the
     #: arm's yaw reading (``TrainConfig.yaw_weight``), a training label, never an input
     head_yaw: Literal["relative", "gripper"] = "relative"
+    #: pointer with ``head_yaw: gripper`` only: how the success head's patch is cut.
+    #: ``image``: an axis-aligned square of ``patch_size`` pixels of the image. ``gripper``:
+    #: the table seen from the gripper at the end of v, a square ``2 * patch_extent``
+    #: metres on a side centred on the grasp point, its first axis along the fingers'
+    #: final yaw: the forward model's Jacobian there (from q and A, no calibration)
+    #: undoes the camera's rotation, scale and slant, so that the head reads every
+    #: grasp, on every robot, in the fingers' frame
+    patch_frame: Literal["image", "gripper"] = "image"
+    #: pointer with ``patch_frame: gripper``: half the side of the patch, metres on the table
+    patch_extent: float = Field(default=0.1, gt=0)
     #: pointer with ``dense_readout`` only: the scores the servo and open loop rank
     #: commands by (``GraspPredictor.score``) are the success probability minus this
     #: times the dense readout (the predicted distance to the nearest object's centre,
@@ -135,6 +145,8 @@ class ModelConfig(Config):
             raise ValueError(
                 "head_yaw: gripper needs a pointer model with forward_model: projective"
             )
+        if self.patch_frame == "gripper" and self.head_yaw != "gripper":
+            raise ValueError("patch_frame: gripper needs head_yaw: gripper (the fingers' yaw)")
         if self.architecture == "pointer":
             if self.crop_size % 16 or self.patch_size % 4 or self.patch_size > self.crop_size:
                 raise ValueError(

@@ -78,16 +78,21 @@ def coordinates(b: int, h: int, w: int, like: Tensor) -> Tensor:
     return grid.unsqueeze(0).expand(b, 2, h, w)
 
 
-def patches(images: Tensor, centers: Tensor, size: int) -> Tensor:
+def patches(images: Tensor, centers: Tensor, size: int, axes: Tensor | None = None) -> Tensor:
     """images: (B, C, S, S); centers: (B, N, 2) in [-1, 1] (x right, y down, the image's
     edges at +-1) -> (B * N, C, size, size): for each image its N axis-aligned patches of
-    ``size`` pixels centred there (the border repeated past the edges). One sampling call
-    per image reads all its patches (the grids stacked), with no copy of the image per
-    patch."""
+    ``size`` pixels centred there (the border repeated past the edges), or with ``axes``
+    (B, N, 2, 2) the parallelograms whose columns are the image's offsets, in [-1, 1]
+    units, from a patch's centre to the middle of its right and its bottom edge. One
+    sampling call per image reads all its patches (the grids stacked), with no copy of
+    the image per patch."""
     b, channels, s, _ = images.shape
     n = centers.shape[1]
     theta = torch.zeros(b * n, 2, 3, device=images.device, dtype=images.dtype)
-    theta[:, 0, 0] = theta[:, 1, 1] = size / s
+    if axes is None:
+        theta[:, 0, 0] = theta[:, 1, 1] = size / s
+    else:
+        theta[:, :, :2] = axes.reshape(b * n, 2, 2)
     theta[:, :, 2] = centers.reshape(b * n, 2)
     grid = F.affine_grid(theta, [b * n, channels, size, size], align_corners=False)
     out = F.grid_sample(
@@ -121,6 +126,7 @@ class PointerGraspNet(nn.Module):
         )
         self.projective = config.forward_model == "projective"
         self.gripper_yaw = config.head_yaw == "gripper"
+        self.gripper_frame = config.patch_frame == "gripper"
         frame = 11 + 2 * self.gripper_yaw  # q (2), A (9), the yaw estimate (2)
         if not self.projective:
             self.motor = nn.Sequential(
@@ -185,8 +191,10 @@ class PointerGraspNet(nn.Module):
         """Logits (B, N) of the patches at ``pixels`` (B, N, 2) with each motion's yaw
         (:meth:`yaw_inputs`; ``yaw`` (B,), the gripper's yaw at I_t where known, in
         training)."""
-        patch = self._patch_features(features[1], pixels.clamp(-1.2, 1.2))
-        return self._success(patch, self.yaw_inputs(features, motions, yaw))
+        yaws = self.yaw_inputs(features, motions, yaw)
+        axes = self.patch_axes(features, motions, yaws)
+        patch = self._patch_features(features[1], pixels.clamp(-1.2, 1.2), axes)
+        return self._success(patch, yaws)
 
     def yaw_inputs(
         self, features: PointerFeatures, motions: Tensor, yaw: Tensor | None = None
@@ -210,15 +218,46 @@ class PointerGraspNet(nn.Module):
         final = torch.stack([c * cos2 - s * sin2, s * cos2 + c * sin2], -1)
         return torch.cat([change, final.to(change.dtype)], -1)
 
-    def dense(self, i0: Tensor, pixels: Tensor) -> Tensor:
-        """i0: (B, 3, s, s) normalised; pixels: (B, K, 2) in [-1, 1] -> (B, K): the dense
-        readout of the I_0 patches there (training only; needs ``dense_readout``)."""
-        return self._readout(self._patch_features(i0, pixels), pixels.shape[1])
+    def patch_axes(self, features: PointerFeatures, motions: Tensor, yaws: Tensor) -> Tensor | None:
+        """With ``patch_frame: gripper``, (B, N, 2, 2): each motion's patch axes for
+        :func:`patches`, ``patch_extent`` metres on the table along the fingers' final
+        yaw (``yaws``, :meth:`yaw_inputs`) and across it, carried into the image by the
+        projective forward model's Jacobian at the motion's end (detached: the patch's
+        frame follows the forward model, it does not train it); None otherwise."""
+        if not self.gripper_frame:
+            return None
+        assert features.frame is not None
+        qa = features.frame[:, :11].detach().float()
+        a = qa[:, 2:11].reshape(-1, 3, 3)
+        scale = self.config.motion_scale
+        moved = torch.einsum("bij,bnj->bni", a, motions[..., :3].float()) / scale
+        depth = (1 + moved[..., 2:]).clamp(min=0.1)  # (B, N, 1)
+        pixel = (qa[:, None, :2] + moved[..., :2]) / depth  # (B, N, 2)
+        # d pixel / d (dx, dy): (A_xy - pixel A_z) / (scale depth), (B, N, 2, 2)
+        a = a[:, None]
+        jacobian = (a[..., :2, :2] - pixel[..., None] * a[..., 2:3, :2]) / (
+            scale * depth[..., None]
+        )
+        final = yaws[..., 2:4].float()
+        yaw = torch.atan2(final[..., 1], final[..., 0]) / 2
+        c, s = torch.cos(yaw), torch.sin(yaw)
+        fingers = torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)
+        axes = self.config.patch_extent * jacobian @ fingers
+        return axes.to(features.images.dtype)
 
-    def _patch_features(self, images: Tensor, pixels: Tensor) -> Tensor:
+    def dense(self, images: Tensor, pixels: Tensor, axes: Tensor | None = None) -> Tensor:
+        """images: (B, 3|6, s, s) normalised, the patches' (:class:`PointerFeatures`);
+        pixels: (B, K, 2) in [-1, 1]; ``axes`` (B, 1 | K, 2, 2), the patches' frame with
+        ``patch_frame: gripper`` -> (B, K): the dense readout of the patches there
+        (training, and the tie-break off the image; needs ``dense_readout``)."""
+        if axes is not None:
+            axes = axes.expand(-1, pixels.shape[1], -1, -1)
+        return self._readout(self._patch_features(images, pixels, axes), pixels.shape[1])
+
+    def _patch_features(self, images: Tensor, pixels: Tensor, axes: Tensor | None) -> Tensor:
         """images: (B, C, s, s); pixels: (B, N, 2) -> (B * N, F): the patch layers' output
-        for the patches there."""
-        out: Tensor = self.patch_layers(patches(images, pixels, self.config.patch_size))
+        for the patches there (``axes``: :meth:`patch_axes`)."""
+        out: Tensor = self.patch_layers(patches(images, pixels, self.config.patch_size, axes))
         return out
 
     def _success(self, patch: Tensor, yaws: Tensor) -> Tensor:
@@ -251,13 +290,17 @@ class PointerGraspNet(nn.Module):
         if not w:
             return self.score(features, motions, pixels)
         where = pixels.clamp(-1.2, 1.2)
-        patch = self._patch_features(features[1], where)
-        logits = self._success(patch, self.yaw_inputs(features, motions))
+        yaws = self.yaw_inputs(features, motions)
+        axes = self.patch_axes(features, motions, yaws)
+        patch = self._patch_features(features[1], where, axes)
+        logits = self._success(patch, yaws)
         # one read of each patch serves both heads, unless a pixel lay off the image,
         # where the success head reads the clamped patch and the readout does not
         same = torch.equal(where, pixels)
         readout = (
-            self._readout(patch, motions.shape[1]) if same else self.dense(features[1], pixels)
+            self._readout(patch, motions.shape[1])
+            if same
+            else self.dense(features[1], pixels, axes)
         )
         p = torch.sigmoid(logits.float()) - w * readout.float()
         return torch.logit(p.clamp(1e-6, 1 - 1e-6)).to(logits.dtype)
@@ -300,7 +343,10 @@ class PointerGraspNet(nn.Module):
         pixels = self.locate(features, v)
         forced = torch.where(teacher.isfinite(), teacher, pixels[:, 0].detach())
         logits = self.score(features, v, forced.unsqueeze(1), teacher_yaw).squeeze(1)
-        readout = None if dense is None else self.dense(features[1], dense)
+        readout = None
+        if dense is not None:  # in the frame of the sample's own grasp, where it has one
+            axes = self.patch_axes(features, v, self.yaw_inputs(features, v, teacher_yaw))
+            readout = self.dense(features[1], dense, axes)
         yaw = None
         if self.gripper_yaw and features.frame is not None:
             yaw = features.frame[:, 11:13]
