@@ -17,7 +17,7 @@ from handeye.data.synthetic import WORKSPACE_HALF, make_records
 from handeye.data.truth import true_poses
 from handeye.geometry import pixels_to_plane, project
 from handeye.model import GraspPredictor, ModelConfig, PointerGraspNet, build_model
-from handeye.model.checkpoint import load_checkpoint, save_checkpoint
+from handeye.model.checkpoint import CheckpointError, init_weights, load_checkpoint, save_checkpoint
 from handeye.model.images import normalize
 from handeye.model.objective import Batch, Objective
 from handeye.model.pointer import patches
@@ -621,6 +621,22 @@ def test_the_gripper_frame_patch_turns_with_the_fingers() -> None:
         model.locator[-1].weight.grad is not None
         and model.patch_layers[0][0].weight.grad.abs().sum() > 0
     )
+
+
+def test_init_takes_the_weights_of_another_patch_frame(tmp_path: Path) -> None:
+    """``handeye train --init``: a checkpoint whose config differs where the weights do not
+    (the patch's frame) gives its weights; one whose weights differ is refused, naming the
+    file and the configs' differences."""
+    image = GRIPPER_FRAME.model_copy(update={"patch_frame": "image"})
+    torch.manual_seed(0)
+    old = build_model(image)
+    save_checkpoint(tmp_path / "old.pt", old)
+    got = init_weights(tmp_path / "old.pt", GRIPPER_FRAME)
+    assert got.keys() == old.state_dict().keys()
+    assert all(torch.equal(got[k], v) for k, v in old.state_dict().items())
+    wider = GRIPPER_FRAME.model_copy(update={"filters": 16})
+    with pytest.raises(CheckpointError, match=r"old\.pt.*'filters': \(8, 16\)"):
+        init_weights(tmp_path / "old.pt", wider)
 
 
 def test_a_sample_carries_the_arms_yaw_at_i_t(tmp_path: Path) -> None:

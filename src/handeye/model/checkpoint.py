@@ -21,6 +21,7 @@ from typing import Any
 
 import torch
 from pydantic import ValidationError
+from torch import Tensor
 
 from handeye.config import ConfigError, drop_retired
 from handeye.errors import HandeyeError
@@ -188,6 +189,25 @@ def load_checkpoint(
         train_config=json.loads(tc) if tc else None,
         train_state=dict(raw.get("train_state") or {}),
     )
+
+
+def init_weights(path: str | Path, config: ModelConfig) -> dict[str, Tensor]:
+    """The weights of checkpoint ``path`` for a new network of ``config`` (fine-tuning's
+    ``--init``): the checkpoint's config may differ where the weights do not, e.g. in how
+    the success head cuts its patch (``patch_frame``) or an inference option. Raises
+    :class:`CheckpointError` naming the file and the configs' differences where a weight
+    is missing, extra or of another shape."""
+    ckpt = load_checkpoint(path)
+    state, target = ckpt.model.state_dict(), build_model(config).state_dict()
+    fits = set(state) == set(target) and all(state[k].shape == target[k].shape for k in target)
+    if not fits:
+        a, b = ckpt.config.model_dump(), config.model_dump()
+        diff = {k: (a[k], b[k]) for k in a if a[k] != b[k]}
+        raise CheckpointError(
+            f"{path}: its weights do not fit the model config (its model_config does not "
+            f"match the expected one where the weights differ); (checkpoint, expected): {diff}"
+        )
+    return state
 
 
 def resolve_checkpoint(path: str | Path) -> Path:

@@ -55,6 +55,7 @@ from handeye.model.build import GraspModel, build_model, network_class
 from handeye.model.checkpoint import (
     CHECKPOINT_FORMAT_VERSION,
     Checkpoint,
+    init_weights,
     load_checkpoint,
     resolve_checkpoint,
     save_checkpoint,
@@ -356,9 +357,7 @@ def _setup(
     torch.manual_seed(config.seed)
     net = build_model(config.model)
     if init is not None and not resume:
-        net.load_state_dict(
-            load_checkpoint(resolve_checkpoint(init), config.model).model.state_dict()
-        )
+        net.load_state_dict(init_weights(resolve_checkpoint(init), config.model))
     crop_rng = torch.Generator().manual_seed(config.seed * 1_000 + d.rank)
     ckpt = _resume_state(config, last_path) if resume else None
     from_init = init is not None
