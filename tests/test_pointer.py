@@ -279,10 +279,11 @@ def test_dense_targets_train_the_patch_readout(tmp_path: Path) -> None:
         TrainConfig(model=SMALL, dense_points=8)
 
 
-def test_projective_forward_model_is_a_pinhole_camera_of_the_move() -> None:
-    """With q and A set to a camera's, the pixel of p_t + v is project()'s, however long v."""
-    model = build_model(SMALL.model_copy(update={"forward_model": "projective"})).eval()
-    angle = 0.7  # a camera 0.8 m off, tilted down: its rows in the robot's frame
+def _pinhole(model: PointerGraspNet) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sets ``model``'s q and A (its first 11 frame outputs) to those of a camera 0.8 m
+    off, tilted down, for a gripper at a fixed point; returns the camera's view, its
+    intrinsics and the gripper's position in the robot's frame."""
+    angle = 0.7
     rot = np.array(
         [[0.0, -1, 0], [-np.cos(angle), 0, -np.sin(angle)], [np.sin(angle), 0, -np.cos(angle)]]
     )
@@ -290,16 +291,22 @@ def test_projective_forward_model_is_a_pinhole_camera_of_the_move() -> None:
     view[:3, :3], view[:3, 3] = rot, [0.02, 0.05, 0.8]
     k = np.array([[40.0, 0, 16], [0, 40, 16], [0, 0, 1]])
     gripper = np.array([0.05, -0.03, 0.1])
-    to_crop = np.array([[2 / 32, 0, -1], [0, 2 / 32, -1], [0, 0, 1]])  # pixels -> [-1, 1]
-    m = to_crop @ k
+    m = np.array([[2 / 32, 0, -1], [0, 2 / 32, -1], [0, 0, 1]]) @ k
     c = rot @ gripper + view[:3, 3]
-    q = (m @ c / c[2])[:2]
-    a = m @ rot / c[2] * SMALL.motion_scale
+    qa = np.concatenate([(m @ c / c[2])[:2], (m @ rot / c[2] * SMALL.motion_scale).ravel()])
     last = model.locator[-1]
     assert isinstance(last, torch.nn.Linear)
     with torch.no_grad():
         last.weight.zero_()
-        last.bias.copy_(torch.tensor(np.concatenate([q, a.ravel()]), dtype=torch.float32))
+        last.bias[:11] = torch.tensor(qa, dtype=torch.float32)
+    return view, k, gripper
+
+
+def test_projective_forward_model_is_a_pinhole_camera_of_the_move() -> None:
+    """With q and A set to a camera's, the pixel of p_t + v is project()'s, however long v."""
+    model = build_model(SMALL.model_copy(update={"forward_model": "projective"})).eval()
+    assert isinstance(model, PointerGraspNet)
+    view, k, gripper = _pinhole(model)
     moves = np.random.default_rng(0).uniform(-0.25, 0.25, (1, 9, 3))
     v = torch.zeros(1, 9, 5)
     v[..., :3], v[..., 4] = torch.tensor(moves, dtype=torch.float32), 1.0
@@ -524,28 +531,6 @@ GRIPPER_FRAME = SMALL.model_copy(
         "dense_tiebreak": 0.5,
     }
 )
-
-
-def _pinhole(model: PointerGraspNet) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Sets ``model``'s q and A to a tilted camera's, as the projective test does; its
-    view, intrinsics and the gripper's position."""
-    angle = 0.7
-    rot = np.array(
-        [[0.0, -1, 0], [-np.cos(angle), 0, -np.sin(angle)], [np.sin(angle), 0, -np.cos(angle)]]
-    )
-    view = np.eye(4)
-    view[:3, :3], view[:3, 3] = rot, [0.02, 0.05, 0.8]
-    k = np.array([[40.0, 0, 16], [0, 40, 16], [0, 0, 1]])
-    gripper = np.array([0.05, -0.03, 0.1])
-    m = np.array([[2 / 32, 0, -1], [0, 2 / 32, -1], [0, 0, 1]]) @ k
-    c = rot @ gripper + view[:3, 3]
-    qa = np.concatenate([(m @ c / c[2])[:2], (m @ rot / c[2] * SMALL.motion_scale).ravel()])
-    last = model.locator[-1]
-    assert isinstance(last, torch.nn.Linear)
-    with torch.no_grad():
-        last.weight.zero_()
-        last.bias[:11] = torch.tensor(qa, dtype=torch.float32)
-    return view, k, gripper
 
 
 def test_the_gripper_frame_patch_is_the_table_along_the_fingers() -> None:
