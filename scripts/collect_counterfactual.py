@@ -4,18 +4,21 @@ A simulator-only training aid (the learning issue's "counterfactual grasp labels
 saved state"). Each scene is a fresh bin of ``--per-bin`` objects; I_0 is taken with the
 arm out of view and the simulation saved. Each of ``--grasps`` grasps then starts from
 that state: a grasp point near a drawn object (its centre + N(0, ``--jitter``) on the
-table, a uniform yaw), the gripper put at once (no physics) at a start pose above it
-(``--offset`` sideways, ``--height`` above the table, the yaw off by N(0, 0.3 rad)), I_1
-taken, the move to the grasp point driven (physics), I_2 taken, the gripper closed and
-lifted ``--lift``. Its label is the simulator's truth, an object held clear of the bin
-floor (no drop test: the detector's images are not taken). Each grasp is written as a
-T = 2 attempt of the project's schema (policy ``counterfactual``; the objects' positions
-at every image and the gripper's true poses in ``extra["truth"]``, as ``handeye collect``
-writes them), so ``handeye train`` reads it beside collected data.
+table, a uniform yaw; with ``--aim planner`` an object the hand-engineered planner finds
+graspable in I_0's depth, calibration known, drawn uniformly, at the planner's yaw +
+N(0, ``--yaw-jitter``): labels that contrast the objects at their best grasps), the
+gripper put at once (no physics) at a start pose above it (``--offset`` sideways,
+``--height`` above the table, the yaw off by N(0, 0.3 rad)), I_1 taken, the move to the
+grasp point driven (physics), I_2 taken, the gripper closed and lifted ``--lift``. Its
+label is the simulator's truth, an object held clear of the bin floor (no drop test: the
+detector's images are not taken). Each grasp is written as a T = 2 attempt of the
+project's schema (policy ``counterfactual``; the objects' positions at every image and
+the gripper's true poses in ``extra["truth"]``, as ``handeye collect`` writes them), so
+``handeye train`` reads it beside collected data.
 
     .venv/bin/python scripts/collect_counterfactual.py --robots 0 1 2 3 --scenes 100
         --grasps 16 --out runs/cf [--objects train] [--per-bin 15] [--seed 0] [--workers 2]
-        [--cell-config FILE]
+        [--aim objects|planner] [--yaw-jitter 0.2] [--cell-config FILE]
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from handeye.baselines.handeng import HandEngConfig, grasp_pose, graspable_objects
 from handeye.collect.fleet import attempt_seed, episode_id, shard_prefix
 from handeye.config import ConfigError, read_yaml
 from handeye.data.shards import ShardWriter
@@ -53,19 +57,24 @@ def scene_grasps(cell: SimCell, rng: np.random.Generator, a: argparse.Namespace)
     seen0 = cell.object_positions()
     names = sorted(seen0)
     ws, table = cell.workspace, cell.table_height
+    planned: list[np.ndarray] = []
+    if a.aim == "planner" and first.depth is not None:
+        he = HandEngConfig()
+        found = graspable_objects(first.depth, cell.calibration(), ws, table, he)
+        planned = [grasp_pose(o, ws, table, he) for o in found]
     state = cell.save_state()
     out: list[Attempt] = []
     try:
         for _ in range(a.grasps):
             started = time.time()
             cell.restore_state(state)
-            centre = np.asarray(seen0[names[int(rng.integers(len(names)))]])
-            grasp = ws.clip(
-                np.array(
-                    [*(centre[:2] + rng.normal(0.0, a.jitter, 2)), table,
-                     rng.uniform(-math.pi / 2, math.pi / 2)]
-                )
-            )  # fmt: skip
+            if planned:  # a graspable object, at the planner's yaw
+                chosen = planned[int(rng.integers(len(planned)))]
+                centre, yaw = chosen[:2], chosen[3] + rng.normal(0.0, a.yaw_jitter)
+            else:
+                centre = np.asarray(seen0[names[int(rng.integers(len(names)))]])
+                yaw = rng.uniform(-math.pi / 2, math.pi / 2)
+            grasp = ws.clip(np.array([*(centre[:2] + rng.normal(0.0, a.jitter, 2)), table, yaw]))
             start = grasp.copy()
             start[:2] += rng.normal(0.0, a.offset, 2)
             start[2] = table + rng.uniform(*a.height)
@@ -166,6 +175,16 @@ def main() -> int:
     ap.add_argument("--objects", choices=["train", "novel"], default="train")
     ap.add_argument("--per-bin", type=int, default=15, help="objects per scene")
     ap.add_argument("--jitter", type=float, default=0.025, help="grasp point off the centre (m)")
+    ap.add_argument(
+        "--aim",
+        choices=["objects", "planner"],
+        default="objects",
+        help="grasp near any object at a uniform yaw, or near an object the planner finds "
+        "graspable at its yaw (where it finds none: any object)",
+    )
+    ap.add_argument(
+        "--yaw-jitter", type=float, default=0.2, help="--aim planner: N(0, this) rad on its yaw"
+    )
     ap.add_argument("--offset", type=float, default=0.03, help="start pose off the grasp (m)")
     ap.add_argument("--height", type=float, nargs=2, default=(0.04, 0.12),
                     help="start height above the table (m), uniform")  # fmt: skip

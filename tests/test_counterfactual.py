@@ -9,8 +9,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from handeye.baselines.handeng import HandEngConfig, grasp_pose, graspable_objects
 from handeye.data.dataset import GraspSamples
 from handeye.data.shards import read_records
+from handeye.sim.cell import SimCell
 
 SCRIPT = Path(__file__).parents[1] / "scripts" / "collect_counterfactual.py"
 
@@ -53,3 +55,34 @@ def test_bad_counts_are_refused_without_a_traceback(tmp_path: Path) -> None:
         text=True,
     )
     assert done.returncode == 2 and "--scenes" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_planner_aimed_grasps_take_the_planners_objects_at_its_yaw(tmp_path: Path) -> None:
+    """``--aim planner`` (no jitter): every grasp closes at the centre and yaw of a grasp the
+    hand-engineered planner plans on the scene's I_0 depth, the table height beneath."""
+    out = tmp_path / "cf"
+    args = ["--robots", "0", "--scenes", "1", "--grasps", "4", "--per-bin", "4"]
+    aim = ["--aim", "planner", "--jitter", "0", "--yaw-jitter", "0"]
+    subprocess.run(
+        [sys.executable, str(SCRIPT), *args, *aim, "--workers", "1", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    cell = SimCell(0)
+    try:
+        ws, table, calibration = cell.workspace, cell.table_height, cell.calibration()
+    finally:
+        cell.close()
+    records = list(read_records(out))
+    he = HandEngConfig()
+    planned = [
+        grasp_pose(o, ws, table, he)
+        for o in graspable_objects(records[0].depths[0], calibration, ws, table, he)
+    ]
+    assert planned and len(records) == 4
+    for r in records:
+        grasp = r.commanded[0]
+        # the stored depth is rounded: the planner finds the same grasps to a fraction of a mm
+        assert min(np.abs(grasp - g)[[0, 1, 3]].max() for g in planned) < 2e-3
+        assert grasp[2] == table
