@@ -174,16 +174,21 @@ class PointerGraspNet(nn.Module):
         b, c, h, w = fmap.shape
         n = motions.shape[1]
         if qa is not None:  # projective: q and A from the images once, each motion's pixel
-            moved = torch.einsum("bij,bnj->bni", qa[:, 2:11].reshape(b, 3, 3), motions[..., :3])
-            moved = moved / self.config.motion_scale
-            depth = (1 + moved[..., 2:]).clamp(min=0.1)  # relative to the gripper's, > 0
-            pixels: Tensor = (qa[:, None, :2] + moved[..., :2]) / depth
-            return pixels
+            return self._projected(qa, motions)[0]
         m = self.motor(motions * self.motion_gain)  # (B, N, C)
         joined = (fmap.unsqueeze(1) + m[..., None, None]).reshape(b * n, c, h, w)
         joined = torch.cat([joined, coordinates(b * n, h, w, joined)], 1)
         out: Tensor = self.locator(joined)
         return out.reshape(b, n, 2)
+
+    def _projected(self, qa: Tensor, motions: Tensor) -> tuple[Tensor, Tensor]:
+        """The projective forward model: q and A (B, 11+), motions (B, N, 5) -> each
+        motion's pixel (B, N, 2) and the depth of its end relative to the gripper's
+        (B, N, 1), > 0."""
+        a = qa[:, 2:11].reshape(-1, 3, 3)
+        moved = torch.einsum("bij,bnj->bni", a, motions[..., :3]) / self.config.motion_scale
+        depth = (1 + moved[..., 2:]).clamp(min=0.1)
+        return (qa[:, None, :2] + moved[..., :2]) / depth, depth
 
     def score(
         self, features: PointerFeatures, motions: Tensor, pixels: Tensor, yaw: Tensor | None = None
@@ -228,15 +233,11 @@ class PointerGraspNet(nn.Module):
             return None
         assert features.frame is not None
         qa = features.frame[:, :11].detach().float()
-        a = qa[:, 2:11].reshape(-1, 3, 3)
-        scale = self.config.motion_scale
-        moved = torch.einsum("bij,bnj->bni", a, motions[..., :3].float()) / scale
-        depth = (1 + moved[..., 2:]).clamp(min=0.1)  # (B, N, 1)
-        pixel = (qa[:, None, :2] + moved[..., :2]) / depth  # (B, N, 2)
+        pixel, depth = self._projected(qa, motions.float())
         # d pixel / d (dx, dy): (A_xy - pixel A_z) / (scale depth), (B, N, 2, 2)
-        a = a[:, None]
+        a = qa[:, None, 2:11].reshape(-1, 1, 3, 3)
         jacobian = (a[..., :2, :2] - pixel[..., None] * a[..., 2:3, :2]) / (
-            scale * depth[..., None]
+            self.config.motion_scale * depth[..., None]
         )
         final = yaws[..., 2:4].float()
         yaw = torch.atan2(final[..., 1], final[..., 0]) / 2
@@ -345,7 +346,9 @@ class PointerGraspNet(nn.Module):
         logits = self.score(features, v, forced.unsqueeze(1), teacher_yaw).squeeze(1)
         readout = None
         if dense is not None:  # in the frame of the sample's own grasp, where it has one
-            axes = self.patch_axes(features, v, self.yaw_inputs(features, v, teacher_yaw))
+            axes = None
+            if self.gripper_frame:
+                axes = self.patch_axes(features, v, self.yaw_inputs(features, v, teacher_yaw))
             readout = self.dense(features[1], dense, axes)
         yaw = None
         if self.gripper_yaw and features.frame is not None:
