@@ -8,7 +8,7 @@ table, a uniform yaw; with ``--aim planner`` an object the hand-engineered plann
 graspable in I_0's depth, calibration known, drawn uniformly, at the planner's yaw +
 N(0, ``--yaw-jitter``): labels that contrast the objects at their best grasps), the
 gripper put at once (no physics) at a start pose above it (``--offset`` sideways,
-``--height`` above the table, the yaw off by N(0, 0.3 rad)), I_1 taken, the move to the
+``--height`` above the table, the yaw off by N(0, ``--yaw-offset``)), I_1 taken, the move to the
 grasp point driven (physics), I_2 taken, the gripper closed and lifted ``--lift``. Its
 label is the simulator's truth, an object held clear of the bin floor (no drop test: the
 detector's images are not taken). Each grasp is written as a T = 2 attempt of the
@@ -18,7 +18,7 @@ the gripper's true poses in ``extra["truth"]``, as ``handeye collect`` writes th
 
     .venv/bin/python scripts/collect_counterfactual.py --robots 0 1 2 3 --scenes 100
         --grasps 16 --out runs/cf [--objects train] [--per-bin 15] [--seed 0] [--workers 2]
-        [--aim objects|planner] [--yaw-jitter 0.2] [--cell-config FILE]
+        [--aim objects|planner] [--yaw-jitter 0.2] [--yaw-offset 0.3] [--cell-config FILE]
 """
 
 from __future__ import annotations
@@ -44,8 +44,6 @@ from handeye.sim.config import CellConfig
 
 #: the round number in episode ids and shard names: apart from a loop's rounds
 ROUND = 90
-#: the start pose's yaw: N(0, this) radians from the grasp's
-YAW_OFFSET = 0.3
 
 
 def scene_grasps(cell: SimCell, rng: np.random.Generator, a: argparse.Namespace) -> list[Attempt]:
@@ -78,7 +76,7 @@ def scene_grasps(cell: SimCell, rng: np.random.Generator, a: argparse.Namespace)
             start = grasp.copy()
             start[:2] += rng.normal(0.0, a.offset, 2)
             start[2] = table + rng.uniform(*a.height)
-            start[3] += rng.normal(0.0, YAW_OFFSET)
+            start[3] += rng.normal(0.0, a.yaw_offset)
             cell.place_gripper(ws.clip(start))
             images, depths = [first.rgb], [first.depth]
             seen, poses, true_poses = [seen0], [], []
@@ -188,6 +186,9 @@ def main() -> int:
     ap.add_argument("--offset", type=float, default=0.03, help="start pose off the grasp (m)")
     ap.add_argument("--height", type=float, nargs=2, default=(0.04, 0.12),
                     help="start height above the table (m), uniform")  # fmt: skip
+    ap.add_argument(
+        "--yaw-offset", type=float, default=0.3, help="start yaw off the grasp's: N(0, this) rad"
+    )
     ap.add_argument("--lift", type=float, default=0.1, help="lift after closing (m)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2, help="processes (one robot each)")

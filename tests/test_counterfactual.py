@@ -59,10 +59,13 @@ def test_bad_counts_are_refused_without_a_traceback(tmp_path: Path) -> None:
 
 def test_planner_aimed_grasps_take_the_planners_objects_at_its_yaw(tmp_path: Path) -> None:
     """``--aim planner`` (no jitter): every grasp closes at the centre and yaw of a grasp the
-    hand-engineered planner plans on the scene's I_0 depth, the table height beneath."""
+    hand-engineered planner plans on the scene's I_0 depth, the table height beneath; with
+    no ``--offset`` and ``--yaw-offset``, from straight above it at the grasp's yaw, as the
+    planner descends."""
     out = tmp_path / "cf"
     args = ["--robots", "0", "--scenes", "1", "--grasps", "4", "--per-bin", "4"]
     aim = ["--aim", "planner", "--jitter", "0", "--yaw-jitter", "0"]
+    aim += ["--offset", "0", "--yaw-offset", "0", "--height", "0.1", "0.1"]
     subprocess.run(
         [sys.executable, str(SCRIPT), *args, *aim, "--workers", "1", "--out", str(out)],
         capture_output=True,
@@ -86,3 +89,6 @@ def test_planner_aimed_grasps_take_the_planners_objects_at_its_yaw(tmp_path: Pat
         # the stored depth is rounded: the planner finds the same grasps to a fraction of a mm
         assert min(np.abs(grasp - g)[[0, 1, 3]].max() for g in planned) < 2e-3
         assert grasp[2] == table
+        start = r.poses[0]
+        assert np.abs(start[[0, 1, 3]] - grasp[[0, 1, 3]]).max() < 5e-3, (start, grasp)
+        assert abs(start[2] - (table + 0.1)) < 5e-3
