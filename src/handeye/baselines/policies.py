@@ -27,7 +27,14 @@ from handeye.baselines.handeng import HandEngConfig, graspable_objects, plan_gra
 from handeye.baselines.open_loop import OpenLoopConfig, best_candidate, candidate_grasps
 from handeye.geometry import FloatArray, Workspace
 from handeye.robot import Robot
-from handeye.rollout.policy import Action, Decision, Policy, RandomPolicy, closing_pose
+from handeye.rollout.policy import (
+    Action,
+    Decision,
+    Policy,
+    RandomPolicy,
+    closing_pose,
+    sees_depth,
+)
 from handeye.servo.servo import GraspScorer, ServoConfig, ServoPolicy
 
 Method = Literal["servo", "open-loop", "hand-engineered", "random"]
@@ -150,6 +157,10 @@ class OpenLoopPolicy(_PlanThenGrasp):
     def __post_init__(self) -> None:
         if self.scorer is None:
             raise ValueError("OpenLoopPolicy: a scorer (the trained network) is required")
+
+    @property
+    def sees_depth(self) -> bool:
+        return sees_depth(self.scorer)
 
     def plan(
         self, robot: Robot, i0: NDArray[np.uint8], it: NDArray[np.uint8], rng: np.random.Generator

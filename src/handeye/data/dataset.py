@@ -14,6 +14,10 @@ It is a training label for the ``pointer`` network's forward model only, never a
 taken from where the gripper truly was where the record keeps the simulator's ground
 truth (:func:`handeye.data.truth.true_poses`).
 
+``GraspSamples(..., depth=True)`` gives RGB-D frames (:func:`rgbd`): each image with its
+depth image as a fourth channel, for the networks' named RGB-D variant
+(``model.image_channels: rgbd``); the paper's network sees RGB alone.
+
 Splits take the index from :func:`handeye.data.shards.read_index` and return disjoint
 ``(train, val)`` lists of episode ids, in index order.
 """
@@ -39,6 +43,7 @@ from torch.utils.data import Dataset
 from handeye.data.shards import (
     DatasetError,
     OnError,
+    decode_depth,
     decode_rgb,
     open_shard,
     present_columns,
@@ -56,11 +61,31 @@ DENSE_RANGE = 0.1
 #: dense pixels drawn near an object (``dense_targets(near=...)``): the standard deviation
 #: (metres, per axis on the table) of their offset from its centre
 DENSE_NEAR_STD = 0.03
+#: RGB-D frames (:func:`rgbd`): metres of depth per level of the fourth channel, which holds
+#: the depth relative to the image's median depth (level 128), +-25 cm
+DEPTH_STEP = 0.002
+
+
+def rgbd(rgb: NDArray[np.uint8], depth: NDArray[np.floating]) -> NDArray[np.uint8]:
+    """An RGB-D frame: ``rgb`` (H, W, 3) uint8 and ``depth`` (H, W) metres -> (H, W, 4)
+    uint8, the fourth channel ``128 + (depth - median) / DEPTH_STEP`` clipped to 0..255,
+    the median over the pixels with a reading (depth > 0; those without read 128). Relative
+    to the image itself, the channel needs no calibration and no camera distance: it shows
+    what stands above or lies below the bulk of the scene, as the camera sees it."""
+    d = np.asarray(depth, dtype=np.float64)
+    if d.shape != rgb.shape[:2]:
+        raise ValueError(f"rgbd: depth {d.shape} does not match the image {rgb.shape[:2]}")
+    valid = np.isfinite(d) & (d > 0)
+    ref = float(np.median(d[valid])) if valid.any() else 0.0
+    level = np.where(valid, 128.0 + (d - ref) / DEPTH_STEP, 128.0)
+    channel = np.clip(np.rint(level), 0, 255).astype(np.uint8)
+    return np.concatenate([np.asarray(rgb, np.uint8), channel[..., None]], axis=-1)
 
 
 class Sample(NamedTuple):
     """One (attempt, t) of a dataset; a DataLoader batches it field by field (each with a
-    leading batch axis). ``i0``, ``it``: uint8 (3, H, W); ``v``: float32 (5,) encoded;
+    leading batch axis). ``i0``, ``it``: uint8 (3, H, W), or (4, H, W) RGB-D frames
+    (:func:`rgbd`) from ``GraspSamples(depth=True)``; ``v``: float32 (5,) encoded;
     ``label``: float32 (). The pointer networks' labels, in pixels (u, v) of the stored
     image, NaN where unknown: ``pixel`` (2,), where p_T appears (all NaN unless
     ``GraspSamples(pixels=True)``); ``dense_pixels`` (K, 2) and ``dense_targets`` (K,),
@@ -77,7 +102,8 @@ class Sample(NamedTuple):
 
 
 class _Attempt(NamedTuple):
-    """What a sample needs of its attempt's row: the frames (PNG bytes or decoded), the
+    """What a sample needs of its attempt's row: the frames (PNG bytes, with depth pairs of
+    the image's and the depth's PNG bytes, or decoded: :func:`decode_frame`), the
     motions v_t (T, 5), the label, p_T's pixel as a fraction of the image (u, v) (2,) and
     the dense targets (F, K, 3), F = 1 (I_0's objects, every step) or T (each I_t's):
     pixel as a fraction of the image (u, v), target; the arm's yaw reading at each I_t
@@ -209,6 +235,7 @@ class GraspSamples(Dataset[Sample]):
     (DataLoader workers) each worker reopens its own, so ``num_workers > 0`` is safe.
 
     ``attempts`` selects episode ids (e.g. from a split), kept in the order given.
+    ``depth=True``: RGB-D frames (:func:`rgbd`) from the records' depths.
     """
 
     def __init__(
@@ -223,6 +250,7 @@ class GraspSamples(Dataset[Sample]):
         dense_margin: int = 0,
         dense_frame: DenseFrame = "first",
         dense_near: float = 0.0,
+        depth: bool = False,
     ) -> None:
         if dense and not pixels:
             raise ValueError(
@@ -230,6 +258,7 @@ class GraspSamples(Dataset[Sample]):
             )
         self.pixels, self.dense, self.dense_margin = pixels, dense, dense_margin
         self.dense_frame, self.dense_near = dense_frame, dense_near
+        self.depth = depth
         index = read_index(root_or_shards, on_error)
         ids = index.column("episode_id").to_pylist()
         shards = index.column("shard").to_pylist()
@@ -264,7 +293,7 @@ class GraspSamples(Dataset[Sample]):
             self._cache = []
             for a in range(len(steps)):
                 row = self._read(a)
-                self._cache.append(row._replace(frames=[decode_rgb(b) for b in row.frames]))
+                self._cache.append(row._replace(frames=[decode_frame(f) for f in row.frames]))
 
     def __len__(self) -> int:
         return len(self._attempt)
@@ -330,6 +359,7 @@ class GraspSamples(Dataset[Sample]):
         group = int(self._groups[a])
         f = self._files[path]
         wanted = ["images", "poses", "closing_pose", "label"] + (["extra"] if self.pixels else [])
+        wanted += ["depths"] if self.depth else []  # every shard has them (the schema's)
         columns = present_columns(f, wanted)
         try:
             table = f.read_row_group(group, columns=columns)
@@ -362,12 +392,25 @@ class GraspSamples(Dataset[Sample]):
                 self.dense_near,
             )
         yaws = poses[:, 3].astype(np.float32)
-        return _Attempt(row["images"], v, float(row["label"]), pixel, dense, yaws)
+        frames: list[Any] = row["images"]
+        if self.depth:
+            frames = list(zip(frames, row["depths"], strict=True))
+        return _Attempt(frames, v, float(row["label"]), pixel, dense, yaws)
 
 
-def _chw(frame: bytes | NDArray[np.uint8]) -> torch.Tensor:
-    """``(H, W, 3)`` uint8 (or its PNG bytes) -> ``(3, H, W)`` uint8 tensor."""
-    img = decode_rgb(frame) if isinstance(frame, bytes) else frame
+def decode_frame(frame: bytes | tuple[bytes, bytes] | NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """A stored frame -> ``(H, W, C)`` uint8: an image's PNG bytes (C = 3), a pair of an
+    image's and its depth's PNG bytes (C = 4, :func:`rgbd`), or a decoded frame as it is."""
+    if isinstance(frame, bytes):
+        return decode_rgb(frame)
+    if isinstance(frame, tuple):
+        return rgbd(decode_rgb(frame[0]), decode_depth(frame[1]))
+    return frame
+
+
+def _chw(frame: bytes | tuple[bytes, bytes] | NDArray[np.uint8]) -> torch.Tensor:
+    """A stored frame (:func:`decode_frame`) -> ``(C, H, W)`` uint8 tensor."""
+    img = decode_frame(frame)
     return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
 
 

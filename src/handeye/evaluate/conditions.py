@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 from handeye.evaluate.config import PushConfig
 from handeye.geometry import FloatArray
 from handeye.robot import Robot
-from handeye.rollout.policy import Action, Policy
+from handeye.rollout.policy import Action, Policy, sees_depth
 
 
 class Pushable(Protocol):
@@ -56,6 +56,10 @@ class PushDuringGrasp:
     policy: Policy
     bin: Pushable
     config: PushConfig
+
+    @property
+    def sees_depth(self) -> bool:
+        return sees_depth(self.policy)
 
     def act(
         self,

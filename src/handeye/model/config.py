@@ -130,6 +130,17 @@ class ModelConfig(Config):
     #: an object's centre wins; 0 leaves the head alone. The network's probability
     #: (validation, ``handeye score``) is the success head's alone
     dense_tiebreak: float = Field(default=0.0, ge=0.0)
+    #: pointer only: what each image holds. ``rgb``, the paper's network's input; ``rgbd``,
+    #: a named variant: every image with its depth image as a fourth channel (relative to
+    #: the image's median depth, :func:`handeye.data.dataset.rgbd`), for the trunk and the
+    #: success head's patch alike; it needs data that stores depths, and a robot that
+    #: gives them at every image
+    image_channels: Literal["rgb", "rgbd"] = "rgb"
+
+    @property
+    def channels(self) -> int:
+        """Channels of each image: 3 (RGB) or 4 (RGB-D)."""
+        return 4 if self.image_channels == "rgbd" else 3
 
     @model_validator(mode="after")
     def _check_sizes(self) -> ModelConfig:
@@ -145,6 +156,8 @@ class ModelConfig(Config):
             raise ValueError(
                 "head_yaw: gripper needs a pointer model with forward_model: projective"
             )
+        if self.image_channels == "rgbd" and self.architecture != "pointer":
+            raise ValueError("image_channels: rgbd needs a pointer model (architecture: pointer)")
         if self.patch_frame == "gripper" and self.head_yaw != "gripper":
             raise ValueError("patch_frame: gripper needs head_yaw: gripper (the fingers' yaw)")
         if self.architecture == "pointer":

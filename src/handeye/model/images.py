@@ -53,5 +53,6 @@ def random_crop(images: Tensor, size: int, generator: torch.Generator | None = N
 
 
 def pair(i0: Tensor, it: Tensor) -> Tensor:
-    """I_0 (B, 3, H, W) and I_t (B, 3, H, W) -> (B, 6, H, W), I_0 first."""
+    """I_0 and I_t, (B, C, H, W) each (C = 3, or 4 for RGB-D frames) -> (B, 2C, H, W),
+    I_0 first."""
     return torch.cat([i0, it], dim=1)

@@ -34,13 +34,13 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from handeye.model.config import IN_CHANNELS, MOTION_DIM, ModelConfig
+from handeye.model.config import MOTION_DIM, ModelConfig
 from handeye.model.objective import Batch, Loss, Objective, masked_mean, success_loss
 
 
 class PointerFeatures(NamedTuple):
     """What :meth:`PointerGraspNet.trunk` keeps of an image pair, for any number of
-    motions: ``map`` (B, C, s/4, s/4), the joint map; ``images`` (B, 3|6, s, s), those the
+    motions: ``map`` (B, C, s/4, s/4), the joint map; ``images`` (B, 3|4 (x2), s, s), those the
     patches come from; ``frame`` (B, 11), the projective forward model's q and A, which
     depend on the images alone (None with the MLP forward model), with ``head_yaw:
     gripper`` (B, 13): then also its estimate of the gripper's yaw in I_t, (cos 2y,
@@ -121,8 +121,9 @@ class PointerGraspNet(nn.Module):
         self.config = config
         c, s, p = config.filters, config.crop_size, config.patch_size
         self.patch_frames = 2 if config.patch_images == "both" else 1
-        self.image_layers = nn.Sequential(  # (B, 6 + 2, s, s) -> (B, c, s/4, s/4)
-            _block(IN_CHANNELS + 2, c, 2), _block(c, c, 2), _block(c, c, 1)
+        self.image_channels = config.channels  # per image: 3 (RGB) or 4 (RGB-D)
+        self.image_layers = nn.Sequential(  # (B, 2 * 3|4 + 2, s, s) -> (B, c, s/4, s/4)
+            _block(2 * self.image_channels + 2, c, 2), _block(c, c, 2), _block(c, c, 1)
         )
         self.projective = config.forward_model == "projective"
         self.gripper_yaw = config.head_yaw == "gripper"
@@ -140,8 +141,11 @@ class PointerGraspNet(nn.Module):
             nn.ReLU(inplace=True),
             nn.Linear(config.fc_units, frame if self.projective else 2),
         )
-        self.patch_layers = nn.Sequential(  # (B*N, 3, p, p) -> (B*N, c * (p/4)^2)
-            _block(3 * self.patch_frames, c, 1), _block(c, c, 2), _block(c, c, 2), nn.Flatten()
+        self.patch_layers = nn.Sequential(  # (B*N, 3|4 (x2), p, p) -> (B*N, c * (p/4)^2)
+            _block(self.image_channels * self.patch_frames, c, 1),
+            _block(c, c, 2),
+            _block(c, c, 2),
+            nn.Flatten(),
         )
         self.success = nn.Sequential(
             nn.Linear(c * (p // 4) ** 2 + 2 + 2 * self.gripper_yaw, config.fc_units),
@@ -156,16 +160,17 @@ class PointerGraspNet(nn.Module):
         self.register_buffer("motion_gain", gain, persistent=False)  # from the config
 
     def trunk(self, images: Tensor) -> PointerFeatures:
-        """images: (B, 6, s, s) normalised, I_0 first -> their features: the joint map, the
-        images the patches come from (I_0, or I_0 and I_t with ``patch_images="both"``)
-        and the projective forward model's frame."""
+        """images: (B, 6 | 8, s, s) normalised, I_0 first (RGB, or RGB-D with
+        ``image_channels: rgbd``) -> their features: the joint map, the images the patches
+        come from (I_0, or I_0 and I_t with ``patch_images="both"``) and the projective
+        forward model's frame."""
         b, _, h, w = images.shape
         fmap = self.image_layers(torch.cat([images, coordinates(b, h, w, images)], 1))
         frame = None
         if self.projective:
             _, _, fh, fw = fmap.shape
             frame = self.locator(torch.cat([fmap, coordinates(b, fh, fw, fmap)], 1))
-        return PointerFeatures(fmap, images[:, : 3 * self.patch_frames], frame)
+        return PointerFeatures(fmap, images[:, : self.image_channels * self.patch_frames], frame)
 
     def locate(self, features: PointerFeatures, motions: Tensor) -> Tensor:
         """motions: (B, N, 5) encoded, metres -> (B, N, 2): the predicted pixel of the
@@ -247,7 +252,7 @@ class PointerGraspNet(nn.Module):
         return axes.to(features.images.dtype)
 
     def dense(self, images: Tensor, pixels: Tensor, axes: Tensor | None = None) -> Tensor:
-        """images: (B, 3|6, s, s) normalised, the patches' (:class:`PointerFeatures`);
+        """images: (B, 3|4 (x2), s, s) normalised, the patches' (:class:`PointerFeatures`);
         pixels: (B, K, 2) in [-1, 1]; ``axes`` (B, 1 | K, 2, 2), the patches' frame with
         ``patch_frame: gripper`` -> (B, K): the dense readout of the patches there
         (training, and the tie-break off the image; needs ``dense_readout``)."""
@@ -327,7 +332,7 @@ class PointerGraspNet(nn.Module):
         dense: Tensor | None = None,
         teacher_yaw: Tensor | None = None,
     ) -> Tensor | PointerOutputs:
-        """images: (B, 6, s, s), motions: (B, 5) -> logits (B,) of the success
+        """images: (B, 6|8, s, s), motions: (B, 5) -> logits (B,) of the success
         probability (no ``dense_tiebreak``: that acts in :meth:`head` alone).
 
         With ``teacher`` (B, 2) (training): the success head reads the patch at the

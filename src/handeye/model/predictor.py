@@ -135,17 +135,25 @@ class GraspPredictor:
     def config(self) -> ModelConfig:
         return self.model.config
 
+    @property
+    def sees_depth(self) -> bool:
+        """Whether the network takes RGB-D frames (``image_channels: rgbd``): its callers
+        pass :func:`handeye.data.dataset.rgbd` frames, (H, W, 4), in place of images."""
+        return self.config.image_channels == "rgbd"
+
     def _check_image(self, what: str, name: str, image: np.ndarray) -> None:
-        s = self.config.image_size
-        if image.dtype != np.uint8 or image.shape != (s, s, 3):
+        s, c = self.config.image_size, self.config.channels
+        if image.dtype != np.uint8 or image.shape != (s, s, c):
+            kind = "RGB-D frame (image_channels: rgbd)" if c == 4 else "RGB image"
             raise ValueError(
-                f"GraspPredictor.{what}: {name} must be ({s}, {s}, 3) uint8 (the model's "
-                f"image_size), got {image.shape} {image.dtype}"
+                f"GraspPredictor.{what}: {name} must be a ({s}, {s}, {c}) uint8 {kind} (the "
+                f"model's image_size), got {image.shape} {image.dtype}"
             )
 
     @torch.inference_mode()
     def score(self, i0: np.ndarray, it: np.ndarray, motions: np.ndarray) -> NDArray[np.float32]:
-        """i0, it: (H, W, 3) uint8; motions: (N, 5) encoded commands -> (N,) the scores in
+        """i0, it: (H, W, 3) uint8 ((H, W, 4) RGB-D frames where :attr:`sees_depth`);
+        motions: (N, 5) encoded commands -> (N,) the scores in
         [0, 1] the servo and open loop rank commands by (the network's ``head``):
         the success probability, less the dense tie-break where the network has one
         (``dense_tiebreak``), which makes it a ranking, no longer a probability."""

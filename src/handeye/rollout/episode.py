@@ -19,10 +19,11 @@ from numpy.typing import NDArray
 from pydantic import Field
 
 from handeye.config import Config
+from handeye.data.dataset import rgbd
 from handeye.data.schema import EpisodeRecord
 from handeye.geometry import FloatArray
 from handeye.robot import Robot
-from handeye.rollout.policy import Decision, Policy
+from handeye.rollout.policy import Decision, Policy, sees_depth
 from handeye.rollout.success import Detection, DetectorConfig, close_lift_and_detect
 
 
@@ -157,12 +158,17 @@ def run_attempt(
     frame.
     """
     cfg = config or AttemptConfig()
+    depth_in = sees_depth(policy)
+
+    def seen(rgb: NDArray[np.uint8], depth: NDArray[np.float32]) -> NDArray[np.uint8]:
+        return rgbd(rgb, depth) if depth_in else rgb
+
     started = time.time()
     robot.open_gripper()
     robot.move_out_of_view()
     first = robot.observe(depth=True)
     images, depths = [first.rgb], [_depth(first.depth)]
-    seen = [truth.object_positions()] if truth is not None else None
+    objects_seen = [truth.object_positions()] if truth is not None else None
     poses: list[FloatArray] = []
     true_poses: list[FloatArray] = []
     commanded: list[FloatArray] = []
@@ -173,14 +179,15 @@ def run_attempt(
         obs = robot.observe(depth=True)
         images.append(obs.rgb)
         depths.append(_depth(obs.depth))
-        if seen is not None and truth is not None:
-            seen.append(truth.object_positions())
+        if objects_seen is not None and truth is not None:
+            objects_seen.append(truth.object_positions())
             true_poses.append(truth.true_pose())
         poses.append(robot.pose())
         if t == last:
             commanded.append(poses[-1])  # close without moving
             break
-        action = policy.act(robot, images[0], obs.rgb, t - 1, rng)
+        i0, it = seen(images[0], depths[0]), seen(obs.rgb, depths[-1])
+        action = policy.act(robot, i0, it, t - 1, rng)
         decisions.append(action.info)
         target = np.asarray(action.target, dtype=np.float64)
         if action.close or t == last - 1:
@@ -200,8 +207,8 @@ def run_attempt(
         closed_by=closed_by,  # type: ignore[arg-type]
         started_at=started,
         finished_at=time.time(),
-        truth=seen,
-        true_poses=np.array(true_poses) if seen is not None else None,
+        truth=objects_seen,
+        true_poses=np.array(true_poses) if objects_seen is not None else None,
     )
 
 

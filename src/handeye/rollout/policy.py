@@ -62,6 +62,14 @@ class Policy(Protocol):
     ) -> Action: ...
 
 
+def sees_depth(policy: object) -> bool:
+    """Whether ``policy`` reads RGB-D frames (:func:`handeye.data.dataset.rgbd`, (H, W, 4))
+    in place of RGB images, as a network with ``model.image_channels: rgbd`` does: the
+    runner then gives it those. A policy says so with a ``sees_depth`` attribute; one
+    that wraps another passes on the wrapped one's."""
+    return bool(getattr(policy, "sees_depth", False))
+
+
 def closing_pose(pose: ArrayLike, workspace: Workspace, table_height: float) -> FloatArray:
     """``pose`` (4,) moved straight down to the table height, clipped into the workspace
     (a measured pose may lie a little outside it after actuation error or contact)."""
@@ -139,6 +147,10 @@ class EpsilonGreedy:
             raise ValueError(
                 f"EpsilonGreedy.epsilon: expected a value in [0, 1], got {self.epsilon}"
             )
+
+    @property
+    def sees_depth(self) -> bool:
+        return sees_depth(self.policy)
 
     def act(
         self,

@@ -33,7 +33,7 @@ from pydantic import Field, model_validator
 from handeye.config import Config
 from handeye.geometry import FloatArray, Workspace, apply_motion, as_pose, encode_motion
 from handeye.robot import Robot
-from handeye.rollout.policy import Action, Decision, closing_pose
+from handeye.rollout.policy import Action, Decision, closing_pose, sees_depth
 from handeye.servo.cem import CemConfig, CemResult, Region, RegionBox, cem
 
 CLOSE_NOW = np.array([[0.0, 0.0, 0.0, 0.0, 1.0]], dtype=np.float32)
@@ -155,6 +155,11 @@ class ServoPolicy:
     scorer: GraspScorer
     config: ServoConfig = field(default_factory=lambda: ServoConfig())
     region: Region | None = None
+
+    @property
+    def sees_depth(self) -> bool:
+        """Its network's (:func:`handeye.rollout.policy.sees_depth`)."""
+        return sees_depth(self.scorer)
 
     def act(
         self,

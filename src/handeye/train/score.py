@@ -106,17 +106,17 @@ def score_many(
     frames = int(np.asarray(index.column("steps").to_numpy()).sum() + index.num_rows)
     dev = torch.device(device)
     # per image size and labels: the samples and one v_t shuffle of the moving steps
-    loaded: dict[tuple[int, bool], tuple[GraspSamples, NDArray[np.int64], int]] = {}
+    loaded: dict[tuple[int, bool, int], tuple[GraspSamples, NDArray[np.int64], int]] = {}
     references = truth_references(data)
     results = []
     for checkpoint in checkpoints:
         path = resolve_checkpoint(checkpoint)
         model = load_checkpoint(path).model
-        key = (model.config.image_size, model.locates)
+        key = (model.config.image_size, model.locates, model.config.channels)
         if key not in loaded:
-            size, locates = key
-            cache = frames * size * size * 3 <= cache_mb * 2**20
-            samples = GraspSamples(data, cache=cache, pixels=locates)
+            size, locates, channels = key
+            cache = frames * size * size * channels <= cache_mb * 2**20
+            samples = GraspSamples(data, cache=cache, pixels=locates, depth=channels == 4)
             moving = np.flatnonzero(~samples.final_step())
             order = np.arange(len(samples))
             order[moving] = np.random.default_rng(seed).permutation(moving)

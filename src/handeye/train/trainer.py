@@ -648,6 +648,7 @@ def _sample_sets(
     """The training samples (with the pixel labels the network needs and the dense
     targets the config asks for) and the validation samples (None without any)."""
     pixels = network_class(config.model).locates  # the forward model's labels
+    depth = config.model.image_channels == "rgbd"
     samples = GraspSamples(
         data_dir,
         attempts=train_ids,
@@ -657,9 +658,12 @@ def _sample_sets(
         dense_margin=side - config.model.crop_size,  # inside every random crop
         dense_frame=config.dense_frame,
         dense_near=config.dense_near,
+        depth=depth,
     )
     val_set = (
-        GraspSamples(data_dir, attempts=val_ids, cache=cache, pixels=pixels) if val_ids else None
+        GraspSamples(data_dir, attempts=val_ids, cache=cache, pixels=pixels, depth=depth)
+        if val_ids
+        else None
     )
     return samples, val_set
 
@@ -698,7 +702,7 @@ def train(
     if not train_ids:
         raise TrainError(f"{data_dir}: no training attempts left after holding out validation")
     frames = np.asarray(index.column("steps").to_numpy(), dtype=np.int64) + 1
-    cache = int(frames.sum()) * h * w * 3 <= config.cache_mb * 2**20
+    cache = int(frames.sum()) * h * w * config.model.channels <= config.cache_mb * 2**20
     train_set, val_set = _sample_sets(config, data_dir, train_ids, val_ids, cache, h)
     out = Path(out_dir)
     splits = {"train": train_ids, "val": val_ids}
