@@ -20,7 +20,7 @@ from handeye.model import GraspPredictor, ModelConfig, PointerGraspNet, build_mo
 from handeye.model.checkpoint import CheckpointError, init_weights, load_checkpoint, save_checkpoint
 from handeye.model.images import normalize
 from handeye.model.objective import Batch, Objective
-from handeye.model.pointer import patches
+from handeye.model.pointer import coordinates, patches, soft_argmax
 from handeye.pipelines.recipes import train_config
 from handeye.train import TrainConfig, train
 
@@ -661,3 +661,41 @@ def test_a_relative_yaw_checkpoint_widens_to_the_gripper_yaw_with_the_same_score
         text=True,
     )
     assert refused.returncode == 2 and "projective" in refused.stderr
+
+
+def test_soft_argmax_reads_the_cell_centre_and_between_cells() -> None:
+    """A map peaked on one cell gives that cell's centre (the map's edges at +-1, as the
+    patches read pixels); two equal peaks give their midpoint."""
+    heat = torch.full((2, 1, 4, 8), -1e4)
+    heat[0, 0, 1, 6] = 0.0  # row 1 of 4, column 6 of 8
+    heat[1, 0, 3, 0] = heat[1, 0, 3, 1] = 0.0
+    got = soft_argmax(heat)
+    torch.testing.assert_close(got[0], torch.tensor([(2 * 6 + 1) / 8 - 1, (2 * 1 + 1) / 4 - 1]))
+    torch.testing.assert_close(got[1], torch.tensor([(1 + 3) / 16 - 1, (2 * 3 + 1) / 4 - 1]))
+
+
+def test_the_heatmap_gripper_pixel_moves_q_alone() -> None:
+    """``gripper_pixel: heatmap``: q (the pixel of no move, the patch a close reads) is the
+    heatmap's soft-argmax, A stays the FC's; the option needs the projective forward
+    model."""
+    projective = SMALL.model_copy(update={"forward_model": "projective"})
+    torch.manual_seed(0)
+    fc = build_model(projective).eval()
+    heat = build_model(projective.model_copy(update={"gripper_pixel": "heatmap"})).eval()
+    missing, unexpected = heat.load_state_dict(fc.state_dict(), strict=False)
+    assert not unexpected and missing and all(k.startswith("gripper_map.") for k in missing)
+    x = torch.randn(2, 6, 32, 32)
+    v = torch.zeros(2, 3, 5)
+    v[..., 4] = 1.0
+    v[:, 1:, :3] = torch.randn(2, 2, 3) * 0.05
+    with torch.no_grad():
+        a, b = fc.trunk(x), heat.trunk(x)
+        assert a.frame is not None and b.frame is not None
+        torch.testing.assert_close(b.frame[:, 2:], a.frame[:, 2:])
+        joined = torch.cat([b.map, coordinates(2, 8, 8, b.map)], 1)
+        assert isinstance(heat, PointerGraspNet) and heat.gripper_map is not None
+        q = soft_argmax(heat.gripper_map(joined))
+        torch.testing.assert_close(heat.locate(b, v)[:, 0], q)  # no move: q itself
+        assert not torch.allclose(q, a.frame[:, :2])
+    with pytest.raises(ValueError, match="gripper_pixel: heatmap"):
+        ModelConfig.model_validate(SMALL.model_dump() | {"gripper_pixel": "heatmap"})

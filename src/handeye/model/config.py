@@ -113,6 +113,13 @@ class ModelConfig(Config):
     #: gripper's yaw in I_t turned by v's change of yaw; the estimate is trained on the
     #: arm's yaw reading (``TrainConfig.yaw_weight``), a training label, never an input
     head_yaw: Literal["relative", "gripper"] = "relative"
+    #: pointer with the projective forward model only: how it reads q, the gripper's pixel
+    #: in I_t (the pixel of every short move, and the patch a close reads). ``fc``: from
+    #: the same fully connected layer as A. ``heatmap``: the soft-argmax of a map over the
+    #: trunk's 16x16 cells (one convolution on the joint map; the expected cell centre
+    #: under its softmax), which keeps the map's translation equivariance and reads the
+    #: gripper's place to a fraction of a cell
+    gripper_pixel: Literal["fc", "heatmap"] = "fc"
     #: pointer with ``head_yaw: gripper`` only: how the success head's patch is cut.
     #: ``image``: an axis-aligned square of ``patch_size`` pixels of the image. ``gripper``:
     #: the table seen from the gripper at the end of v, a square ``2 * patch_extent``
@@ -155,6 +162,12 @@ class ModelConfig(Config):
         ):
             raise ValueError(
                 "head_yaw: gripper needs a pointer model with forward_model: projective"
+            )
+        if self.gripper_pixel == "heatmap" and not (
+            self.architecture == "pointer" and self.forward_model == "projective"
+        ):
+            raise ValueError(
+                "gripper_pixel: heatmap needs a pointer model with forward_model: projective"
             )
         if self.image_channels == "rgbd" and self.architecture != "pointer":
             raise ValueError("image_channels: rgbd needs a pointer model (architecture: pointer)")

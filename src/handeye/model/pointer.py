@@ -78,6 +78,18 @@ def coordinates(b: int, h: int, w: int, like: Tensor) -> Tensor:
     return grid.unsqueeze(0).expand(b, 2, h, w)
 
 
+def soft_argmax(heat: Tensor) -> Tensor:
+    """heat: (B, 1, h, w) logits -> (B, 2): the expected (x, y) of the cells' centres under
+    the softmax over the map, in [-1, 1] with the map's edges at +-1 (as :func:`patches`
+    reads pixels)."""
+    b, _, h, w = heat.shape
+    weights = torch.softmax(heat.reshape(b, h * w).float(), 1).reshape(b, h, w)
+    xs = torch.linspace(-1 + 1 / w, 1 - 1 / w, w, device=heat.device)
+    ys = torch.linspace(-1 + 1 / h, 1 - 1 / h, h, device=heat.device)
+    out = torch.stack([(weights.sum(1) * xs).sum(1), (weights.sum(2) * ys).sum(1)], 1)
+    return out.to(heat.dtype)
+
+
 def patches(images: Tensor, centers: Tensor, size: int, axes: Tensor | None = None) -> Tensor:
     """images: (B, C, S, S); centers: (B, N, 2) in [-1, 1] (x right, y down, the image's
     edges at +-1) -> (B * N, C, size, size): for each image its N axis-aligned patches of
@@ -141,6 +153,11 @@ class PointerGraspNet(nn.Module):
             nn.ReLU(inplace=True),
             nn.Linear(config.fc_units, frame if self.projective else 2),
         )
+        self.gripper_map = (  # (B, c + 2, s/4, s/4) -> (B, 1, s/4, s/4): q's soft-argmax
+            nn.Sequential(nn.Conv2d(c + 2, c, 3, 1, 1), nn.ReLU(inplace=True), nn.Conv2d(c, 1, 1))
+            if config.gripper_pixel == "heatmap"
+            else None
+        )
         self.patch_layers = nn.Sequential(  # (B*N, 3|4 (x2), p, p) -> (B*N, c * (p/4)^2)
             _block(self.image_channels * self.patch_frames, c, 1),
             _block(c, c, 2),
@@ -169,7 +186,10 @@ class PointerGraspNet(nn.Module):
         frame = None
         if self.projective:
             _, _, fh, fw = fmap.shape
-            frame = self.locator(torch.cat([fmap, coordinates(b, fh, fw, fmap)], 1))
+            joined = torch.cat([fmap, coordinates(b, fh, fw, fmap)], 1)
+            frame = self.locator(joined)
+            if self.gripper_map is not None:  # q from the heatmap, A from the FC
+                frame = torch.cat([soft_argmax(self.gripper_map(joined)), frame[:, 2:]], 1)
         return PointerFeatures(fmap, images[:, : self.image_channels * self.patch_frames], frame)
 
     def locate(self, features: PointerFeatures, motions: Tensor) -> Tensor:
