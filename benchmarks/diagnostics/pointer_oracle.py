@@ -13,6 +13,9 @@ pixel given only to the worst tenth of the errors, and the AUC with every error 
 predicted one: what a forward model that errs less would give with the same head), and
 the AUC of the head's probability averaged over the predicted pixel and its 8
 neighbours r = 2, 3, 4 pixels away (a test-time average over where the pointer may err).
+The last steps (t = T, the close: v is "no move", so the pixel is the forward model's q,
+the gripper's place in I_T) are scored apart the same way (``final_step``: their
+``auc_final`` at the predicted and at the true pixel, and the pixel's error).
 Prints one JSON document.
 
     .venv/bin/python benchmarks/diagnostics/pointer_oracle.py DATA --checkpoint RUN
@@ -46,7 +49,8 @@ def main() -> int:
     model = load_checkpoint(resolve_checkpoint(a.checkpoint)).model
     if not isinstance(model, PointerGraspNet):
         ap.error(f"--checkpoint: {a.checkpoint} is not a pointer network")
-    samples = GraspSamples(a.data, cache=True, pixels=True)
+    depth = model.config.image_channels == "rgbd"
+    samples = GraspSamples(a.data, cache=True, pixels=True, depth=depth)
     moving = np.flatnonzero(~samples.final_step())
     crop = model.config.crop_size
     in_view = _gripper_in_crop(a.data, samples, crop)[moving]
@@ -131,8 +135,37 @@ def main() -> int:
             f"{r} px": round(roc_auc(np.concatenate(around[r]), y), 4) for r in radii
         },
     }
+    result["final_step"] = final_step(model, samples)
     print(json.dumps(result, indent=2))
     return 0
+
+
+def final_step(model: PointerGraspNet, samples: GraspSamples) -> dict[str, float | int]:
+    """The last steps' AUC with the patch at the forward model's pixel (``auc_final``) and
+    at the true one, and the pixel's error (crop pixels), where the calibration gives it."""
+    crop = model.config.crop_size
+    final = np.flatnonzero(samples.final_step()).tolist()
+    predicted, true, labels, errors = [], [], [], []
+    with torch.inference_mode():
+        for items in DataLoader(torch.utils.data.Subset(samples, final), batch_size=256):
+            batch = make_batch(items, crop, torch.device("cpu"), None)
+            features = model.trunk(batch.images)
+            v = batch.motions[:, None]
+            pixels = model.locate(features, v)
+            known = batch.pixels.isfinite().all(1)
+            truth = torch.where(known[:, None], batch.pixels, pixels[:, 0])
+            errors.append(((pixels[:, 0] - batch.pixels) * crop / 2).norm(dim=1).numpy())
+            for out, at in ((predicted, pixels), (true, truth[:, None])):
+                out.append(torch.sigmoid(model.score(features, v, at)[:, 0]).numpy())
+            labels.append(batch.labels.numpy())
+    y, error = np.concatenate(labels), np.concatenate(errors)
+    return {
+        "samples": len(y),
+        "auc_final_predicted_pixel": round(roc_auc(np.concatenate(predicted), y), 4),
+        "auc_final_true_pixel": round(roc_auc(np.concatenate(true), y), 4),
+        "pixel_error_median": round(float(np.nanmedian(error)), 2),
+        "pixel_error_mean": round(float(np.nanmean(error)), 2),
+    }
 
 
 def _gripper_in_crop(data: str, samples: GraspSamples, crop: int) -> np.ndarray:
