@@ -638,15 +638,16 @@ def test_a_sample_carries_the_arms_yaw_at_i_t(tmp_path: Path) -> None:
 def test_a_relative_yaw_checkpoint_widens_to_the_gripper_yaw_with_the_same_scores(
     tmp_path: Path,
 ) -> None:
-    """``scripts/with_gripper_yaw.py``: the widened network scores every command as the
-    original did (the final yaw's weights start at zero) and estimates a yaw; it refuses a
-    network without the projective forward model."""
-    script = Path(__file__).parents[1] / "scripts" / "with_gripper_yaw.py"
+    """``scripts/widen_network.py --gripper-yaw``: the widened network scores every command
+    as the original did (the final yaw's weights start at zero) and estimates a yaw; it
+    refuses a network without the projective forward model."""
+    script = Path(__file__).parents[1] / "scripts" / "widen_network.py"
     config = SMALL.model_copy(update={"forward_model": "projective"})
     torch.manual_seed(0)
     original = save_checkpoint(tmp_path / "a.pt", build_model(config))
     out = tmp_path / "b.pt"
-    subprocess.run([sys.executable, str(script), str(original), str(out)], check=True)
+    run = [sys.executable, str(script), str(original), str(out), "--gripper-yaw"]
+    subprocess.run(run, check=True)
     old, new = load_checkpoint(original).model.eval(), load_checkpoint(out).model.eval()
     assert isinstance(new, PointerGraspNet) and new.config.head_yaw == "gripper"
     x, v = torch.randn(2, 6, 32, 32), torch.randn(2, 7, 5)
@@ -656,7 +657,7 @@ def test_a_relative_yaw_checkpoint_widens_to_the_gripper_yaw_with_the_same_score
     assert frame is not None and frame.shape == (2, 13)
     mlp = save_checkpoint(tmp_path / "mlp.pt", build_model(SMALL))
     refused = subprocess.run(
-        [sys.executable, str(script), str(mlp), str(tmp_path / "c.pt")],
+        [sys.executable, str(script), str(mlp), str(tmp_path / "c.pt"), "--gripper-yaw"],
         capture_output=True,
         text=True,
     )

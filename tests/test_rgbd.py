@@ -135,15 +135,15 @@ def test_the_runner_gives_a_depth_reading_policy_rgbd_frames(depth: bool) -> Non
 def test_an_rgb_checkpoint_widens_to_rgbd_with_the_same_scores(
     tmp_path: Path, patch_images: str
 ) -> None:
-    """``scripts/with_depth.py``: the widened network scores every command on RGB-D frames
-    as the original did on their RGB (the depth weights start at zero), and any depth
-    then moves nothing; a network that already reads depth is refused."""
-    script = Path(__file__).parents[1] / "scripts" / "with_depth.py"
+    """``scripts/widen_network.py --depth``: the widened network scores every command on
+    RGB-D frames as the original did on their RGB (the depth weights start at zero), and
+    any depth then moves nothing; a network that already reads depth is refused."""
+    script = Path(__file__).parents[1] / "scripts" / "widen_network.py"
     config = RGBD.model_copy(update={"image_channels": "rgb", "patch_images": patch_images})
     torch.manual_seed(0)
     original = save_checkpoint(tmp_path / "a.pt", build_model(config))
     out = tmp_path / "b.pt"
-    subprocess.run([sys.executable, str(script), str(original), str(out)], check=True)
+    subprocess.run([sys.executable, str(script), str(original), str(out), "--depth"], check=True)
     old, new = load_checkpoint(original).model.eval(), load_checkpoint(out).model.eval()
     assert new.config == config.model_copy(update={"image_channels": "rgbd"})
     rgb, v = torch.randn(2, 2, 3, 32, 32), torch.randn(2, 7, 5)
@@ -153,7 +153,7 @@ def test_an_rgb_checkpoint_widens_to_rgbd_with_the_same_scores(
         want = old.head(old.trunk(rgb.reshape(2, 6, 32, 32)), v)
         torch.testing.assert_close(new.head(new.trunk(frames), v), want)
     refused = subprocess.run(
-        [sys.executable, str(script), str(out), str(tmp_path / "c.pt")],
+        [sys.executable, str(script), str(out), str(tmp_path / "c.pt"), "--depth"],
         capture_output=True,
         text=True,
     )
