@@ -78,3 +78,22 @@ def one_thread() -> Iterator[None]:
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="session")
+def counterfactual_grasps(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """12 counterfactual grasps (robot 0, 2 scenes of 4 objects, 6 grasps each) written by
+    ``scripts/collect_counterfactual.py``: records with the simulator's truth, the I_0
+    depth and the calibration, for the diagnostics that read them."""
+    import subprocess
+    import sys
+
+    out = tmp_path_factory.mktemp("cf") / "cf"
+    script = Path(__file__).parents[1] / "scripts" / "collect_counterfactual.py"
+    args = ["--robots", "0", "--scenes", "2", "--grasps", "6", "--per-bin", "4"]
+    subprocess.run(
+        [sys.executable, str(script), *args, "--workers", "1", "--out", str(out)],
+        check=True,
+        capture_output=True,
+    )
+    return out

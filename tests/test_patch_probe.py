@@ -17,7 +17,6 @@ from handeye.data.synthetic import make_records
 
 ROOT = Path(__file__).parents[1]
 SCRIPT = ROOT / "benchmarks" / "diagnostics" / "patch_probe.py"
-COLLECT = ROOT / "scripts" / "collect_counterfactual.py"
 
 
 def test_patches_are_centred_on_the_pixel() -> None:
@@ -32,14 +31,10 @@ def test_patches_are_centred_on_the_pixel() -> None:
 
 
 @pytest.mark.sim
-def test_patch_probe_trains_and_scores_on_counterfactual_grasps(tmp_path: Path) -> None:
-    data = tmp_path / "cf"
-    args = ["--robots", "0", "--scenes", "2", "--grasps", "6", "--per-bin", "4"]
-    subprocess.run(
-        [sys.executable, str(COLLECT), *args, "--workers", "1", "--out", str(data)],
-        check=True,
-        capture_output=True,
-    )
+def test_patch_probe_trains_and_scores_on_counterfactual_grasps(
+    counterfactual_grasps: Path,
+) -> None:
+    data = counterfactual_grasps
     probe = ["--image", "-1", "--epochs", "2", "--patch", "8", "--channels", "rgb", "d"]
     done = subprocess.run(
         [sys.executable, str(SCRIPT), "--train", str(data), "--test", f"same={data}", *probe],

@@ -15,21 +15,14 @@ from handeye.data.synthetic import make_records
 
 ROOT = Path(__file__).parents[1]
 SCRIPT = ROOT / "benchmarks" / "diagnostics" / "planner_features.py"
-COLLECT = ROOT / "scripts" / "collect_counterfactual.py"
 
 
 @pytest.mark.sim
-def test_planner_features_rank_counterfactual_grasps(tmp_path: Path) -> None:
-    """On grasps from one saved scene each attempt gets the five features, their AUCs lie
-    in [0, 1] (or are absent where every grasp had one outcome), and the near-and-aligned
+def test_planner_features_rank_counterfactual_grasps(counterfactual_grasps: Path) -> None:
+    """On grasps from saved scenes each attempt gets the five features, their AUCs lie in
+    [0, 1] (or are absent where every grasp had one outcome), and the near-and-aligned
     closes and the rest split the attempts."""
-    data = tmp_path / "cf"
-    args = ["--robots", "0", "--scenes", "1", "--grasps", "6", "--per-bin", "4"]
-    subprocess.run(
-        [sys.executable, str(COLLECT), *args, "--workers", "1", "--out", str(data)],
-        check=True,
-        capture_output=True,
-    )
+    data = counterfactual_grasps
     done = subprocess.run(
         [sys.executable, str(SCRIPT), str(data), "--near", "0.05", "--aligned", "90"],
         capture_output=True,
@@ -37,11 +30,11 @@ def test_planner_features_rank_counterfactual_grasps(tmp_path: Path) -> None:
         check=True,
     )
     doc = json.loads(done.stdout[done.stdout.index("{") :])  # pybullet prints first
-    assert doc["attempts"] == 6
+    assert doc["attempts"] == 12
     assert set(doc["auc"]) == {"distance", "highest", "height", "yaw_error", "short_side"}
     for auc in doc["auc"].values():
         assert auc is None or 0.0 <= auc <= 1.0
-    assert doc["near_and_aligned"]["attempts"] + doc["the_rest"]["attempts"] == 6
+    assert doc["near_and_aligned"]["attempts"] + doc["the_rest"]["attempts"] == 12
 
 
 def test_planner_features_refuse_data_without_the_truth(tmp_path: Path) -> None:
