@@ -675,16 +675,28 @@ def test_soft_argmax_reads_the_cell_centre_and_between_cells() -> None:
     torch.testing.assert_close(got[1], torch.tensor([(1 + 3) / 16 - 1, (2 * 3 + 1) / 4 - 1]))
 
 
-def test_the_heatmap_gripper_pixel_moves_q_alone() -> None:
+def test_the_heatmap_gripper_pixel_moves_q_alone(tmp_path: Path) -> None:
     """``gripper_pixel: heatmap``: q (the pixel of no move, the patch a close reads) is the
-    heatmap's soft-argmax, A stays the FC's; the option needs the projective forward
-    model."""
+    heatmap's soft-argmax, A stays the FC's; ``--init`` from a network without the heatmap
+    keeps every weight it has and starts the heatmap fresh (not the other way round); the
+    option needs the projective forward model."""
     projective = SMALL.model_copy(update={"forward_model": "projective"})
+    heatmap = projective.model_copy(update={"gripper_pixel": "heatmap"})
     torch.manual_seed(0)
     fc = build_model(projective).eval()
-    heat = build_model(projective.model_copy(update={"gripper_pixel": "heatmap"})).eval()
-    missing, unexpected = heat.load_state_dict(fc.state_dict(), strict=False)
-    assert not unexpected and missing and all(k.startswith("gripper_map.") for k in missing)
+    path = save_checkpoint(tmp_path / "fc.pt", fc)
+    got = init_weights(path, heatmap)
+    assert all(torch.equal(got[k], v) for k, v in fc.state_dict().items())
+    assert sorted(set(got) - set(fc.state_dict())) == [
+        "gripper_map.0.bias",
+        "gripper_map.0.weight",
+        "gripper_map.2.bias",
+        "gripper_map.2.weight",
+    ]
+    heat = build_model(heatmap).eval()
+    heat.load_state_dict(got)
+    with pytest.raises(CheckpointError, match="gripper_pixel"):
+        init_weights(save_checkpoint(tmp_path / "heat.pt", heat), projective)
     x = torch.randn(2, 6, 32, 32)
     v = torch.zeros(2, 3, 5)
     v[..., 4] = 1.0

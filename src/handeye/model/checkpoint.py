@@ -194,12 +194,18 @@ def load_checkpoint(
 def init_weights(path: str | Path, config: ModelConfig) -> dict[str, Tensor]:
     """The weights of checkpoint ``path`` for a new network of ``config`` (fine-tuning's
     ``--init``): the checkpoint's config may differ where the weights do not, e.g. in how
-    the success head cuts its patch (``patch_frame``) or an inference option. Raises
-    :class:`CheckpointError` naming the file and the configs' differences where a weight
-    is missing, extra or of another shape."""
+    the success head cuts its patch (``patch_frame``) or an inference option. A whole
+    module that the checkpoint's network lacks (e.g. ``gripper_map`` of ``gripper_pixel:
+    heatmap``) starts from its initialisation. Raises :class:`CheckpointError` naming
+    the file and the configs' differences where any other weight is missing, or one is
+    extra or of another shape."""
     ckpt = load_checkpoint(path)
     state, target = ckpt.model.state_dict(), build_model(config).state_dict()
-    fits = set(state) == set(target) and all(state[k].shape == target[k].shape for k in target)
+    modules = {k.split(".")[0] for k in state}
+    fresh = {k for k in target if k.split(".")[0] not in modules}
+    fits = set(state) == set(target) - fresh and all(
+        state[k].shape == target[k].shape for k in state
+    )
     if not fits:
         a, b = ckpt.config.model_dump(), config.model_dump()
         diff = {k: (a[k], b[k]) for k in a if a[k] != b[k]}
@@ -207,7 +213,7 @@ def init_weights(path: str | Path, config: ModelConfig) -> dict[str, Tensor]:
             f"{path}: its weights do not fit the model config (its model_config does not "
             f"match the expected one where the weights differ); (checkpoint, expected): {diff}"
         )
-    return state
+    return {k: state.get(k, v) for k, v in target.items()}
 
 
 def resolve_checkpoint(path: str | Path) -> Path:
