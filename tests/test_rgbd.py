@@ -13,6 +13,7 @@ import pytest
 import torch
 from fakes import FakeRobot
 
+from handeye.baselines.policies import HandEngineeredPolicy, OpenLoopPolicy
 from handeye.data.dataset import DEPTH_STEP, GraspSamples, rgbd
 from handeye.data.shards import ShardWriter
 from handeye.data.synthetic import make_records
@@ -80,6 +81,7 @@ def test_the_rgbd_network_reads_four_channels_and_its_predictor_asks_for_them() 
         assert not torch.allclose(model(x, v), model(changed, v))
     pred = GraspPredictor(model, "m", inference="fp32")
     assert pred.sees_depth and sees_depth(ServoPolicy(pred))
+    assert sees_depth(OpenLoopPolicy(scorer=pred)) and not sees_depth(HandEngineeredPolicy())
     frame = np.zeros((32, 32, 4), np.uint8)
     assert pred.score(frame, frame, np.zeros((3, 5), np.float32)).shape == (3,)
     with pytest.raises(ValueError, match=r"\(32, 32, 4\) uint8 RGB-D frame"):
