@@ -155,7 +155,9 @@ def run_attempt(
 
     ``held_object``: the simulator's ground truth, recorded beside the detector's label.
     ``truth``: the simulator's object positions and true gripper pose, taken with every
-    frame.
+    frame. A policy that reads depth (:func:`~handeye.rollout.policy.sees_depth`) is given
+    RGB-D frames (:func:`handeye.data.dataset.rgbd`) in place of I_0 and I_t; the attempt
+    keeps the images and depths apart, as every record does.
     """
     cfg = config or AttemptConfig()
     depth_in = sees_depth(policy)
