@@ -162,7 +162,7 @@ def run_attempt(
     cfg = config or AttemptConfig()
     depth_in = sees_depth(policy)
 
-    def seen(rgb: NDArray[np.uint8], depth: NDArray[np.float32]) -> NDArray[np.uint8]:
+    def frame(rgb: NDArray[np.uint8], depth: NDArray[np.float32]) -> NDArray[np.uint8]:
         return rgbd(rgb, depth) if depth_in else rgb
 
     started = time.time()
@@ -170,7 +170,8 @@ def run_attempt(
     robot.move_out_of_view()
     first = robot.observe(depth=True)
     images, depths = [first.rgb], [_depth(first.depth)]
-    objects_seen = [truth.object_positions()] if truth is not None else None
+    i0 = frame(images[0], depths[0])  # what the policy is given as I_0, once
+    seen = [truth.object_positions()] if truth is not None else None
     poses: list[FloatArray] = []
     true_poses: list[FloatArray] = []
     commanded: list[FloatArray] = []
@@ -181,15 +182,14 @@ def run_attempt(
         obs = robot.observe(depth=True)
         images.append(obs.rgb)
         depths.append(_depth(obs.depth))
-        if objects_seen is not None and truth is not None:
-            objects_seen.append(truth.object_positions())
+        if seen is not None and truth is not None:
+            seen.append(truth.object_positions())
             true_poses.append(truth.true_pose())
         poses.append(robot.pose())
         if t == last:
             commanded.append(poses[-1])  # close without moving
             break
-        i0, it = seen(images[0], depths[0]), seen(obs.rgb, depths[-1])
-        action = policy.act(robot, i0, it, t - 1, rng)
+        action = policy.act(robot, i0, frame(obs.rgb, depths[-1]), t - 1, rng)
         decisions.append(action.info)
         target = np.asarray(action.target, dtype=np.float64)
         if action.close or t == last - 1:
@@ -209,8 +209,8 @@ def run_attempt(
         closed_by=closed_by,  # type: ignore[arg-type]
         started_at=started,
         finished_at=time.time(),
-        truth=objects_seen,
-        true_poses=np.array(true_poses) if objects_seen is not None else None,
+        truth=seen,
+        true_poses=np.array(true_poses) if seen is not None else None,
     )
 
 
