@@ -133,6 +133,29 @@ def test_patches_of_several_images_are_those_of_one_sampling_call_per_patch(
     torch.testing.assert_close(patches(images.float(), at, 3)[4], images[1, :, 3:6, 9:12].float())
 
 
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_patches_at_inference_are_the_sampled_ones(channels_last: bool) -> None:
+    """Without gradients the patches are cut from the image, not sampled pixel by pixel:
+    the same values to float rounding, far past the edges too, in the input's layout; in
+    bfloat16 within its rounding of the float32 patches (the sampler's own bfloat16 grid
+    is coarser: its points land up to a tenth of a pixel off)."""
+    images = torch.randn(2, 4, 20, 20)
+    if channels_last:
+        images = images.contiguous(memory_format=torch.channels_last)
+    centers = torch.rand(2, 7, 2) * 6 - 3  # most within the image, some far past its edges
+    centers[0, 0] = torch.tensor([-2.9, 2.9])
+    sampled = patches(images, centers, 6)
+    with torch.no_grad():
+        cut = patches(images, centers, 6)
+        cut_bf16 = patches(images.bfloat16(), centers.bfloat16().float(), 6)
+    torch.testing.assert_close(cut, sampled, atol=1e-5, rtol=1e-5)
+    assert cut.is_contiguous(memory_format=torch.channels_last) == channels_last
+    with torch.enable_grad():
+        exact = patches(images, centers.bfloat16().float(), 6)
+    assert cut_bf16.dtype == torch.bfloat16
+    torch.testing.assert_close(cut_bf16.float(), exact, atol=0.02, rtol=0.01)
+
+
 def test_pointer_config_checks_its_sizes() -> None:
     with pytest.raises(ValueError, match="multiple of 16"):
         ModelConfig(architecture="pointer", image_size=72, crop_size=60)

@@ -100,6 +100,8 @@ def patches(images: Tensor, centers: Tensor, size: int, axes: Tensor | None = No
     the image per patch."""
     b, channels, s, _ = images.shape
     n = centers.shape[1]
+    if axes is None and not torch.is_grad_enabled() and bool(centers.isfinite().all()):
+        return _shifted_crops(images, centers, size)
     theta = torch.zeros(b * n, 2, 3, device=images.device, dtype=images.dtype)
     if axes is None:
         theta[:, 0, 0] = theta[:, 1, 1] = size / s
@@ -112,6 +114,37 @@ def patches(images: Tensor, centers: Tensor, size: int, axes: Tensor | None = No
     )  # (B, C, N * size, size)
     out = out.reshape(b, channels, n, size, size).transpose(1, 2)
     return out.reshape(b * n, channels, size, size)
+
+
+def _shifted_crops(images: Tensor, centers: Tensor, size: int) -> Tensor:
+    """:func:`patches` without ``axes``, where nothing needs a gradient (inference): an
+    axis-aligned patch of image pixels is the image shifted by one fraction of a pixel,
+    so each patch is the bilinear blend, with one pair of weights, of a (size + 1)-pixel
+    square of the image with its border repeated (``padding_mode="border"``), cut from a
+    strided view instead of sampled pixel by pixel. images: (B, C, S, S); centers: (B,
+    N, 2) finite -> (B * N, C, size, size), the values of :func:`patches` to float
+    rounding (its weights come from each pixel's sampling point)."""
+    b, channels, s, _ = images.shape
+    n = centers.shape[1]
+    # pixel j of a patch samples image pixel j + ((c + 1) s - size) / 2 (align_corners
+    # False); past the border by more than a patch, every pixel is the border's
+    start = ((centers.float() + 1) * s - size) / 2  # (B, N, 2): x, y
+    corner = start.floor()
+    frac = start - corner
+    pad = size + 1
+    first = (corner.long() + pad).clamp(0, s + pad - 1)  # in the padded image
+    padded = F.pad(images, (pad, pad, pad, pad), mode="replicate")
+    windows = padded.unfold(2, size + 1, 1).unfold(3, size + 1, 1)  # (B, C, Y, X, k, k)
+    batch = torch.arange(b, device=images.device)[:, None]
+    # (B, N, k, k, C), channels last: the layout the convolutions of a channels-last
+    # image take (the predictor's), in float32 for the blend
+    square = windows.permute(0, 2, 3, 4, 5, 1)[batch, first[..., 1], first[..., 0]].float()
+    fx = frac[..., 0, None, None, None]
+    fy = frac[..., 1, None, None, None]
+    rows = square[:, :, :-1] + fy * (square[:, :, 1:] - square[:, :, :-1])
+    out = rows[:, :, :, :-1] + fx * (rows[:, :, :, 1:] - rows[:, :, :, :-1])
+    out = out.to(images.dtype).reshape(b * n, size, size, channels).permute(0, 3, 1, 2)
+    return out if images.is_contiguous(memory_format=torch.channels_last) else out.contiguous()
 
 
 def doubled(yaw: Tensor) -> Tensor:
