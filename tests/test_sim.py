@@ -384,42 +384,6 @@ def test_a_scripted_top_down_grasp_succeeds_on_a_centred_object(make_cell: Any) 
     assert sum(successes) >= 9
 
 
-def test_a_wait_ends_when_the_bin_is_still_whatever_the_gripper_carries(
-    make_cell: Any,
-) -> None:
-    """A held object swings under the arm out of view; the wait before the drop test's
-    image does not wait for it, only for the bin: from one saved state, the wait of a
-    closed gripper ends sooner than one that counted the held object, and the object is
-    still held."""
-    cell = make_cell(0, objects={"per_bin": 3}, variation=NO_ACTUATION_ERROR)
-    rng = np.random.default_rng(0)
-    while True:  # an object that fits between the open fingers
-        cell.fill(cell.sample_object_names(rng, 3), seed=0)
-        target, width = grasp_pose(cell, cell.object_names()[0])
-        if width < GRASPABLE_WIDTH:
-            break
-    cell.open_gripper()
-    cell.move_to(cell.workspace.clip(target + np.array([0.0, 0.0, 0.15, 0.0])))
-    cell.move_to(target)
-    cell.close_gripper()
-    cell.lift(0.2)
-    cell.move_out_of_view()
-    held = cell.held_object()
-    assert held == cell.object_names()[0]
-    state = cell.save_state()
-    steps = []
-    for carrying in (False, True):
-        cell.restore_state(state)
-        start = cell.physics_steps
-        cell.world.wait(1.0, carrying=carrying)
-        steps.append(cell.physics_steps - start)
-    assert steps[1] < steps[0] and cell.held_object() == held
-    cell.restore_state(state)
-    start = cell.physics_steps
-    cell.wait(1.0)  # the cell's wait: the gripper is closed
-    assert cell.physics_steps - start == steps[1]
-
-
 def test_a_grasp_over_the_empty_floor_fails(make_cell: Any) -> None:
     cell = make_cell(0, objects={"per_bin": 0})
     ws = cell.workspace

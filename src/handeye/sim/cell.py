@@ -180,10 +180,9 @@ class SimCell:
         return self.config.control.lift_spacing
 
     def wait(self, seconds: float) -> None:
-        """Let the world run for ``seconds`` (skipping the rest once nothing in the bin
-        moves, whatever the closed gripper holds; see
+        """Let the world run for ``seconds`` (skipping the rest once nothing moves; see
         :meth:`handeye.sim.world.World.wait`)."""
-        self.world.wait(seconds, carrying=self.arm.closing)
+        self.world.wait(seconds)
 
     def open_gripper(self) -> None:
         self.arm.open()

@@ -347,19 +347,15 @@ class World:
             ):
                 break
 
-    def wait(self, seconds: float, carrying: bool = False) -> None:
+    def wait(self, seconds: float) -> None:
         """Let the world run for ``seconds``; once nothing moves any more the rest of the
         wait would change nothing, so it is skipped, and the objects that the gripper does
         not touch are put to sleep (Bullet would, after 2 s below a looser threshold): a
-        sleeping object costs less to simulate, and is woken by the next contact.
-
-        ``carrying``: the gripper is closed, so what it holds (:meth:`held_object`) swings
-        with the arm and is left out of "nothing moves": the bin's objects decide when the
-        wait ends."""
+        sleeping object costs less to simulate, and is woken by the next contact."""
         n = max(1, round(seconds / self.config.control.time_step))
         for _ in range(0, n, WAIT_CHUNK):
             self._physics.step(WAIT_CHUNK)
-            if self.at_rest(self.held_object() if carrying else None):
+            if self.at_rest():
                 for body in self.objects.values():
                     if not self.touches(body):
                         self._client.changeDynamics(
@@ -367,13 +363,10 @@ class World:
                         )
                 break
 
-    def at_rest(self, besides: str | None = None) -> bool:
-        """Whether every object, ``besides`` that one, is still (below the speeds that
-        count as stopped)."""
+    def at_rest(self) -> bool:
+        """Whether every object is still (below the speeds that count as stopped)."""
         c = self._client
-        for name, body in self.objects.items():
-            if name == besides:
-                continue
+        for body in self.objects.values():
             lin, ang = c.getBaseVelocity(body)
             if max(map(abs, lin)) > REST_LINEAR or max(map(abs, ang)) > REST_ANGULAR:
                 return False
