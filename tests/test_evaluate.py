@@ -386,6 +386,13 @@ def test_an_evaluation_reads_its_checkpoint_once(
     assert network is not None and network.model.config.dense_tiebreak == 0.0
     assert network.version.endswith("+dense_tiebreak=0")
     assert isinstance(network.scorer(), GraspPredictor)
+    assert network.scorer("fp32").inference == "fp32"
+    report = json.loads((tmp_path / "out" / "evaluation.json").read_text())
+    assert report["config"]["inference"] == "auto" and report["inference"] in ("fp32", "bf16")
+    argv[argv.index("--out") + 1] = str(tmp_path / "fp32")
+    assert main([*argv, "--inference", "fp32"]) == 0
+    report = json.loads((tmp_path / "fp32" / "evaluation.json").read_text())
+    assert report["config"]["inference"] == report["inference"] == "fp32"
 
 
 def test_network_methods_need_a_checkpoint(tmp_path: Path) -> None:

@@ -761,6 +761,12 @@ def _evaluation_flags(p: argparse.ArgumentParser, protocol: str, preset: bool = 
         help=f"design seeds 0-99; report 1000- ({seed})",
     )
     p.add_argument("--success", default=None, choices=["truth", "detector"], help="(truth)")
+    p.add_argument(
+        "--inference",
+        default=None,
+        choices=["auto", "reference", "fp32", "bf16"],
+        help="the network's path for servo and open loop (auto: bf16 where the CPU has it)",
+    )
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: local)")
 
 
@@ -783,6 +789,7 @@ def _evaluation_overrides(a: argparse.Namespace, prefix: str = "") -> dict[str, 
         "first_robot": a.first_robot,
         "seed": a.seed,
         "success": a.success,
+        "inference": a.inference,
         "ray_address": a.ray_address,
     }
     return {prefix + k: v for k, v in given.items() if v is not None}

@@ -17,6 +17,7 @@ from handeye.baselines.handeng import HandEngConfig
 from handeye.baselines.open_loop import OpenLoopConfig
 from handeye.baselines.policies import METHODS, Method
 from handeye.config import Config, config_over, drop_retired, load_config
+from handeye.model.config import Inference
 from handeye.rollout.episode import AttemptConfig
 from handeye.servo.servo import RETIRED_KEYS as SERVO_RETIRED
 from handeye.servo.servo import ServoConfig
@@ -151,6 +152,10 @@ class EvaluationConfig(Config):
     #: network config keys set on the checkpoint's network for servo and open loop,
     #: options that act at inference only, e.g. ``{dense_tiebreak: 0}``
     model: dict[str, Any] = Field(default_factory=dict)
+    #: how servo and open loop run the network (:class:`~handeye.model.GraspPredictor`):
+    #: ``auto`` is bf16 where the CPU computes bfloat16 natively and fp32 elsewhere; their
+    #: scores differ slightly, and with them the two methods' rates
+    inference: Inference = "auto"
     #: parallel workers (Ray tasks, one cell each); 0 or 1: in this process
     workers: int = Field(0, ge=0)
     ray_address: str | None = None

@@ -10,6 +10,8 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import torch
+
 from handeye import __version__
 from handeye.baselines.policies import NEEDS_NETWORK
 from handeye.config import ConfigError, check_image_size
@@ -38,7 +40,7 @@ from handeye.evaluate.report import (
 )
 from handeye.model.build import with_options
 from handeye.model.checkpoint import Checkpoint, resolve_checkpoint
-from handeye.model.predictor import with_options_version
+from handeye.model.predictor import resolve_inference, with_options_version
 from handeye.sim.objects import object_name, object_set
 
 
@@ -52,6 +54,9 @@ class EvaluationResult:
     sessions: list[Session]
     checkpoint: str | None = None
     model_version: str | None = None
+    #: the path the network ran on (``inference`` resolved on this machine's CPU; Ray
+    #: workers elsewhere resolve ``auto`` on their own)
+    inference: str | None = None
     files: dict[str, Path] = field(default_factory=dict)
 
     def markdown(self) -> str:
@@ -68,6 +73,7 @@ class EvaluationResult:
             "cell": self.config.cell_config().model_dump(mode="json"),
             "checkpoint": self.checkpoint,
             "model_version": self.model_version,
+            "inference": self.inference,
             "rates": [r.to_dict() for r in self.rates],
             "differences": [d.to_dict() for d in differences(self.rates)],
             "sessions": [asdict(s) for s in self.sessions],
@@ -143,8 +149,11 @@ def evaluate(
         out / "jobs.jsonl",
         fingerprint,
     )
+    inference = None
+    if network is not None:
+        inference = resolve_inference(config.inference, torch.device("cpu"))
     result = EvaluationResult(
-        config, failure_rates(attempts, config), attempts, sessions, ckpt, version
+        config, failure_rates(attempts, config), attempts, sessions, ckpt, version, inference
     )
     files = {
         "table": out / "table1.md",

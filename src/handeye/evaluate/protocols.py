@@ -38,6 +38,7 @@ from handeye.servo.servo import GraspScorer
 
 if TYPE_CHECKING:
     from handeye.model.build import GraspModel
+    from handeye.model.config import Inference
     from handeye.model.predictor import GraspPredictor
 
 _PROTOCOL_KEY = {"with": 1, "without": 2}
@@ -223,10 +224,10 @@ class Network:
     model: GraspModel
     version: str
 
-    def scorer(self) -> GraspPredictor:
+    def scorer(self, inference: Inference = "auto") -> GraspPredictor:
         from handeye.model.predictor import GraspPredictor
 
-        return GraspPredictor(self.model, self.version)
+        return GraspPredictor(self.model, self.version, inference=inference)
 
 
 def run_job(job: Job, config: EvaluationConfig, network: Network | None) -> list[AttemptResult]:
@@ -239,7 +240,7 @@ def run_job(job: Job, config: EvaluationConfig, network: Network | None) -> list
     if job.method in NEEDS_NETWORK:
         if network is None:
             raise ValueError(f"method {job.method!r} needs a checkpoint")
-        scorer = network.scorer()
+        scorer = network.scorer(config.inference)
     policy = evaluated_policy(job.method, scorer, config)
     cell = SimCell(job.session.robot_id, config.cell_config())
     if config.conditions.push is not None:

@@ -49,6 +49,9 @@ from pydantic import Field, model_validator
 
 from handeye.config import Config, ConfigError, config_over
 
+#: how :class:`~handeye.model.predictor.GraspPredictor` runs a network (its docstring)
+Inference = Literal["auto", "reference", "fp32", "bf16"]
+
 IN_CHANNELS = 6  # I_0 and I_t, RGB each, concatenated along channels
 MOTION_DIM = 5  # dx, dy, dz, sin(dyaw), cos(dyaw)
 POOL_KERNELS = (3, 3, 2)  # pool1, pool2, pool3 of Fig. 3

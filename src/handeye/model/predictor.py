@@ -26,7 +26,7 @@ from __future__ import annotations
 import copy
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, get_args
 
 import numpy as np
 import torch
@@ -36,11 +36,10 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from handeye.model.build import GraspModel, with_options
 from handeye.model.checkpoint import load_checkpoint
-from handeye.model.config import MOTION_DIM, ModelConfig
+from handeye.model.config import MOTION_DIM, Inference, ModelConfig
 from handeye.model.images import center_crop, normalize, pair
 from handeye.model.pointer import PointerFeatures
 
-Inference = Literal["auto", "reference", "fp32", "bf16"]
 Features = torch.Tensor | PointerFeatures
 
 
@@ -51,6 +50,16 @@ def native_bf16(device: torch.device) -> bool:
     if device.type == "cpu":
         return torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
     return False
+
+
+def resolve_inference(inference: Inference, device: torch.device) -> Inference:
+    """The path ``inference`` takes on ``device``: ``auto`` is ``bf16`` where the device
+    computes bfloat16 natively, ``fp32`` elsewhere; the others are themselves."""
+    if inference not in get_args(Inference):
+        raise ValueError(f"inference must be one of {get_args(Inference)}, got {inference!r}")
+    if inference == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    return inference
 
 
 def fold_batch_norm(model: GraspModel) -> GraspModel:
@@ -90,21 +99,20 @@ class GraspPredictor:
         device: str | torch.device = "cpu",
         inference: Inference = "auto",
     ) -> None:
-        if inference not in get_args(Inference):
-            raise ValueError(
-                f"GraspPredictor: inference must be one of {get_args(Inference)}, got {inference!r}"
-            )
         self.device = torch.device(device)
+        try:
+            self.inference: Inference = resolve_inference(inference, self.device)
+        except ValueError as e:
+            raise ValueError(f"GraspPredictor: {e}") from None
         self.model = model.to(self.device).eval()
-        if inference == "auto":
-            inference = "bf16" if native_bf16(self.device) else "fp32"
-        self.inference: Inference = inference
-        self.dtype = torch.bfloat16 if inference == "bf16" else torch.float32
+        self.dtype = torch.bfloat16 if self.inference == "bf16" else torch.float32
         self.memory_format = (
-            torch.preserve_format if inference == "reference" else torch.channels_last
+            torch.preserve_format if self.inference == "reference" else torch.channels_last
         )
         self.net = (
-            self.model if inference == "reference" else fold_batch_norm(self.model).to(self.dtype)
+            self.model
+            if self.inference == "reference"
+            else fold_batch_norm(self.model).to(self.dtype)
         )
         self._version = version
         self._last: tuple[np.ndarray, np.ndarray, Features] | None = None
