@@ -254,6 +254,25 @@ def test_conditions_change_the_cell() -> None:
         ConditionsConfig.from_names(["wind"])  # type: ignore[list-item]
 
 
+def test_the_depth_sensor_condition_reaches_the_planner_alone() -> None:
+    """``--condition depth-sensor``: the hand-engineered policy reads depth through the
+    sensor's errors; its table title names the condition; the cell is unchanged."""
+    from handeye.baselines.handeng import DepthSensorConfig
+    from handeye.baselines.policies import HandEngineeredPolicy
+    from handeye.evaluate.protocols import evaluated_policy
+
+    conditions = ConditionsConfig.from_names(["depth-sensor"])
+    assert conditions.depth_sensor == DepthSensorConfig()
+    assert conditions.names() == ["depth-sensor"]
+    cfg = small_config(**{"conditions.depth_sensor": {}})
+    policy = evaluated_policy("hand-engineered", None, cfg)
+    assert isinstance(policy, HandEngineeredPolicy)
+    assert policy.config.sensor == DepthSensorConfig()
+    plain = evaluated_policy("hand-engineered", None, small_config())
+    assert isinstance(plain, HandEngineeredPolicy) and plain.config.sensor is None
+    assert cfg.cell_config() == small_config().cell_config()
+
+
 def test_push_wrapper_pushes_the_nearest_object_at_its_step() -> None:
     bin = FakeBin(names=["obj-00", "obj-05", "obj-10"])  # x = 0.30, 0.40, 0.50
     robot = FakeRobot()

@@ -7,9 +7,11 @@ import pytest
 from fakes import look_down_calibration
 
 from handeye.baselines.handeng import (
+    DepthSensorConfig,
     HandEngConfig,
     min_area_rectangle,
     plan_grasp,
+    sensed_depth,
 )
 from handeye.geometry import Workspace, unproject, wrap_angle
 from handeye.robot import Calibration
@@ -118,3 +120,31 @@ def test_min_area_rectangle_of_a_rotated_rectangle() -> None:
 def test_depth_shape_must_match_the_calibration() -> None:
     with pytest.raises(ValueError, match="expected shape"):
         plan_grasp(np.ones((10, 10), np.float32), CAM, WS, TABLE)
+
+
+def test_the_depth_sensor_adds_noise_growing_with_distance_and_loses_edges() -> None:
+    """A flat plane 1 m and 2 m away: the noise's deviation is the model's there, and about
+    ``loss_at_1m`` times z^2 of the pixels read nothing; a step of 5 cm loses about half
+    the pixels beside it."""
+    cfg, rng = DepthSensorConfig(), np.random.default_rng(0)
+    for z in (1.0, 2.0):
+        read = sensed_depth(np.full((200, 200), z, np.float32), cfg, rng)
+        lost = np.isnan(read)
+        assert read.dtype == np.float32 and lost.mean() == pytest.approx(0.02 * z**2, abs=0.005)
+        sigma = cfg.noise_a + cfg.noise_b * (z - cfg.noise_z0) ** 2
+        assert np.nanstd(read) == pytest.approx(sigma, rel=0.05)
+        assert np.nanmean(read) == pytest.approx(z, abs=1e-3)
+    step = np.full((200, 200), 1.0, np.float32)
+    step[:, 100:] = 0.95
+    lost = np.isnan(sensed_depth(step, cfg, rng))
+    assert lost[:, 99:101].mean() == pytest.approx(0.5 + 0.02 * 0.5, abs=0.06)
+    assert lost[:, :90].mean() == pytest.approx(0.02, abs=0.005)
+
+
+def test_the_planner_still_finds_a_box_through_the_depth_sensor() -> None:
+    centre = np.array([0.52, 0.03])
+    exact = render_depth(CAM, [(*centre, 0.4, 0.12, 0.05, 0.04)])
+    read = sensed_depth(exact, DepthSensorConfig(), np.random.default_rng(1))
+    assert np.isnan(read).any()
+    grasp = plan_grasp(read, CAM, WS, TABLE)
+    assert grasp is not None and np.linalg.norm(grasp.target.centre - centre) < 0.015

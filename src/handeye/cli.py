@@ -859,7 +859,8 @@ def _evaluate(p: argparse.ArgumentParser) -> Handler:
         default=[],
         help="camera (poses outside the training variation), push (objects pushed during "
         "the grasp), actuation (doubled actuation error, the kinematic error the arm cannot "
-        "sense too); repeat or comma-separate",
+        "sense too), depth-sensor (the hand-engineered planner's depth with a Kinect-like "
+        "camera's noise and holes); repeat or comma-separate",
     )
     p.add_argument(
         "--model",

@@ -45,6 +45,49 @@ from handeye.robot import Calibration
 IntArray = NDArray[np.int64]
 
 
+class DepthSensorConfig(Config):
+    """The errors of a structured-light depth camera such as the Kinect, for the planner's
+    depth as a named condition beside the simulator's exact one (:func:`sensed_depth`):
+    axial noise whose deviation grows with distance, ``noise_a + noise_b (z - noise_z0)^2``
+    (Nguyen, Izadi and Lovell 2012, the Kinect at 0.5-3 m: 1.9 mm at 1 m, where the cell's
+    camera stands); readings lost where the depth jumps between neighbouring pixels (an
+    object's edge, in the projector's shadow) and at random, more often far away."""
+
+    noise_a: float = Field(default=0.0012, ge=0.0)
+    noise_b: float = Field(default=0.0019, ge=0.0)
+    noise_z0: float = 0.4
+    #: neighbouring pixels this far apart in depth (metres) make an edge...
+    edge_jump: float = Field(default=0.02, gt=0.0)
+    #: ...where a pixel reads nothing with this chance
+    edge_loss: float = Field(default=0.5, ge=0.0, le=1.0)
+    #: the chance that any pixel reads nothing at 1 m; it grows as the distance squared
+    loss_at_1m: float = Field(default=0.02, ge=0.0, le=1.0)
+
+
+def sensed_depth(
+    depth: NDArray[np.floating], config: DepthSensorConfig, rng: np.random.Generator
+) -> NDArray[np.float32]:
+    """An exact depth image ``(H, W)`` (metres) as the sensor of ``config`` reads it: noisy,
+    with NaN where it reads nothing (the planner drops those points)."""
+    z = np.asarray(depth, dtype=np.float64)
+    sigma = config.noise_a + config.noise_b * (z - config.noise_z0) ** 2
+    out = z + sigma * rng.standard_normal(z.shape)
+    jump = np.zeros(z.shape, dtype=bool)
+    dx, dy = (
+        np.abs(np.diff(z, axis=1)) > config.edge_jump,
+        np.abs(np.diff(z, axis=0)) > config.edge_jump,
+    )
+    jump[:, 1:] |= dx
+    jump[:, :-1] |= dx
+    jump[1:] |= dy
+    jump[:-1] |= dy
+    lost = (jump & (rng.random(z.shape) < config.edge_loss)) | (
+        rng.random(z.shape) < np.clip(config.loss_at_1m * z**2, 0.0, 1.0)
+    )
+    out[lost] = np.nan
+    return out.astype(np.float32)
+
+
 class HandEngConfig(Config):
     """Settings of the hand-engineered baseline (metres and radians)."""
 
@@ -67,6 +110,8 @@ class HandEngConfig(Config):
     yaw_offset: float = 0.0
     """A physical constant of the gripper (0 for the simulated Kuka's): the yaw at which its
     fingers close along the robot's x axis; another arm's gripper sets its own."""
+    sensor: DepthSensorConfig | None = None
+    """The depth camera's errors (:func:`sensed_depth`); None: the simulator's exact depth."""
 
 
 #: switches removed after their experiments were measured, each with the stored value whose

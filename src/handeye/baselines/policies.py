@@ -23,7 +23,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from handeye.baselines.handeng import HandEngConfig, graspable_objects, plan_grasp
+from handeye.baselines.handeng import HandEngConfig, graspable_objects, plan_grasp, sensed_depth
 from handeye.baselines.open_loop import OpenLoopConfig, best_candidate, candidate_grasps
 from handeye.geometry import FloatArray, Workspace
 from handeye.robot import Robot
@@ -116,6 +116,8 @@ class HandEngineeredPolicy(_PlanThenGrasp):
         self, robot: Robot, i0: NDArray[np.uint8], it: NDArray[np.uint8], rng: np.random.Generator
     ) -> tuple[FloatArray | None, NDArray[np.float64] | None]:
         depth = depth_out_of_view(robot, "HandEngineeredPolicy")
+        if self.config.sensor is not None:
+            depth = sensed_depth(depth, self.config.sensor, rng)
         g = plan_grasp(depth, robot.calibration(), robot.workspace, robot.table_height, self.config)
         return (None if g is None else g.pose), None
 

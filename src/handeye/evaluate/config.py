@@ -13,7 +13,7 @@ from typing import Any, Literal
 from pydantic import Field, field_validator, model_validator
 
 from handeye.baselines.handeng import RETIRED_KEYS as HANDENG_RETIRED
-from handeye.baselines.handeng import HandEngConfig
+from handeye.baselines.handeng import DepthSensorConfig, HandEngConfig
 from handeye.baselines.open_loop import OpenLoopConfig
 from handeye.baselines.policies import METHODS, Method
 from handeye.config import Config, config_over, drop_retired, load_config
@@ -25,8 +25,8 @@ from handeye.sim.config import CellConfig, ObjectsConfig, Range
 
 Protocol = Literal["without", "with"]
 PROTOCOLS: tuple[Protocol, ...] = ("without", "with")
-Condition = Literal["camera", "push", "actuation"]
-CONDITIONS: tuple[Condition, ...] = ("camera", "push", "actuation")
+Condition = Literal["camera", "push", "actuation", "depth-sensor"]
+CONDITIONS: tuple[Condition, ...] = ("camera", "push", "actuation", "depth-sensor")
 
 EVALUATION_FORMAT_VERSION = 1
 
@@ -101,6 +101,9 @@ class ConditionsConfig(Config):
     #: multiplies the per-robot actuation bias, the per-move noise and the kinematic
     #: error the arm cannot sense ("actuation": 2)
     actuation_scale: float = Field(1.0, gt=0.0)
+    #: the hand-engineered planner reads its depth through this sensor's errors instead of
+    #: the simulator's exact depth ("depth-sensor"; the other methods see RGB only)
+    depth_sensor: DepthSensorConfig | None = None
 
     @classmethod
     def from_names(cls, names: list[Condition]) -> ConditionsConfig:
@@ -112,10 +115,12 @@ class ConditionsConfig(Config):
             camera=CameraShiftConfig() if "camera" in names else None,
             push=PushConfig() if "push" in names else None,
             actuation_scale=2.0 if "actuation" in names else 1.0,
+            depth_sensor=DepthSensorConfig() if "depth-sensor" in names else None,
         )
 
     def names(self) -> list[str]:
         out = [n for n in ("camera", "push") if getattr(self, n) is not None]
+        out += ["depth-sensor"] if self.depth_sensor is not None else []
         return out + ([f"actuation x{self.actuation_scale:g}"] if self.actuation_scale != 1 else [])
 
 

@@ -206,12 +206,17 @@ def evaluated_policy(
     method: Method, scorer: GraspScorer | None, config: EvaluationConfig
 ) -> Policy:
     """The policy of ``method`` with the evaluation's settings for it."""
+    hand_engineered = config.hand_engineered
+    if config.conditions.depth_sensor is not None:
+        hand_engineered = hand_engineered.model_copy(
+            update={"sensor": config.conditions.depth_sensor}
+        )
     return make_policy(
         method,
         scorer,
         servo=config.servo,
         open_loop=config.open_loop,
-        hand_engineered=config.hand_engineered,
+        hand_engineered=hand_engineered,
         pregrasp_height=config.pregrasp_height,
     )
 
