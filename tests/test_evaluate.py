@@ -256,7 +256,8 @@ def test_conditions_change_the_cell() -> None:
 
 def test_the_depth_sensor_condition_reaches_the_planner_alone() -> None:
     """``--condition depth-sensor``: the hand-engineered policy reads depth through the
-    sensor's errors; its table title names the condition; the cell is unchanged."""
+    sensor's errors, the condition's names (the table title's) list it, and the cell is
+    unchanged."""
     from handeye.baselines.handeng import DepthSensorConfig
     from handeye.baselines.policies import HandEngineeredPolicy
     from handeye.evaluate.protocols import evaluated_policy
